@@ -1,0 +1,31 @@
+//! # sage_body
+//!
+//! The body model every other `sage_avatar` crate stands on:
+//!
+//! * [`skeleton`]: the 22 SMPL body joints (names, parents, mean rest offsets), the upper/lower
+//!   partition SAGE trains on and the joint sets of the paper's metrics;
+//! * [`rotation`]: conversions between 6D (`[c0 | c1]`, Gram–Schmidt), matrices, quaternions and
+//!   axis-angle, for single values (glam) and for flat `f32` batches;
+//! * [`fk`]: forward kinematics from local rotations and a root translation to global rotations
+//!   and joint positions, for a frame or a clip, with the rest offsets as a parameter;
+//! * [`frames`]: the one conversion between the Bevy frame (Y up) and the model frame (Z up, as
+//!   AMASS). Every I/O boundary calls it; nothing re-derives it.
+//!
+//! Conventions (see the repository's `README.md`): metres, right-handed frames, the rest pose is a
+//! T-pose with identity local rotations, offsets are in SMPL's own Y-up body frame
+//! (+X = body's left, +Z = facing direction).
+
+#![warn(missing_docs)]
+
+pub mod fk;
+pub mod frames;
+pub mod rotation;
+pub mod skeleton;
+
+pub use fk::{FkFrame, forward_kinematics, forward_kinematics_clip, global_to_local};
+pub use frames::{
+    bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot, BEVY_TO_MODEL,
+};
+pub use skeleton::{Joint, Skeleton, NUM_JOINTS};
+
+pub use glam;
