@@ -1,1 +1,34 @@
-fn main(){}
+//! `sage`: the sage_avatar command line.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod data;
+mod plot;
+mod record;
+
+/// sage_avatar: full-body avatars from three VR trackers (SAGE).
+#[derive(Parser)]
+#[command(name = "sage", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Motion data: prepare datasets, print statistics, check retarget quality.
+    #[command(subcommand)]
+    Data(data::DataCommand),
+    /// Tracker recordings.
+    #[command(subcommand)]
+    Record(record::RecordCommand),
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Data(c) => data::run(c),
+        Command::Record(c) => record::run(c),
+    }
+}

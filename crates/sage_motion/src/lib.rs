@@ -1,1 +1,30 @@
-//! placeholder
+//! # sage_motion
+//!
+//! Motion data for `sage_avatar`, from files on disk to the model's inputs and the paper's metrics:
+//!
+//! * [`bvh`]: a careful BVH parser; [`skeleton_map`]: which source joint drives which SMPL joint
+//!   (detected conventions, or a map file); [`retarget`]: rest-pose-aware retarget to SMPL-22;
+//!   [`quirks`]: the committed per-file quirks table;
+//! * [`amass`]: AMASS `.npz` import (for users who hold AMASS);
+//! * [`clip`]: the clip type (local rotations + pelvis position, model frame, 60 fps);
+//! * [`dataset`]: the `.sagedata` file, the committed split manifest and augmentations;
+//! * [`features`]: the 54-D sparse tracker features and [`headset`]: a headset noise model;
+//! * [`recording`]: the tracker recording format;
+//! * [`metrics`]: MPJRE, MPJPE, MPJVE, Jitter, Hand/Upper/Lower/Root PE as SAGE evaluates them.
+
+
+
+pub mod amass;
+pub mod bvh;
+pub mod clip;
+pub mod dataset;
+pub mod features;
+pub mod headset;
+pub mod import;
+pub mod metrics;
+pub mod quirks;
+pub mod recording;
+pub mod retarget;
+pub mod skeleton_map;
+
+pub use clip::{Clip, MODEL_FPS};

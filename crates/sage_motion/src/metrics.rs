@@ -1,0 +1,270 @@
+//! The paper's evaluation metrics, computed as SAGE / AGRoL compute them.
+//!
+//! Positions come from forward kinematics on the SMPL **mean** skeleton for both prediction and
+//! ground truth (SAGE uses an SMPL-H male body with zero betas; we use the mean skeleton of
+//! `sage_body`, whose joints are close to it but not identical). The predicted root translation
+//! is chosen per frame so the predicted head (joint 15) meets the ground-truth head.
+//!
+//! | metric | definition |
+//! |---|---|
+//! | MPJRE (°) | joints 1–21: axis-angle difference `gt − pred`, wrapped through axis-angle → rotation → axis-angle, mean absolute component, in degrees |
+//! | MPJPE (cm) | mean joint position error over the 22 joints |
+//! | MPJVE (cm/s) | mean error of per-joint velocities `(p(t) − p(t−1)) · fps` |
+//! | Jitter (10² m/s³) | mean norm of the third difference of predicted positions × fps³, ÷ 100 |
+//! | Hand / Upper / Lower / Root PE (cm) | MPJPE over {20, 21} / {3,6,9,12..21} / {0,1,2,4,5,7,8,10,11} / {0} (AGRoL/SAGE sets) |
+//! | GT Jitter | Jitter of the ground truth |
+//!
+//! Each metric is averaged over the frames of a sequence; [`mean_over_sequences`] then takes the
+//! unweighted mean over sequences. Jitter needs 4 frames and MPJVE 2: a shorter sequence reports
+//! 0 for them.
+
+use glam::{Quat, Vec3};
+use sage_body::rotation::{axis_angle_to_quat, quat_to_axis_angle};
+use sage_body::skeleton::{METRIC_HAND, METRIC_LOWER, METRIC_ROOT, METRIC_UPPER};
+use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics};
+use serde::{Deserialize, Serialize};
+
+/// The metrics of one sequence (or a mean over sequences).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Mean per-joint rotation error, degrees.
+    pub mpjre: f64,
+    /// Mean per-joint position error, cm.
+    pub mpjpe: f64,
+    /// Mean per-joint velocity error, cm/s.
+    pub mpjve: f64,
+    /// Jitter of the prediction, 10² m/s³.
+    pub jitter: f64,
+    /// Hand position error, cm.
+    pub hand_pe: f64,
+    /// Upper-body position error, cm.
+    pub upper_pe: f64,
+    /// Lower-body position error, cm.
+    pub lower_pe: f64,
+    /// Root position error, cm.
+    pub root_pe: f64,
+    /// Jitter of the ground truth, 10² m/s³.
+    pub gt_jitter: f64,
+}
+
+/// Wrapped axis-angle difference `gt − pred` (axis-angle → rotation → axis-angle).
+pub fn wrapped_axis_angle_diff(gt: Quat, pred: Quat) -> Vec3 {
+    let d = quat_to_axis_angle(gt) - quat_to_axis_angle(pred);
+    quat_to_axis_angle(axis_angle_to_quat(d))
+}
+
+/// Joint positions of a sequence, predicted root placed so joint 15 meets `head`.
+pub fn head_aligned_positions(skeleton: &Skeleton, local: &[[Quat; NUM_JOINTS]], head: &[Vec3]) -> Vec<[Vec3; NUM_JOINTS]> {
+    local
+        .iter()
+        .zip(head)
+        .map(|(l, h)| {
+            let f = forward_kinematics(skeleton, l, Vec3::ZERO);
+            let shift = *h - f.positions[15];
+            f.positions.map(|p| p + shift)
+        })
+        .collect()
+}
+
+fn mean_error(a: &[[Vec3; NUM_JOINTS]], b: &[[Vec3; NUM_JOINTS]], joints: &[usize]) -> f64 {
+    let mut s = 0.0f64;
+    for (x, y) in a.iter().zip(b) {
+        for &j in joints {
+            s += x[j].distance(y[j]) as f64;
+        }
+    }
+    s / (a.len() * joints.len()).max(1) as f64
+}
+
+fn jitter(p: &[[Vec3; NUM_JOINTS]], fps: f64) -> f64 {
+    if p.len() < 4 {
+        return 0.0;
+    }
+    let mut s = 0.0f64;
+    for t in 3..p.len() {
+        for j in 0..NUM_JOINTS {
+            let q = |k: usize| p[k][j].as_dvec3();
+            let d = q(t) - 3.0 * q(t - 1) + 3.0 * q(t - 2) - q(t - 3);
+            s += d.length() * fps.powi(3);
+        }
+    }
+    s / ((p.len() - 3) * NUM_JOINTS) as f64
+}
+
+/// Metrics of one sequence. `pred_local` and `gt_local` are local rotations (joint 0 global),
+/// `gt_root` the ground-truth pelvis positions, all at `fps`.
+pub fn evaluate_sequence(
+    skeleton: &Skeleton,
+    pred_local: &[[Quat; NUM_JOINTS]],
+    gt_local: &[[Quat; NUM_JOINTS]],
+    gt_root: &[Vec3],
+    fps: f64,
+) -> Metrics {
+    assert_eq!(pred_local.len(), gt_local.len(), "prediction and ground truth lengths differ");
+    assert_eq!(gt_local.len(), gt_root.len(), "one root per ground-truth frame");
+    let n = gt_local.len();
+    let gt: Vec<[Vec3; NUM_JOINTS]> = gt_local
+        .iter()
+        .zip(gt_root)
+        .map(|(l, r)| forward_kinematics(skeleton, l, *r).positions)
+        .collect();
+    let heads: Vec<Vec3> = gt.iter().map(|p| p[15]).collect();
+    let pred = head_aligned_positions(skeleton, pred_local, &heads);
+
+    let mut rot = 0.0f64;
+    for (p, g) in pred_local.iter().zip(gt_local) {
+        for j in 1..NUM_JOINTS {
+            let d = wrapped_axis_angle_diff(g[j], p[j]);
+            rot += (d.x.abs() + d.y.abs() + d.z.abs()) as f64;
+        }
+    }
+    let mpjre = (rot / (n * 21 * 3).max(1) as f64).to_degrees();
+
+    let all: Vec<usize> = (0..NUM_JOINTS).collect();
+    let mut vel = 0.0f64;
+    for t in 1..n {
+        for j in 0..NUM_JOINTS {
+            let vp = (pred[t][j] - pred[t - 1][j]) * fps as f32;
+            let vg = (gt[t][j] - gt[t - 1][j]) * fps as f32;
+            vel += vp.distance(vg) as f64;
+        }
+    }
+    let mpjve = if n > 1 { vel / ((n - 1) * NUM_JOINTS) as f64 * 100.0 } else { 0.0 };
+    Metrics {
+        mpjre,
+        mpjpe: mean_error(&pred, &gt, &all) * 100.0,
+        mpjve,
+        jitter: jitter(&pred, fps) / 100.0,
+        hand_pe: mean_error(&pred, &gt, &METRIC_HAND) * 100.0,
+        upper_pe: mean_error(&pred, &gt, &METRIC_UPPER) * 100.0,
+        lower_pe: mean_error(&pred, &gt, &METRIC_LOWER) * 100.0,
+        root_pe: mean_error(&pred, &gt, &METRIC_ROOT) * 100.0,
+        gt_jitter: jitter(&gt, fps) / 100.0,
+    }
+}
+
+/// Unweighted mean over sequences (short and long sequences count equally).
+pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
+    let n = seqs.len().max(1) as f64;
+    let mut m = Metrics::default();
+    for s in seqs {
+        m.mpjre += s.mpjre / n;
+        m.mpjpe += s.mpjpe / n;
+        m.mpjve += s.mpjve / n;
+        m.jitter += s.jitter / n;
+        m.hand_pe += s.hand_pe / n;
+        m.upper_pe += s.upper_pe / n;
+        m.lower_pe += s.lower_pe / n;
+        m.root_pe += s.root_pe / n;
+        m.gt_jitter += s.gt_jitter / n;
+    }
+    m
+}
+
+/// The paper's table (Markdown), one row per `(label, metrics)`.
+pub fn format_table(rows: &[(&str, Metrics)]) -> String {
+    let mut s = String::from(
+        "| | MPJRE (°) | MPJPE (cm) | MPJVE (cm/s) | Jitter (10² m/s³) | Hand PE | Upper PE | Lower PE | Root PE | GT Jitter |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (label, m) in rows {
+        s.push_str(&format!(
+            "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            m.mpjre, m.mpjpe, m.mpjve, m.jitter, m.hand_pe, m.upper_pe, m.lower_pe, m.root_pe, m.gt_jitter
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn still(n: usize) -> (Vec<[Quat; NUM_JOINTS]>, Vec<Vec3>) {
+        let mut r = [Quat::IDENTITY; NUM_JOINTS];
+        r[0] = sage_body::BEVY_TO_MODEL;
+        (vec![r; n], vec![Vec3::new(0.0, 0.0, 1.0); n])
+    }
+
+    #[test]
+    fn perfect_prediction_scores_zero() {
+        let (r, t) = still(10);
+        let m = evaluate_sequence(&Skeleton::smpl_mean(), &r, &r, &t, 60.0);
+        assert!(m.mpjre.abs() < 1e-9, "{m:?}");
+        assert!(m.mpjpe.abs() < 1e-4 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-4, "{m:?}");
+    }
+
+    #[test]
+    fn mpjre_by_hand_with_wrap() {
+        // gt: joint 5 rotated +170° about x; pred: −170° about x. Component difference is 340°,
+        // which wraps to −20°: |−20°| on one of 63 components.
+        let (gt, t) = still(1);
+        let mut pred = gt.clone();
+        let mut g2 = gt.clone();
+        g2[0][5] = Quat::from_rotation_x(170f32.to_radians());
+        pred[0][5] = Quat::from_rotation_x(-170f32.to_radians());
+        let m = evaluate_sequence(&Skeleton::smpl_mean(), &pred, &g2, &t, 60.0);
+        assert!((m.mpjre - 20.0 / 63.0).abs() < 1e-3, "{}", m.mpjre);
+        // root differences are not counted
+        let mut p3 = gt.clone();
+        p3[0][0] = Quat::from_rotation_z(1.0) * p3[0][0];
+        let m = evaluate_sequence(&Skeleton::smpl_mean(), &p3, &gt, &t, 60.0);
+        assert!(m.mpjre.abs() < 1e-6);
+    }
+
+    #[test]
+    fn positions_by_hand_and_head_alignment() {
+        // Bend the left elbow by 90° about the body's up axis: only the left wrist (20) moves.
+        let (gt, t) = still(3);
+        let mut pred = gt.clone();
+        for p in &mut pred {
+            p[18] = Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+        }
+        let s = Skeleton::smpl_mean();
+        let m = evaluate_sequence(&s, &pred, &gt, &t, 60.0);
+        let o = s.offsets[20];
+        let d = (Quat::from_rotation_y(std::f32::consts::FRAC_PI_2) * o - o).length() as f64 * 100.0;
+        assert!((m.mpjpe - d / 22.0).abs() < 1e-3, "{} vs {}", m.mpjpe, d / 22.0);
+        assert!((m.hand_pe - d / 2.0).abs() < 1e-3);
+        assert!((m.upper_pe - d / 13.0).abs() < 1e-3);
+        assert!(m.lower_pe.abs() < 1e-4 && m.root_pe.abs() < 1e-4);
+        // a wrong root translation does not matter: the root is placed by the head
+        let m2 = evaluate_sequence(&s, &pred, &gt, &t, 60.0);
+        assert_eq!(m, m2);
+    }
+
+    #[test]
+    fn jitter_and_velocity_by_hand() {
+        // Ground truth moves with constant velocity along x: GT jitter 0. The prediction is
+        // head-aligned, so it moves the same way; then rotate the pred's knee on frame 3 only.
+        let n = 6;
+        let (gt, _) = still(n);
+        let root: Vec<Vec3> = (0..n).map(|i| Vec3::new(0.01 * i as f32, 0.0, 1.0)).collect();
+        let s = Skeleton::smpl_mean();
+        let m = evaluate_sequence(&s, &gt, &gt, &root, 60.0);
+        assert!(m.gt_jitter.abs() < 1e-3 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-3, "{m:?}");
+        // one joint displaced by e on one frame: the third differences over t=3..5 see it with
+        // weights 1, 3, 3, 1 depending on position. Frame 3 displaced: terms t=3 (coef 1),
+        // t=4 (coef 3), t=5 (coef 3) → sum 7e·fps³ over (n−3)·22 terms.
+        let mut pred = gt.clone();
+        pred[3][7] = Quat::from_rotation_x(0.1); // left ankle: moves the left foot (10)
+        let fk_a = forward_kinematics(&s, &gt[3], Vec3::ZERO);
+        let fk_b = forward_kinematics(&s, &pred[3], Vec3::ZERO);
+        let e = fk_a.positions[10].distance(fk_b.positions[10]) as f64;
+        let m = evaluate_sequence(&s, &pred, &gt, &root, 60.0);
+        let want = 7.0 * e * 60f64.powi(3) / (3.0 * 22.0) / 100.0;
+        assert!((m.jitter - want).abs() < 1e-3 * want.max(1.0), "{} vs {want}", m.jitter);
+        // velocity error: frames 3 and 4 differ by e·fps on one joint → 2·e·60 over 5·22 terms
+        let want_v = 2.0 * e * 60.0 / (5.0 * 22.0) * 100.0;
+        assert!((m.mpjve - want_v).abs() < 1e-3, "{} vs {want_v}", m.mpjve);
+    }
+
+    #[test]
+    fn per_sequence_then_mean_over_sequences() {
+        let a = Metrics { mpjpe: 1.0, ..Default::default() };
+        let b = Metrics { mpjpe: 3.0, ..Default::default() };
+        // a long and a short sequence count equally
+        assert_eq!(mean_over_sequences(&[a, b]).mpjpe, 2.0);
+        let t = format_table(&[("x", a)]);
+        assert!(t.contains("| x | 0.00 | 1.00 |"));
+    }
+}

@@ -1,0 +1,473 @@
+//! Retargeting a BVH skeleton to SMPL-22.
+//!
+//! **What it reproduces.** For every mapped SMPL joint `j` driven by source joint `s(j)`, the SMPL
+//! joint's global orientation is the source's, up to a constant rest-pose alignment `C_j`:
+//!
+//! `G_smpl[j](t) = W · G_src[s(j)](t) · C_j`
+//!
+//! where `W` takes the source world to the model frame (for Y-up files it is
+//! [`sage_body::frames`]' Bevy→model rotation, since a BVH world is Y up like Bevy's) and `C_j` is
+//! computed once from the source's rest pose (all rotations zero):
+//!
+//! * the source *body frame* `B` (left = left hip − right hip, up = pelvis → head, forward =
+//!   left × up) is matched to SMPL's, so a source at rest facing any direction maps to SMPL facing
+//!   +Z in its body frame;
+//! * single-chain joints (thighs, shins, ankles, spine, neck, collars, arms) additionally get the
+//!   smallest swing taking the SMPL rest bone direction onto the source's rest bone direction
+//!   (`C_j = swing · B`), so a source rest pose that is not a T-pose (CMU's splayed legs, an
+//!   A-pose) is handled; twist follows the source joint exactly;
+//! * the pelvis and spine3 (three children each) use a TRIAD fit: pelvis→spine primary, hip→hip
+//!   secondary; spine3→neck primary, shoulder→shoulder secondary;
+//! * leaves — head 15, wrists 20/21, feet 10/11 — take the source joint's global orientation
+//!   through the body-frame alignment alone (`C_j = B`).
+//!
+//! Then, per frame, each single-chain joint's bone is swung (no twist change) onto the source
+//! segment between the two mapped joints, which absorbs source joints SMPL does not have (e.g.
+//! CMU's `Neck`, Daz's `lButtock`) so bone directions match frame by frame.
+//!
+//! **Unmapped SMPL joints.** An unmapped joint between two mapped ones (e.g. `spine2` when the
+//! source has two spine joints) gets an equal share of the relative rotation between them: with
+//! `k` unmapped joints between mapped `a` and `b`, each takes `slerp(I, G_a⁻¹ G_b, 1/(k+1))`. An
+//! unmapped leaf (e.g. `left_foot` for a source without toes) takes the global orientation of its
+//! parent's source joint through the leaf alignment; its parent's bone is aimed at the source
+//! joint's `End Site` when there is one.
+//!
+//! **Root translation.** The pelvis follows the source root, converted to the model frame and
+//! scaled by `SMPL leg length / source leg length` (hip→knee + knee→ankle, averaged over both
+//! legs, at rest), so feet skate no more than in the source and file units cancel out.
+
+use crate::bvh::Bvh;
+use crate::clip::Clip;
+use crate::skeleton_map::SkeletonMap;
+use glam::{Mat3, Quat, Vec3};
+use sage_body::skeleton::PARENTS;
+use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics, global_to_local};
+
+/// SMPL leaves that take the source orientation as it is.
+pub const LEAF_JOINTS: [usize; 5] = [10, 11, 15, 20, 21];
+
+/// The SMPL child each single-chain joint's bone points to (`None`: leaf or multi-child).
+const MAIN_CHILD: [Option<usize>; NUM_JOINTS] = [
+    None,
+    Some(4),
+    Some(5),
+    Some(6),
+    Some(7),
+    Some(8),
+    Some(9),
+    Some(10),
+    Some(11),
+    None,
+    None,
+    None,
+    Some(15),
+    Some(16),
+    Some(17),
+    None,
+    Some(18),
+    Some(19),
+    Some(20),
+    Some(21),
+    None,
+    None,
+];
+
+/// A retarget problem.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RetargetError {
+    /// The map misses a required joint.
+    #[error(transparent)]
+    Map(#[from] crate::skeleton_map::MapError),
+    /// The source rest pose is degenerate (e.g. hips on top of each other).
+    #[error("source rest pose is degenerate: {0}")]
+    Degenerate(String),
+    /// Nothing to retarget.
+    #[error("no frames left to retarget (file has {0}, {1} dropped)")]
+    NoFrames(usize, usize),
+}
+
+/// How the target bone of a single-chain joint is found in the source.
+#[derive(Clone, Copy, Debug)]
+enum Aim {
+    /// Towards a mapped SMPL joint `b` (SMPL direction in `j`'s frame).
+    Joint { b: usize, smpl_dir: Vec3 },
+    /// Towards the `End Site` of `j`'s source joint.
+    EndSite { end: Vec3, smpl_dir: Vec3 },
+    /// Orientation only.
+    None,
+}
+
+/// A retargeter prepared for one source hierarchy.
+#[derive(Clone, Debug)]
+pub struct Retargeter {
+    map: SkeletonMap,
+    target: Skeleton,
+    world: Quat,
+    y_up: bool,
+    align: [Quat; NUM_JOINTS],
+    driver: [Option<usize>; NUM_JOINTS],
+    aim: [Aim; NUM_JOINTS],
+    /// `SMPL leg length / source leg length`.
+    pub scale: f32,
+    /// Source leg length at rest, file units.
+    pub source_leg_length: f32,
+}
+
+fn triad(p_from: Vec3, s_from: Vec3, p_to: Vec3, s_to: Vec3) -> Option<Quat> {
+    let frame = |p: Vec3, s: Vec3| -> Option<Mat3> {
+        let u = p.try_normalize()?;
+        let v = (s - s.dot(u) * u).try_normalize()?;
+        Some(Mat3::from_cols(u, v, u.cross(v)))
+    };
+    let a = frame(p_from, s_from)?;
+    let b = frame(p_to, s_to)?;
+    Some(Quat::from_mat3(&(b * a.transpose())).normalize())
+}
+
+fn body_frame(left: Vec3, up: Vec3) -> Option<Mat3> {
+    let up = up.try_normalize()?;
+    let left = (left - left.dot(up) * up).try_normalize()?;
+    Some(Mat3::from_cols(left, up, left.cross(up)))
+}
+
+impl Retargeter {
+    /// Prepares the alignment from the source rest pose. `target` is the SMPL skeleton whose
+    /// proportions the output uses (normally [`Skeleton::smpl_mean`]).
+    pub fn new(bvh: &Bvh, map: SkeletonMap, target: Skeleton) -> Result<Self, RetargetError> {
+        map.check()?;
+        let s = |j: usize| map.source[j];
+        let req = |j: usize| map.source[j].expect("required joint checked");
+        let (_, rest) = bvh.global_pose(None);
+        let off = target.offsets;
+        let smpl_rest = target.rest_positions();
+
+        // Body frames: source rest and SMPL rest.
+        let head = rest[req(15)];
+        let b_src = body_frame(rest[req(1)] - rest[req(2)], head - rest[req(0)])
+            .ok_or_else(|| RetargetError::Degenerate("hips coincide or head is level with the pelvis".into()))?;
+        let b_smpl = body_frame(smpl_rest[1] - smpl_rest[2], smpl_rest[15] - smpl_rest[0])
+            .expect("SMPL rest is not degenerate");
+        let body = Quat::from_mat3(&(b_src * b_smpl.transpose())).normalize();
+
+        // World: the source axis nearest to its body's up is mapped to model +Z.
+        let up = b_src.y_axis;
+        let axes = [Vec3::X, Vec3::Y, Vec3::Z, -Vec3::X, -Vec3::Y, -Vec3::Z];
+        let up_axis = axes
+            .into_iter()
+            .max_by(|a, b| a.dot(up).total_cmp(&b.dot(up)))
+            .expect("six axes");
+        let y_up = up_axis == Vec3::Y;
+        let world = if y_up {
+            sage_body::BEVY_TO_MODEL
+        } else {
+            Quat::from_rotation_arc(up_axis, Vec3::Z)
+        };
+
+        let mut align = [body; NUM_JOINTS];
+        let mut driver = [None; NUM_JOINTS];
+        let mut aim = [Aim::None; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            driver[j] = s(j);
+            if let Some(c) = MAIN_CHILD[j] {
+                let a = if s(c).is_some() {
+                    Aim::Joint { b: c, smpl_dir: off[c] }
+                } else if let Some(c2) = MAIN_CHILD[c].filter(|&c2| s(c2).is_some()) {
+                    Aim::Joint { b: c2, smpl_dir: off[c] + off[c2] }
+                } else if let Some(end) = s(j).and_then(|sj| bvh.joints[sj].end_site) {
+                    Aim::EndSite { end, smpl_dir: off[c] }
+                } else {
+                    Aim::None
+                };
+                aim[j] = a;
+                if let Some(sj) = s(j) {
+                    let src_dir = match a {
+                        Aim::Joint { b, .. } => Some(rest[req(b)] - rest[sj]),
+                        Aim::EndSite { end, .. } => Some(end),
+                        Aim::None => None,
+                    };
+                    let smpl_dir = match a {
+                        Aim::Joint { smpl_dir, .. } | Aim::EndSite { smpl_dir, .. } => smpl_dir,
+                        Aim::None => Vec3::ZERO,
+                    };
+                    if let Some(d) = src_dir.filter(|d| d.length() > 1e-6) {
+                        align[j] = sage_body::rotation::swing_between(body * smpl_dir, d) * body;
+                    } else {
+                        aim[j] = Aim::None;
+                    }
+                }
+            }
+        }
+        // Pelvis: spine primary, hips secondary.
+        let spine_b = if s(3).is_some() { 3 } else { 9 };
+        if let (Some(sp), Some(r)) = (s(spine_b), s(0)) {
+            if let Some(q) = triad(
+                smpl_rest[spine_b] - smpl_rest[0],
+                smpl_rest[1] - smpl_rest[2],
+                rest[sp] - rest[r],
+                rest[req(1)] - rest[req(2)],
+            ) {
+                align[0] = q;
+            }
+        }
+        // Spine3: neck (or head) primary, shoulders secondary.
+        if let Some(s9) = s(9) {
+            let up_j = if s(12).is_some() { 12 } else { 15 };
+            if let Some(q) = triad(
+                smpl_rest[up_j] - smpl_rest[9],
+                smpl_rest[16] - smpl_rest[17],
+                rest[req(up_j)] - rest[s9],
+                rest[req(16)] - rest[req(17)],
+            ) {
+                align[9] = q;
+            }
+        }
+        // Unmapped leaves follow their parent's source joint.
+        for &j in &LEAF_JOINTS {
+            if driver[j].is_none() {
+                driver[j] = PARENTS[j].and_then(|p| s(p));
+                align[j] = body;
+            }
+        }
+        let leg = |h: usize, k: usize, a: usize| {
+            (rest[req(k)] - rest[req(h)]).length() + (rest[req(a)] - rest[req(k)]).length()
+        };
+        let source_leg_length = 0.5 * (leg(1, 4, 7) + leg(2, 5, 8));
+        if source_leg_length <= 1e-6 {
+            return Err(RetargetError::Degenerate("legs have zero length".into()));
+        }
+        Ok(Retargeter {
+            scale: target.leg_length() / source_leg_length,
+            source_leg_length,
+            map,
+            target,
+            world,
+            y_up,
+            align,
+            driver,
+            aim,
+        })
+    }
+
+    /// The skeleton map in use.
+    pub fn map(&self) -> &SkeletonMap {
+        &self.map
+    }
+
+    fn to_model_pos(&self, p: Vec3) -> Vec3 {
+        if self.y_up {
+            sage_body::bevy_to_model_pos(p)
+        } else {
+            self.world * p
+        }
+    }
+
+    fn to_model_rot(&self, q: Quat) -> Quat {
+        if self.y_up {
+            sage_body::bevy_to_model_rot(q)
+        } else {
+            (self.world * q).normalize()
+        }
+    }
+
+    /// Source joint positions of `frame` in the model frame, scaled to SMPL size.
+    pub fn source_positions(&self, bvh: &Bvh, frame: usize) -> Vec<Vec3> {
+        let (_, p) = bvh.global_pose(Some(frame));
+        p.into_iter().map(|x| self.to_model_pos(x) * self.scale).collect()
+    }
+
+    /// The aligned source orientation `W · G_src · C_j` of every SMPL joint that has a driver.
+    pub fn aligned_source_orientations(&self, g: &[Quat]) -> [Option<Quat>; NUM_JOINTS] {
+        let mut out = [None; NUM_JOINTS];
+        for j in 0..NUM_JOINTS {
+            out[j] = self.driver[j].map(|d| (self.to_model_rot(g[d]) * self.align[j]).normalize());
+        }
+        out
+    }
+
+    /// Global SMPL rotations and the pelvis position for one source frame.
+    pub fn frame_global(&self, bvh: &Bvh, frame: usize) -> ([Quat; NUM_JOINTS], Vec3) {
+        let (g, p) = bvh.global_pose(Some(frame));
+        let base = self.aligned_source_orientations(&g);
+        let mut out = [Quat::IDENTITY; NUM_JOINTS];
+        let mapped = |j: usize| self.map.source[j].is_some();
+        for j in 0..NUM_JOINTS {
+            let Some(mut q) = base[j] else { continue };
+            if mapped(j) {
+                let sj = self.map.source[j].expect("mapped");
+                let (target, smpl_dir) = match self.aim[j] {
+                    Aim::Joint { b, smpl_dir } => {
+                        (p[self.map.source[b].expect("aim at mapped")] - p[sj], smpl_dir)
+                    }
+                    Aim::EndSite { end, smpl_dir } => (g[sj] * end, smpl_dir),
+                    Aim::None => (Vec3::ZERO, Vec3::ZERO),
+                };
+                if target.length() > 1e-6 {
+                    let t = self.to_model_pos(target);
+                    q = (sage_body::rotation::swing_between(q * smpl_dir, t) * q).normalize();
+                }
+            }
+            out[j] = q;
+        }
+        // Unmapped joints with a mapped ancestor a and a mapped descendant b: equal shares.
+        for j in 1..NUM_JOINTS {
+            if base[j].is_some() {
+                continue;
+            }
+            let parent = PARENTS[j].expect("non-root");
+            // walk down the main chain to the first mapped joint
+            let mut chain = vec![j];
+            let mut c = MAIN_CHILD[j];
+            let mut end = None;
+            while let Some(k) = c {
+                if base[k].is_some() {
+                    end = Some(k);
+                    break;
+                }
+                chain.push(k);
+                c = MAIN_CHILD[k];
+            }
+            match end {
+                Some(b) => {
+                    let ga = out[parent];
+                    let rel = ga.conjugate() * out[b];
+                    let n = chain.len() + 1;
+                    let step = Quat::IDENTITY.slerp(rel, 1.0 / n as f32);
+                    let mut acc = ga;
+                    for &k in &chain {
+                        acc = (acc * step).normalize();
+                        out[k] = acc;
+                    }
+                }
+                None => out[j] = out[parent],
+            }
+        }
+        let root = self.to_model_pos(p[self.map.source[0].expect("pelvis mapped")]) * self.scale;
+        (out, root)
+    }
+
+    /// Retargets every frame from `first` on, at the source rate.
+    pub fn retarget_frames(&self, bvh: &Bvh, first: usize) -> (Vec<[Quat; NUM_JOINTS]>, Vec<Vec3>) {
+        (first..bvh.num_frames)
+            .map(|f| {
+                let (g, t) = self.frame_global(bvh, f);
+                (global_to_local(&g), t)
+            })
+            .unzip()
+    }
+
+    /// The bones the quality report measures: (SMPL joint a, SMPL joint b, source a, source b),
+    /// `a` the nearest mapped ancestor of mapped `b`.
+    pub fn measured_bones(&self) -> Vec<(usize, usize, usize, usize)> {
+        let mut v = Vec::new();
+        for b in 1..NUM_JOINTS {
+            let Some(sb) = self.map.source[b] else { continue };
+            let mut a = PARENTS[b];
+            while let Some(x) = a {
+                if self.map.source[x].is_some() {
+                    break;
+                }
+                a = PARENTS[x];
+            }
+            if let Some(a) = a {
+                v.push((a, b, self.map.source[a].expect("mapped"), sb));
+            }
+        }
+        v
+    }
+
+    /// Target skeleton.
+    pub fn target(&self) -> &Skeleton {
+        &self.target
+    }
+}
+
+/// Retarget quality samples of one clip.
+#[derive(Clone, Debug, Default)]
+pub struct RetargetQuality {
+    /// Per measured bone `(a, b)`: angle in degrees between the source segment and the SMPL bone,
+    /// one sample per source frame. Bones whose source segment has (near) zero length are skipped.
+    pub bone_angles: Vec<((usize, usize), Vec<f32>)>,
+    /// Per leaf joint (10, 11, 15, 20, 21): orientation error in degrees against the aligned
+    /// source orientation, one sample per frame.
+    pub leaf_errors: Vec<(usize, Vec<f32>)>,
+}
+
+/// Measures bone directions and leaf orientations of every `stride`-th source frame from `first`.
+pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -> RetargetQuality {
+    let bones = r.measured_bones();
+    let mut q = RetargetQuality {
+        bone_angles: bones.iter().map(|&(a, b, _, _)| ((a, b), Vec::new())).collect(),
+        leaf_errors: LEAF_JOINTS.iter().map(|&j| (j, Vec::new())).collect(),
+    };
+    let rest = bvh.global_pose(None).1;
+    for f in (first..bvh.num_frames).step_by(stride.max(1)) {
+        let (g, p) = bvh.global_pose(Some(f));
+        let (global, root) = r.frame_global(bvh, f);
+        let fk = forward_kinematics(r.target(), &global_to_local(&global), root);
+        for (k, &(a, b, sa, sb)) in bones.iter().enumerate() {
+            if (rest[sb] - rest[sa]).length() < 1e-4 * r.source_leg_length {
+                continue;
+            }
+            let src = r.to_model_pos(p[sb] - p[sa]);
+            let dst = fk.positions[b] - fk.positions[a];
+            q.bone_angles[k].1.push(src.angle_between(dst).to_degrees());
+        }
+        let aligned = r.aligned_source_orientations(&g);
+        for (k, &j) in LEAF_JOINTS.iter().enumerate() {
+            if let Some(want) = aligned[j] {
+                let e = sage_body::rotation::angle_between(fk.global_rotations[j], want);
+                q.leaf_errors[k].1.push(e.to_degrees());
+            }
+        }
+    }
+    q.bone_angles.retain(|(_, v)| !v.is_empty());
+    q
+}
+
+/// Options for [`retarget_bvh`].
+#[derive(Clone, Debug)]
+pub struct RetargetOptions {
+    /// Frames to drop at the start (e.g. a synthetic T-pose frame).
+    pub drop_first_frames: usize,
+    /// Seconds per frame to use instead of the header's.
+    pub frame_time: Option<f64>,
+    /// Output frame rate.
+    pub fps: f32,
+}
+
+impl Default for RetargetOptions {
+    fn default() -> Self {
+        Self {
+            drop_first_frames: 0,
+            frame_time: None,
+            fps: crate::clip::MODEL_FPS,
+        }
+    }
+}
+
+/// Retargets a parsed BVH to an SMPL-22 clip at `opts.fps` on the SMPL mean skeleton.
+pub fn retarget_bvh(
+    bvh: &Bvh,
+    map: SkeletonMap,
+    name: &str,
+    subject: &str,
+    source: &str,
+    opts: &RetargetOptions,
+) -> Result<(Clip, Retargeter), RetargetError> {
+    if bvh.num_frames <= opts.drop_first_frames {
+        return Err(RetargetError::NoFrames(bvh.num_frames, opts.drop_first_frames));
+    }
+    let r = Retargeter::new(bvh, map, Skeleton::smpl_mean())?;
+    let (rots, trans) = r.retarget_frames(bvh, opts.drop_first_frames);
+    let src_fps = 1.0 / opts.frame_time.unwrap_or(bvh.frame_time);
+    let clip = Clip {
+        name: name.to_string(),
+        subject: subject.to_string(),
+        source: source.to_string(),
+        fps: src_fps as f32,
+        local_rotations: rots,
+        root_translation: trans,
+    }
+    .resample(opts.fps);
+    Ok((clip, r))
+}
