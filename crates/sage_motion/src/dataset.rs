@@ -270,9 +270,10 @@ impl SplitManifest {
             .collect()
     }
 
-    /// Makes a split: whole groups held out per subject until about `fraction` of that subject's
-    /// frames are test (subjects with fewer than 3 groups stay in train), deterministically from
-    /// `seed`. `groups` are clips that belong together; every other clip is its own group.
+    /// Makes a split: whole groups, in a seeded random order, are held out per subject while the
+    /// subject's test frames stay within 125% of `fraction` of its frames, until they reach 85% of
+    /// it (the smallest group if every group is larger); subjects with fewer than 3 groups stay in
+    /// train. Deterministic for a given `seed`. `groups` are clips that belong together; every other clip is its own group.
     pub fn make(dataset: &Dataset, groups: Vec<Vec<String>>, fraction: f64, seed: u64) -> SplitManifest {
         use rand::SeedableRng;
         use rand::seq::SliceRandom;
@@ -305,16 +306,27 @@ impl SplitManifest {
             gs.sort();
             gs.shuffle(&mut rng);
             let total: usize = gs.iter().flatten().map(|c| frames[c.as_str()]).sum();
+            let target = fraction * total as f64;
+            let size = |g: &Vec<String>| g.iter().map(|c| frames[c.as_str()]).sum::<usize>();
             let mut held = 0usize;
-            for g in gs {
-                let f: usize = g.iter().map(|c| frames[c.as_str()]).sum();
-                if held > 0 && (held + f) as f64 > fraction * 1.5 * total as f64 {
-                    continue;
-                }
-                held += f;
-                test.extend(g);
-                if held as f64 >= fraction * total as f64 {
+            let mut chosen = vec![false; gs.len()];
+            for (i, g) in gs.iter().enumerate() {
+                if held as f64 >= 0.85 * target {
                     break;
+                }
+                if (held + size(g)) as f64 <= 1.25 * target {
+                    held += size(g);
+                    chosen[i] = true;
+                }
+            }
+            if held == 0 {
+                // every group is bigger than the target: hold out the smallest one
+                let i = (0..gs.len()).min_by_key(|&i| size(&gs[i])).expect("at least 3 groups");
+                chosen[i] = true;
+            }
+            for (g, c) in gs.into_iter().zip(chosen) {
+                if c {
+                    test.extend(g);
                 }
             }
         }

@@ -32,9 +32,13 @@
 //! parent's source joint through the leaf alignment; its parent's bone is aimed at the source
 //! joint's `End Site` when there is one.
 //!
-//! **Root translation.** The pelvis follows the source root, converted to the model frame and
-//! scaled by `SMPL leg length / source leg length` (hip→knee + knee→ankle, averaged over both
-//! legs, at rest), so feet skate no more than in the source and file units cancel out.
+//! **Root translation.** Positions are converted to the model frame and scaled by
+//! `SMPL leg length / source leg length` (hip→knee + knee→ankle, averaged over both legs, at
+//! rest), so file units cancel out. The SMPL hip centre (midpoint of joints 1 and 2) is placed on
+//! the scaled source hip centre, and the pelvis above it by SMPL's own rest offset turned with the
+//! pelvis: skeletons put their root joint at different heights (CMU MotionBuilder at the hips, Daz
+//! at the buttocks), but with equal leg lengths the feet then meet the floor where the source's
+//! do, and skate no more than the source's.
 
 use crate::bvh::Bvh;
 use crate::clip::Clip;
@@ -111,6 +115,8 @@ pub struct Retargeter {
     pub scale: f32,
     /// Source leg length at rest, file units.
     pub source_leg_length: f32,
+    /// SMPL pelvis minus hip centre at rest (SMPL body frame).
+    pelvis_from_hips: Vec3,
 }
 
 fn triad(p_from: Vec3, s_from: Vec3, p_to: Vec3, s_to: Vec3) -> Option<Quat> {
@@ -197,25 +203,28 @@ impl Retargeter {
                 }
             }
         }
+        // The first mapped joint of `chain` whose source position differs from `from`'s.
+        let first_apart = |from: usize, chain: &[usize]| -> Option<usize> {
+            let sf = rest[s(from)?];
+            chain.iter().copied().find(|&c| s(c).is_some_and(|sc| (rest[sc] - sf).length() > 1e-6))
+        };
         // Pelvis: spine primary, hips secondary.
-        let spine_b = if s(3).is_some() { 3 } else { 9 };
-        if let (Some(sp), Some(r)) = (s(spine_b), s(0)) {
+        if let Some(b) = first_apart(0, &[3, 6, 9, 12, 15]) {
             if let Some(q) = triad(
-                smpl_rest[spine_b] - smpl_rest[0],
+                smpl_rest[b] - smpl_rest[0],
                 smpl_rest[1] - smpl_rest[2],
-                rest[sp] - rest[r],
+                rest[req(b)] - rest[req(0)],
                 rest[req(1)] - rest[req(2)],
             ) {
                 align[0] = q;
             }
         }
         // Spine3: neck (or head) primary, shoulders secondary.
-        if let Some(s9) = s(9) {
-            let up_j = if s(12).is_some() { 12 } else { 15 };
+        if let Some(b) = s(9).and_then(|_| first_apart(9, &[12, 15])) {
             if let Some(q) = triad(
-                smpl_rest[up_j] - smpl_rest[9],
+                smpl_rest[b] - smpl_rest[9],
                 smpl_rest[16] - smpl_rest[17],
-                rest[req(up_j)] - rest[s9],
+                rest[req(b)] - rest[s(9).expect("mapped")],
                 rest[req(16)] - rest[req(17)],
             ) {
                 align[9] = q;
@@ -238,6 +247,7 @@ impl Retargeter {
         Ok(Retargeter {
             scale: target.leg_length() / source_leg_length,
             source_leg_length,
+            pelvis_from_hips: smpl_rest[0] - 0.5 * (smpl_rest[1] + smpl_rest[2]),
             map,
             target,
             world,
@@ -253,7 +263,8 @@ impl Retargeter {
         &self.map
     }
 
-    fn to_model_pos(&self, p: Vec3) -> Vec3 {
+    /// A source-world vector in the model frame (unscaled).
+    pub fn to_model_pos(&self, p: Vec3) -> Vec3 {
         if self.y_up {
             sage_body::bevy_to_model_pos(p)
         } else {
@@ -287,7 +298,13 @@ impl Retargeter {
     /// Global SMPL rotations and the pelvis position for one source frame.
     pub fn frame_global(&self, bvh: &Bvh, frame: usize) -> ([Quat; NUM_JOINTS], Vec3) {
         let (g, p) = bvh.global_pose(Some(frame));
-        let base = self.aligned_source_orientations(&g);
+        self.pose_global(&g, &p)
+    }
+
+    /// Global SMPL rotations and the pelvis position for a source pose given as global
+    /// rotations `g` and positions `p` of every source joint (file units).
+    pub fn pose_global(&self, g: &[Quat], p: &[Vec3]) -> ([Quat; NUM_JOINTS], Vec3) {
+        let base = self.aligned_source_orientations(g);
         let mut out = [Quat::IDENTITY; NUM_JOINTS];
         let mapped = |j: usize| self.map.source[j].is_some();
         for j in 0..NUM_JOINTS {
@@ -328,10 +345,36 @@ impl Retargeter {
             }
             match end {
                 Some(b) => {
+                    // The parent aims at `b` through this chain: re-aim it a few times so the
+                    // bent chain (not the straight rest chain) points at the source segment.
+                    let reaim = match self.aim[parent] {
+                        Aim::Joint { b: ab, .. } if ab == b => self.map.source[parent]
+                            .zip(self.map.source[b])
+                            .map(|(sa, sb)| self.to_model_pos(p[sb] - p[sa]))
+                            .filter(|t| t.length() > 1e-6),
+                        _ => None,
+                    };
+                    let passes = if reaim.is_some() { 4 } else { 1 };
+                    for _ in 0..passes {
+                        let ga = out[parent];
+                        let rel = ga.conjugate() * out[b];
+                        let n = chain.len() + 1;
+                        let step = Quat::IDENTITY.slerp(rel, 1.0 / n as f32);
+                        let mut acc = ga;
+                        let mut dir = ga * self.target.offsets[chain[0]];
+                        for (i, &k) in chain.iter().enumerate() {
+                            acc = (acc * step).normalize();
+                            out[k] = acc;
+                            let next = chain.get(i + 1).copied().unwrap_or(b);
+                            dir += acc * self.target.offsets[next];
+                        }
+                        if let Some(t) = reaim {
+                            out[parent] = (sage_body::rotation::swing_between(dir, t) * out[parent]).normalize();
+                        }
+                    }
+                    // final shares for the re-aimed parent
                     let ga = out[parent];
-                    let rel = ga.conjugate() * out[b];
-                    let n = chain.len() + 1;
-                    let step = Quat::IDENTITY.slerp(rel, 1.0 / n as f32);
+                    let step = Quat::IDENTITY.slerp(ga.conjugate() * out[b], 1.0 / (chain.len() + 1) as f32);
                     let mut acc = ga;
                     for &k in &chain {
                         acc = (acc * step).normalize();
@@ -341,7 +384,8 @@ impl Retargeter {
                 None => out[j] = out[parent],
             }
         }
-        let root = self.to_model_pos(p[self.map.source[0].expect("pelvis mapped")]) * self.scale;
+        let hips = 0.5 * (p[self.map.source[1].expect("hip mapped")] + p[self.map.source[2].expect("hip mapped")]);
+        let root = self.to_model_pos(hips) * self.scale + out[0] * self.pelvis_from_hips;
         (out, root)
     }
 
@@ -384,25 +428,49 @@ impl Retargeter {
 /// Retarget quality samples of one clip.
 #[derive(Clone, Debug, Default)]
 pub struct RetargetQuality {
-    /// Per measured bone `(a, b)`: angle in degrees between the source segment and the SMPL bone,
-    /// one sample per source frame. Bones whose source segment has (near) zero length are skipped.
-    pub bone_angles: Vec<((usize, usize), Vec<f32>)>,
+    /// Per measured bone `(a, b)`: samples of [`BoneSample`], one per measured source frame.
+    /// Bones whose source segment has (near) zero length are skipped.
+    pub bones: Vec<((usize, usize), Vec<BoneSample>)>,
     /// Per leaf joint (10, 11, 15, 20, 21): orientation error in degrees against the aligned
     /// source orientation, one sample per frame.
     pub leaf_errors: Vec<(usize, Vec<f32>)>,
+}
+
+/// Errors of one bone in one frame, degrees.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BoneSample {
+    /// Angle between the source segment and the SMPL bone in the world. Includes any constant
+    /// difference of the two skeletons' rest shapes (e.g. where the hips sit below the pelvis).
+    pub raw: f32,
+    /// How far the source segment has turned, relative to the SMPL joint `a`'s frame, from where
+    /// it was at rest: the error after the constant rest-pose alignment.
+    pub aligned: f32,
+    /// The constant rest-shape difference (same for every frame).
+    pub rest_shape: f32,
 }
 
 /// Measures bone directions and leaf orientations of every `stride`-th source frame from `first`.
 pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -> RetargetQuality {
     let bones = r.measured_bones();
     let mut q = RetargetQuality {
-        bone_angles: bones.iter().map(|&(a, b, _, _)| ((a, b), Vec::new())).collect(),
+        bones: bones.iter().map(|&(a, b, _, _)| ((a, b), Vec::new())).collect(),
         leaf_errors: LEAF_JOINTS.iter().map(|&j| (j, Vec::new())).collect(),
     };
-    let rest = bvh.global_pose(None).1;
+    let (rest_g, rest) = bvh.global_pose(None);
+    let (rest_global, rest_root) = r.pose_global(&rest_g, &rest);
+    let rest_fk = forward_kinematics(r.target(), &global_to_local(&rest_global), rest_root);
+    // source segment in SMPL joint a's frame, and the SMPL bone, at rest
+    let rest_dirs: Vec<(Vec3, f32)> = bones
+        .iter()
+        .map(|&(a, b, sa, sb)| {
+            let u = rest_global[a].conjugate() * r.to_model_pos(rest[sb] - rest[sa]);
+            let v = rest_fk.positions[b] - rest_fk.positions[a];
+            (u, u.angle_between(rest_global[a].conjugate() * v).to_degrees())
+        })
+        .collect();
     for f in (first..bvh.num_frames).step_by(stride.max(1)) {
         let (g, p) = bvh.global_pose(Some(f));
-        let (global, root) = r.frame_global(bvh, f);
+        let (global, root) = r.pose_global(&g, &p);
         let fk = forward_kinematics(r.target(), &global_to_local(&global), root);
         for (k, &(a, b, sa, sb)) in bones.iter().enumerate() {
             if (rest[sb] - rest[sa]).length() < 1e-4 * r.source_leg_length {
@@ -410,7 +478,12 @@ pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -
             }
             let src = r.to_model_pos(p[sb] - p[sa]);
             let dst = fk.positions[b] - fk.positions[a];
-            q.bone_angles[k].1.push(src.angle_between(dst).to_degrees());
+            let u = fk.global_rotations[a].conjugate() * src;
+            q.bones[k].1.push(BoneSample {
+                raw: src.angle_between(dst).to_degrees(),
+                aligned: u.angle_between(rest_dirs[k].0).to_degrees(),
+                rest_shape: rest_dirs[k].1,
+            });
         }
         let aligned = r.aligned_source_orientations(&g);
         for (k, &j) in LEAF_JOINTS.iter().enumerate() {
@@ -420,7 +493,7 @@ pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -
             }
         }
     }
-    q.bone_angles.retain(|(_, v)| !v.is_empty());
+    q.bones.retain(|(_, v)| !v.is_empty());
     q
 }
 

@@ -5,8 +5,8 @@
 //!
 //! | convention | example names | notes |
 //! |---|---|---|
-//! | `cmu-mb` | `Hips LeftUpLeg LowerBack Spine Spine1 Neck1 LeftArm LeftToeBase` | cgspeed MotionBuilder-friendly CMU, 31 joints |
-//! | `cmu-asf` | `hip lfemur ltibia upperback thorax upperneck lhumerus lradius lwrist` | raw amc2bvh output with CMU ASF names |
+//! | `cmu-mb` | `Hips LeftUpLeg LowerBack Spine Spine1 Neck Neck1 LeftArm LeftToeBase` | cgspeed MotionBuilder-friendly CMU, 31 joints |
+//! | `cmu-asf` | `hip lfemur ltibia lowerback upperback thorax lowerneck lhumerus lradius lwrist` | raw amc2bvh output with CMU ASF names |
 //! | `cmu-daz` | `hip abdomen chest neck lShldr lForeArm lThigh lShin lFoot` | cgspeed Daz-friendly CMU, 43 joints |
 //! | `mixamo` | `mixamorig:Hips Spine Spine1 Spine2 LeftUpLeg LeftToeBase` | Mixamo (any `prefix:`) |
 //! | `humanoid` | `Hips Spine Chest UpperChest UpperArm_L LowerLeg_R`, VRM `leftUpperArm` | Unity / VRM humanoid bone names, side as `Left…`, `…_L`, `L_…`, `….L` |
@@ -15,6 +15,10 @@
 //! ignored and `_ . - space` are removed. SMPL joints a convention has no source joint for
 //! (e.g. `spine2` for skeletons with two spine joints, `left_foot` for skeletons without toes)
 //! are left unmapped; [`crate::retarget`] documents how they are filled.
+//!
+//! CMU skeletons pivot the lumbar spine (`LowerBack`) and the neck (`Neck`) at the joint below
+//! them (zero offset); SMPL's `spine1` and `neck` are the joints that carry those rotations, so
+//! they are mapped there, which keeps every SMPL bone rigid with the source segment it follows.
 //!
 //! A map file (TOML or JSON) names source joints by SMPL joint name:
 //!
@@ -88,16 +92,16 @@ const CMU_MB: Convention = Convention {
         &["hips"],
         &["leftupleg"],
         &["rightupleg"],
-        &["spine"],
+        &["lowerback"],
         &["leftleg"],
         &["rightleg"],
-        &[],
+        &["spine"],
         &["leftfoot"],
         &["rightfoot"],
         &["spine1"],
         &["lefttoebase"],
         &["righttoebase"],
-        &["neck1"],
+        &["neck"],
         &["leftshoulder"],
         &["rightshoulder"],
         &["head"],
@@ -108,7 +112,7 @@ const CMU_MB: Convention = Convention {
         &["lefthand"],
         &["righthand"],
     ],
-    markers: &["lowerback", "lhipjoint"],
+    markers: &["lhipjoint", "neck1"],
 };
 
 const CMU_ASF: Convention = Convention {
@@ -117,16 +121,16 @@ const CMU_ASF: Convention = Convention {
         &["hip", "root", "hips"],
         &["lfemur"],
         &["rfemur"],
-        &["upperback"],
+        &["lowerback"],
         &["ltibia"],
         &["rtibia"],
-        &[],
+        &["upperback"],
         &["lfoot"],
         &["rfoot"],
         &["thorax"],
         &["ltoes"],
         &["rtoes"],
-        &["upperneck"],
+        &["lowerneck"],
         &["lclavicle"],
         &["rclavicle"],
         &["head"],
@@ -137,7 +141,7 @@ const CMU_ASF: Convention = Convention {
         &["lwrist"],
         &["rwrist"],
     ],
-    markers: &["lowerback"],
+    markers: &["lowerback", "upperneck"],
 };
 
 const CMU_DAZ: Convention = Convention {

@@ -1,0 +1,274 @@
+//! `sage data ...`: prepare datasets, statistics, the split manifest, retarget quality.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use sage_motion::bvh::Bvh;
+use sage_motion::dataset::{Dataset, Split, SplitManifest, stats};
+use sage_motion::import::{ImportOptions, Imported, import_file, walk};
+use sage_motion::quirks::Quirks;
+use sage_motion::retarget::{Retargeter, measure_quality};
+use sage_motion::skeleton_map::{MapFile, detect};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Data commands.
+#[derive(Subcommand)]
+pub enum DataCommand {
+    /// Import a tree of BVH (or AMASS .npz) files into one .sagedata file of 60 fps clips.
+    Prepare(PrepareArgs),
+    /// Minutes and clips per split and per subject.
+    Stats(StatsArgs),
+    /// Make a split manifest (whole clips, ~10% of frames held out per subject).
+    Split(SplitArgs),
+    /// Retarget quality over a tree of BVH: bone-direction and leaf-orientation errors, PNGs.
+    RetargetReport(ReportArgs),
+}
+
+#[derive(Args)]
+pub struct SourceArgs {
+    /// Files or directories to import (directories are walked; non-motion files are skipped).
+    #[arg(long, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// Per-file quirks table (missing file = no quirks).
+    #[arg(long, default_value = "data/quirks.toml")]
+    pub quirks: PathBuf,
+    /// A skeleton map file (TOML or JSON) to use instead of automatic detection.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct PrepareArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Output .sagedata file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Split manifest used for the statistics printed at the end.
+    #[arg(long, default_value = "data/split.toml")]
+    pub split: PathBuf,
+}
+
+#[derive(Args)]
+pub struct StatsArgs {
+    /// A .sagedata file.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split manifest (missing file = everything is train).
+    #[arg(long, default_value = "data/split.toml")]
+    pub split: PathBuf,
+}
+
+#[derive(Args)]
+pub struct SplitArgs {
+    /// A .sagedata file.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output manifest (TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Fraction of each subject's frames to hold out.
+    #[arg(long, default_value_t = 0.1)]
+    pub fraction: f64,
+    /// Subjects whose trials NN pair up (`60:61` keeps 60_NN and 61_NN together).
+    #[arg(long, default_value = "60:61")]
+    pub pair_subjects: Vec<String>,
+    /// RNG seed.
+    #[arg(long, default_value_t = 10)]
+    pub seed: u64,
+}
+
+#[derive(Args)]
+pub struct ReportArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    /// Output folder for the Markdown report and PNGs.
+    #[arg(long, default_value = "docs/retarget")]
+    pub out: PathBuf,
+    /// Measure every n-th source frame.
+    #[arg(long, default_value_t = 2)]
+    pub stride: usize,
+}
+
+fn load_quirks(p: &PathBuf) -> Result<Quirks> {
+    if p.exists() {
+        Ok(Quirks::from_path(p)?)
+    } else {
+        eprintln!("note: no quirks table at {} (none applied)", p.display());
+        Ok(Quirks::default())
+    }
+}
+
+fn load_split(p: &PathBuf) -> Result<SplitManifest> {
+    if p.exists() {
+        let m = SplitManifest::from_path(p).map_err(anyhow::Error::msg)?;
+        m.check_groups().map_err(anyhow::Error::msg)?;
+        Ok(m)
+    } else {
+        eprintln!("note: no split manifest at {} (every clip counts as train)", p.display());
+        Ok(SplitManifest::default())
+    }
+}
+
+pub fn run(cmd: DataCommand) -> Result<()> {
+    match cmd {
+        DataCommand::Prepare(a) => prepare(a),
+        DataCommand::Stats(a) => {
+            let d = Dataset::load(&a.data)?;
+            print_stats(&d, &load_split(&a.split)?);
+            Ok(())
+        }
+        DataCommand::Split(a) => make_split(a),
+        DataCommand::RetargetReport(a) => crate::plot::retarget_report(a),
+    }
+}
+
+pub fn import_options(s: &SourceArgs) -> Result<ImportOptions> {
+    Ok(ImportOptions {
+        quirks: load_quirks(&s.quirks)?,
+        map: s.map.as_ref().map(MapFile::from_path).transpose()?,
+        ..Default::default()
+    })
+}
+
+fn prepare(a: PrepareArgs) -> Result<()> {
+    let opts = import_options(&a.source)?;
+    let w = walk(&a.source.input)?;
+    let mut clips = Vec::new();
+    let mut failed = Vec::new();
+    let mut skipped: Vec<(String, String)> = w
+        .skipped
+        .iter()
+        .map(|f| (f.relative.clone(), "not a motion file (.bvh / .npz)".to_string()))
+        .collect();
+    let mut conventions: BTreeMap<String, usize> = BTreeMap::new();
+    let results: Vec<_> = std::thread::scope(|s| {
+        let chunks: Vec<_> = w.motion.chunks(w.motion.len().div_ceil(2).max(1)).collect();
+        let handles: Vec<_> = chunks
+            .into_iter()
+            .map(|chunk| {
+                let opts = &opts;
+                s.spawn(move || chunk.iter().map(|f| (f.clone(), import_file(f, opts))).collect::<Vec<_>>())
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("import thread")).collect()
+    });
+    for (f, r) in results {
+        match r {
+            Ok(Imported::Clip(c, conv, reasons)) => {
+                *conventions.entry(conv.clone()).or_default() += 1;
+                let q = if reasons.is_empty() { String::new() } else { format!("  [quirks: {}]", reasons.join("; ")) };
+                println!("  ok   {:<48} {:>6} frames  {conv}{q}", f.relative, c.num_frames());
+                clips.push(*c);
+            }
+            Ok(Imported::Skipped(why)) => skipped.push((f.relative.clone(), why)),
+            Err(e) => failed.push((f.relative.clone(), e)),
+        }
+    }
+    if clips.is_empty() {
+        bail!("no clips imported ({} failed, {} skipped)", failed.len(), skipped.len());
+    }
+    let mut names = std::collections::HashSet::new();
+    for c in &clips {
+        if !names.insert(c.name.clone()) {
+            bail!("two clips are named `{}`; clip names must be unique", c.name);
+        }
+    }
+    let inputs: Vec<String> = a.source.input.iter().map(|p| p.display().to_string()).collect();
+    let d = Dataset {
+        description: format!(
+            "SMPL-22 clips at 60 fps retargeted by sage_motion {} from {}",
+            env!("CARGO_PKG_VERSION"),
+            inputs.join(", ")
+        ),
+        clips,
+    };
+    d.save(&a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    println!();
+    println!(
+        "wrote {}: {} clips, {} frames, {:.1} min; conventions: {}",
+        a.out.display(),
+        d.clips.len(),
+        d.num_frames(),
+        d.minutes(),
+        conventions.iter().map(|(k, v)| format!("{k} ×{v}")).collect::<Vec<_>>().join(", ")
+    );
+    for (f, why) in &skipped {
+        println!("  skipped {f}: {why}");
+    }
+    for (f, why) in &failed {
+        println!("  FAILED  {f}: {why}");
+    }
+    println!("{} imported, {} skipped, {} failed", d.clips.len(), skipped.len(), failed.len());
+    println!();
+    print_stats(&d, &load_split(&a.split)?);
+    Ok(())
+}
+
+fn print_stats(d: &Dataset, split: &SplitManifest) {
+    let s = stats(d, split);
+    let row = |t: Option<&sage_motion::dataset::Tally>| match t {
+        Some(t) => format!("{:>5} {:>8.2}", t.clips, t.minutes),
+        None => format!("{:>5} {:>8}", 0, "-"),
+    };
+    println!("{:<10} {:>14} {:>14}", "", "train", "test");
+    println!("{:<10} {:>5} {:>8} {:>5} {:>8}", "subject", "clips", "min", "clips", "min");
+    for (subj, per) in &s.per_subject {
+        println!("{:<10} {} {}", subj, row(per.get(&Split::Train)), row(per.get(&Split::Test)));
+    }
+    println!("{:<10} {} {}", "all", row(s.per_split.get(&Split::Train)), row(s.per_split.get(&Split::Test)));
+    let total = d.num_frames().max(1) as f64;
+    let test = s.per_split.get(&Split::Test).map(|t| t.frames).unwrap_or(0) as f64;
+    println!("test share of frames: {:.1}%", 100.0 * test / total);
+}
+
+fn make_split(a: SplitArgs) -> Result<()> {
+    let d = Dataset::load(&a.data)?;
+    let mut groups = Vec::new();
+    for p in &a.pair_subjects {
+        let (x, y) = p.split_once(':').context("--pair-subjects takes A:B")?;
+        for c in d.clips.iter().filter(|c| c.subject == x) {
+            let trial = c.name.split_once('_').map(|t| t.1).unwrap_or("");
+            let partner = format!("{y}_{trial}");
+            if d.clip(&partner).is_some() {
+                groups.push(vec![c.name.clone(), partner]);
+            }
+        }
+    }
+    let mut m = SplitManifest::make(&d, groups, a.fraction, a.seed);
+    m.description = format!(
+        "Held-out test clips (whole clips), about {:.0}% of each subject's frames, made by `sage data split --fraction {} --seed {}`; subjects with fewer than 3 clip groups stay in train. Every clip not listed is train. Groups stay on one side.",
+        a.fraction * 100.0,
+        a.fraction,
+        a.seed
+    );
+    m.check_groups().map_err(anyhow::Error::msg)?;
+    std::fs::write(&a.out, toml::to_string_pretty(&m)?)?;
+    println!("wrote {} ({} test clips)", a.out.display(), m.test.len());
+    print_stats(&d, &m);
+    Ok(())
+}
+
+/// Loads a BVH and its retargeter (quirks applied by the caller).
+pub fn retargeter_for(bvh: &Bvh, map: Option<&MapFile>) -> Result<Retargeter> {
+    let m = match map {
+        Some(m) => m.resolve(bvh)?,
+        None => detect(bvh)?,
+    };
+    Ok(Retargeter::new(bvh, m, sage_body::Skeleton::smpl_mean())?)
+}
+
+/// Per-bone quality samples gathered over many files.
+pub type Samples = BTreeMap<(usize, usize), Vec<sage_motion::retarget::BoneSample>>;
+/// Per-leaf orientation errors gathered over many files.
+pub type LeafSamples = BTreeMap<usize, Vec<f32>>;
+
+pub fn gather_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize, bones: &mut Samples, leaves: &mut LeafSamples) {
+    let q = measure_quality(r, bvh, first, stride);
+    for (k, v) in q.bones {
+        bones.entry(k).or_default().extend(v);
+    }
+    for (j, v) in q.leaf_errors {
+        leaves.entry(j).or_default().extend(v);
+    }
+}

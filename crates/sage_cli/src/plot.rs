@@ -1,0 +1,236 @@
+//! PNG output (plotters, bitmap backend, with an embedded font so no system fonts are needed)
+//! and the retarget quality report.
+
+use crate::data::{LeafSamples, ReportArgs, Samples, gather_quality, import_options, retargeter_for};
+use anyhow::Result;
+use glam::{Quat, Vec3};
+use plotters::prelude::*;
+use sage_body::skeleton::{JOINT_NAMES, PARENTS};
+use sage_body::{NUM_JOINTS, forward_kinematics, global_to_local};
+use sage_motion::bvh::Bvh;
+use sage_motion::import::walk;
+use sage_motion::retarget::Retargeter;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSansMono.ttf");
+
+/// Registers the embedded font as "sans-serif" (once).
+pub fn init_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_err() {
+            eprintln!("warning: embedded font did not load; PNG text will be missing");
+        }
+    });
+}
+
+fn quantile(v: &mut [f32], q: f64) -> f32 {
+    if v.is_empty() {
+        return f32::NAN;
+    }
+    v.sort_by(f32::total_cmp);
+    let i = ((v.len() - 1) as f64 * q).round() as usize;
+    v[i]
+}
+
+/// Draws source (blue) and retargeted SMPL (orange) skeletons side by side at a few frames, front
+/// and side views, each frame turned so the body faces the camera.
+pub fn draw_skeletons(path: &Path, title: &str, bvh: &Bvh, r: &Retargeter, frames: &[usize]) -> Result<()> {
+    init_font();
+    let cols = frames.len();
+    let root = BitMapBackend::new(path, (360 * cols as u32, 820)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (top, body) = root.split_vertically(40);
+    top.draw(&Text::new(title.to_string(), (10, 10), ("sans-serif", 20).into_font()))?;
+    let rows = body.split_evenly((2, cols));
+    for (ci, &f) in frames.iter().enumerate() {
+        let src = r.source_positions(bvh, f);
+        let (global, root_t) = r.frame_global(bvh, f);
+        let fk = forward_kinematics(r.target(), &global_to_local(&global), root_t);
+        let fwd = global[0] * Vec3::Z;
+        let yaw = fwd.y.atan2(fwd.x);
+        // turn so the body's forward is −Y (towards a camera at −Y looking +Y)
+        let turn = Quat::from_rotation_z(-std::f32::consts::FRAC_PI_2 - yaw);
+        let centre = 0.5 * (fk.positions[1] + fk.positions[2]);
+        let hips = |k: usize| src[r.map().source[k].expect("hips mapped")];
+        let src_centre = 0.5 * (hips(1) + hips(2));
+        for (ri, view) in ["front", "side"].iter().enumerate() {
+            let area = &rows[ri * cols + ci];
+            let proj = |p: Vec3, c: Vec3, dx: f32| -> (f32, f32) {
+                let q = turn * (p - c);
+                let h = if ri == 0 { q.x } else { -q.y };
+                (h + dx, p.z - c.z + centre.z)
+            };
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("frame {f} ({view})"), ("sans-serif", 14))
+                .margin(4)
+                .build_cartesian_2d(-1.2f32..1.2f32, -0.2f32..2.2f32)?;
+            chart.draw_series(std::iter::once(PathElement::new(vec![(-1.2, 0.0), (1.2, 0.0)], BLACK.mix(0.2))))?;
+            let blue = RGBColor(40, 90, 200);
+            let orange = RGBColor(230, 120, 20);
+            for (i, j) in bvh.joints.iter().enumerate() {
+                if let Some(p) = j.parent {
+                    let a = proj(src[p], src_centre, -0.55);
+                    let b = proj(src[i], src_centre, -0.55);
+                    chart.draw_series(std::iter::once(PathElement::new(vec![a, b], blue.stroke_width(3))))?;
+                }
+            }
+            for j in 1..NUM_JOINTS {
+                let p = PARENTS[j].expect("parent");
+                let a = proj(fk.positions[p], centre, 0.55);
+                let b = proj(fk.positions[j], centre, 0.55);
+                chart.draw_series(std::iter::once(PathElement::new(vec![a, b], orange.stroke_width(3))))?;
+            }
+            chart.draw_series(
+                fk.positions.iter().map(|p| Circle::new(proj(*p, centre, 0.55), 3, orange.filled())),
+            )?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+pub fn retarget_report(a: ReportArgs) -> Result<()> {
+    let opts = import_options(&a.source)?;
+    let w = walk(&a.source.input)?;
+    std::fs::create_dir_all(&a.out)?;
+    let mut bones: BTreeMap<String, Samples> = BTreeMap::new();
+    let mut leaves: BTreeMap<String, LeafSamples> = BTreeMap::new();
+    let mut files: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut pictures = Vec::new();
+    let mut failed = Vec::new();
+    for f in w.motion.iter().filter(|f| f.relative.ends_with(".bvh")) {
+        let q = opts.quirks.for_file(&f.relative);
+        if q.skip {
+            continue;
+        }
+        let bvh = match Bvh::from_path(&f.path) {
+            Ok(b) => b,
+            Err(e) => {
+                failed.push(format!("{}: {e}", f.relative));
+                continue;
+            }
+        };
+        let r = match retargeter_for(&bvh, opts.map.as_ref()) {
+            Ok(r) => r,
+            Err(e) => {
+                failed.push(format!("{}: {e}", f.relative));
+                continue;
+            }
+        };
+        let conv = r.map().convention.clone();
+        let first = q.drop_first_frames;
+        gather_quality(
+            &r,
+            &bvh,
+            first,
+            a.stride,
+            bones.entry(conv.clone()).or_default(),
+            leaves.entry(conv.clone()).or_default(),
+        );
+        let list = files.entry(conv.clone()).or_default();
+        if list.is_empty() && bvh.num_frames > first + 10 {
+            let n = bvh.num_frames - first;
+            let frames: Vec<usize> = (0..4).map(|k| first + (n - 1) * (2 * k + 1) / 8).collect();
+            let png = a.out.join(format!("{conv}.png"));
+            let title = format!("{} ({conv}): source (blue) | SMPL-22 retarget (orange)", f.relative);
+            draw_skeletons(&png, &title, &bvh, &r, &frames)?;
+            pictures.push((conv.clone(), png.file_name().unwrap().to_string_lossy().into_owned(), f.relative.clone()));
+        }
+        list.push(f.relative.clone());
+        eprintln!("  measured {} ({conv})", f.relative);
+    }
+    // Merge conventions for the overall table.
+    let mut all_b: Samples = BTreeMap::new();
+    let mut all_l: LeafSamples = BTreeMap::new();
+    for s in bones.values() {
+        for (k, v) in s {
+            all_b.entry(*k).or_default().extend(v);
+        }
+    }
+    for s in leaves.values() {
+        for (k, v) in s {
+            all_l.entry(*k).or_default().extend(v);
+        }
+    }
+    let nfiles: usize = files.values().map(Vec::len).sum();
+    let mut md = String::new();
+    writeln!(md, "# Retarget quality\n")?;
+    writeln!(
+        md,
+        "Produced by `sage data retarget-report --input {} --out {} --stride {}`: {nfiles} BVH files, every {}-th source frame (after the quirks table's dropped frames).\n",
+        a.source.input.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "),
+        a.out.display(),
+        a.stride,
+        a.stride
+    )?;
+    writeln!(md, "For each SMPL bone a → b (b mapped, a its nearest mapped ancestor) and each frame:\n")?;
+    writeln!(md, "- **rest-aligned error**: how far the source segment s(a) → s(b) has turned, seen from the SMPL joint a's frame, since the rest pose — the bone-direction error after the constant rest-pose alignment (targets: median < 2°, p95 < 8°);")?;
+    writeln!(md, "- **raw error**: angle between the source segment and the SMPL bone in the world; for bones out of the pelvis and spine3 (three children each, one rotation) it includes the constant difference of the two skeletons' rest shapes, shown in its own column;")?;
+    writeln!(md, "- source segments of zero length at rest (CMU clavicles and `Neck`, `LowerBack` start at their parent) are not measured.\n")?;
+    writeln!(md, "Leaf orientation error: angle between the SMPL leaf's global orientation after FK and the source joint's global orientation after the constant rest alignment (target < 1°).\n")?;
+    let pass = |m: f32, p: f32| if m < 2.0 && p < 8.0 { "yes" } else { "**no**" };
+    writeln!(md, "## Per bone, all files\n")?;
+    writeln!(md, "| bone (SMPL) | rest-aligned median (°) | p95 (°) | max (°) | target met | raw median (°) | raw p95 (°) | rest-shape difference (°) | samples |\n|---|---|---|---|---|---|---|---|---|")?;
+    for ((pa, b), v) in all_b.iter() {
+        let mut al: Vec<f32> = v.iter().map(|s| s.aligned).collect();
+        let mut raw: Vec<f32> = v.iter().map(|s| s.raw).collect();
+        let mut shape: Vec<f32> = v.iter().map(|s| s.rest_shape).collect();
+        let (m, p, x) = (quantile(&mut al, 0.5), quantile(&mut al, 0.95), quantile(&mut al, 1.0));
+        writeln!(
+            md,
+            "| {} → {} | {m:.2} | {p:.2} | {x:.2} | {} | {:.2} | {:.2} | {:.1} | {} |",
+            JOINT_NAMES[*pa],
+            JOINT_NAMES[*b],
+            pass(m, p),
+            quantile(&mut raw, 0.5),
+            quantile(&mut raw, 0.95),
+            quantile(&mut shape, 0.5),
+            v.len()
+        )?;
+    }
+    writeln!(md, "\n## Leaf orientation, all files\n")?;
+    writeln!(md, "| joint | median (°) | p95 (°) | max (°) | samples |\n|---|---|---|---|---|")?;
+    for (j, v) in all_l.iter_mut() {
+        let (m, p, x) = (quantile(v, 0.5), quantile(v, 0.95), quantile(v, 1.0));
+        writeln!(md, "| {} | {m:.3} | {p:.3} | {x:.3} | {} |", JOINT_NAMES[*j], v.len())?;
+    }
+    writeln!(md, "\n## Per convention (rest-aligned error)\n")?;
+    writeln!(md, "| convention | files | worst bone median (°) | worst bone p95 (°) | worst leaf max (°) |\n|---|---|---|---|---|")?;
+    for (conv, s) in bones.iter() {
+        let mut wm = 0.0f32;
+        let mut wp = 0.0f32;
+        let mut worst = String::new();
+        for ((pa, b), v) in s {
+            let mut al: Vec<f32> = v.iter().map(|s| s.aligned).collect();
+            let p = quantile(&mut al, 0.95);
+            wm = wm.max(quantile(&mut al, 0.5));
+            if p > wp {
+                wp = p;
+                worst = format!("{} → {}", JOINT_NAMES[*pa], JOINT_NAMES[*b]);
+            }
+        }
+        let mut wl = 0.0f32;
+        if let Some(l) = leaves.get_mut(conv) {
+            for v in l.values_mut() {
+                wl = wl.max(quantile(v, 1.0));
+            }
+        }
+        writeln!(md, "| {conv} | {} | {wm:.2} | {wp:.2} ({worst}) | {wl:.3} |", files[conv].len())?;
+    }
+    writeln!(md, "\n## Pictures\n")?;
+    for (conv, png, file) in &pictures {
+        writeln!(md, "### {conv}: `{file}`\n\n![{conv}]({png})\n")?;
+    }
+    if !failed.is_empty() {
+        writeln!(md, "\n## Files that could not be measured\n")?;
+        for f in &failed {
+            writeln!(md, "- {f}")?;
+        }
+    }
+    std::fs::write(a.out.join("README.md"), &md)?;
+    println!("{md}");
+    Ok(())
+}
