@@ -10,6 +10,6 @@ pub use sage_motion as motion;
 
 /// The names most users need.
 pub mod prelude {
-    pub use sage_body::{Joint, Skeleton, NUM_JOINTS};
+    pub use sage_body::{Joint, NUM_JOINTS, Skeleton};
     pub use sage_motion::{Clip, features::SparseFeatures, recording::Recording};
 }

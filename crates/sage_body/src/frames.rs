@@ -57,7 +57,9 @@ mod tests {
     fn orientation_round_trip_and_consistency() {
         let q = Quat::from_euler(glam::EulerRot::YXZ, 0.4, -0.2, 1.1);
         let m = bevy_to_model_rot(q);
-        assert!(model_to_bevy_rot(m).abs_diff_eq(q, 1e-6) || model_to_bevy_rot(m).abs_diff_eq(-q, 1e-6));
+        assert!(
+            model_to_bevy_rot(m).abs_diff_eq(q, 1e-6) || model_to_bevy_rot(m).abs_diff_eq(-q, 1e-6)
+        );
         // A direction carried by the orientation converts like a position.
         let local = Vec3::new(0.1, 0.7, -0.3);
         assert!((m * local).abs_diff_eq(bevy_to_model_pos(q * local), 1e-5));

@@ -17,6 +17,9 @@
 
 #![warn(missing_docs)]
 
+// Joint-indexed math (parents, offsets, per-joint arrays) reads better with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 pub mod fk;
 pub mod frames;
 pub mod rotation;
@@ -24,8 +27,8 @@ pub mod skeleton;
 
 pub use fk::{FkFrame, forward_kinematics, forward_kinematics_clip, global_to_local};
 pub use frames::{
-    bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot, BEVY_TO_MODEL,
+    BEVY_TO_MODEL, bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot,
 };
-pub use skeleton::{Joint, Skeleton, NUM_JOINTS};
+pub use skeleton::{Joint, NUM_JOINTS, Skeleton};
 
 pub use glam;

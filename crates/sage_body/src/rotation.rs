@@ -75,8 +75,10 @@ pub fn axis_angle_to_mat3(aa: Vec3) -> Mat3 {
 
 /// Geodesic angle (radians, in `[0, π]`) between two unit quaternions.
 pub fn angle_between(a: Quat, b: Quat) -> f32 {
-    let d = a.dot(b).abs().min(1.0);
-    2.0 * d.acos()
+    // atan2 of the relative rotation's vector and scalar parts: accurate for small angles too,
+    // unlike acos of the dot product.
+    let r = a.conjugate() * b;
+    2.0 * Vec3::new(r.x, r.y, r.z).length().atan2(r.w.abs())
 }
 
 /// The smallest rotation taking direction `from` to direction `to` (both non-zero).
@@ -89,7 +91,11 @@ pub fn swing_between(from: Vec3, to: Vec3) -> Quat {
 
 /// Flat batch: quaternions `[x, y, z, w]×n` → 6D `×n`.
 pub fn quats_to_rot6d_slice(quats: &[f32], out: &mut [f32]) {
-    assert_eq!(quats.len() / 4 * 6, out.len(), "need 6 outputs per quaternion");
+    assert_eq!(
+        quats.len() / 4 * 6,
+        out.len(),
+        "need 6 outputs per quaternion"
+    );
     for (q, o) in quats.chunks_exact(4).zip(out.chunks_exact_mut(6)) {
         o.copy_from_slice(&quat_to_rot6d(Quat::from_slice(q)));
     }
@@ -97,7 +103,11 @@ pub fn quats_to_rot6d_slice(quats: &[f32], out: &mut [f32]) {
 
 /// Flat batch: 6D `×n` → quaternions `[x, y, z, w]×n`.
 pub fn rot6d_to_quats_slice(r6: &[f32], out: &mut [f32]) {
-    assert_eq!(r6.len() / 6 * 4, out.len(), "need 4 outputs per 6D rotation");
+    assert_eq!(
+        r6.len() / 6 * 4,
+        out.len(),
+        "need 4 outputs per 6D rotation"
+    );
     for (r, o) in r6.chunks_exact(6).zip(out.chunks_exact_mut(4)) {
         let r: &[f32; 6] = r.try_into().expect("chunk of 6");
         rot6d_to_quat(r).write_to_slice(o);
@@ -106,7 +116,11 @@ pub fn rot6d_to_quats_slice(r6: &[f32], out: &mut [f32]) {
 
 /// Flat batch: 6D `×n` → row-major 3×3 matrices `×n`.
 pub fn rot6d_to_mat3_slice(r6: &[f32], out: &mut [f32]) {
-    assert_eq!(r6.len() / 6 * 9, out.len(), "need 9 outputs per 6D rotation");
+    assert_eq!(
+        r6.len() / 6 * 9,
+        out.len(),
+        "need 9 outputs per 6D rotation"
+    );
     for (r, o) in r6.chunks_exact(6).zip(out.chunks_exact_mut(9)) {
         let r: &[f32; 6] = r.try_into().expect("chunk of 6");
         o.copy_from_slice(&rot6d_to_mat3(r).transpose().to_cols_array());
@@ -132,7 +146,11 @@ pub fn axis_angle_to_rot6d_slice(aa: &[f32], out: &mut [f32]) {
 
 /// Flat batch: 6D `×n` → axis-angle `×n`.
 pub fn rot6d_to_axis_angle_slice(r6: &[f32], out: &mut [f32]) {
-    assert_eq!(r6.len() / 6 * 3, out.len(), "need 3 outputs per 6D rotation");
+    assert_eq!(
+        r6.len() / 6 * 3,
+        out.len(),
+        "need 3 outputs per 6D rotation"
+    );
     for (r, o) in r6.chunks_exact(6).zip(out.chunks_exact_mut(3)) {
         let r: &[f32; 6] = r.try_into().expect("chunk of 6");
         quat_to_axis_angle(rot6d_to_quat(r)).write_to_slice(o);
@@ -191,8 +209,14 @@ mod tests {
         let m = rot6d_to_mat3(&[2.0, 0.0, 0.0, 1.0, 3.0, 0.0]);
         assert!(m.abs_diff_eq(Mat3::IDENTITY, 1e-6));
         assert_eq!(rot6d_to_mat3(&[0.0; 6]), Mat3::IDENTITY);
-        assert_eq!(rot6d_to_mat3(&[1.0, 0.0, 0.0, 2.0, 0.0, 0.0]), Mat3::IDENTITY);
-        assert_eq!(rot6d_to_mat3(&[f32::NAN, 0.0, 0.0, 0.0, 1.0, 0.0]), Mat3::IDENTITY);
+        assert_eq!(
+            rot6d_to_mat3(&[1.0, 0.0, 0.0, 2.0, 0.0, 0.0]),
+            Mat3::IDENTITY
+        );
+        assert_eq!(
+            rot6d_to_mat3(&[f32::NAN, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            Mat3::IDENTITY
+        );
     }
 
     #[test]

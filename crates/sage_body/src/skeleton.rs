@@ -92,7 +92,9 @@ pub const PARENTS: [Option<usize>; NUM_JOINTS] = [
     Some(19),
 ];
 
-/// SMPL mean rest offsets (parent-relative, metres, SMPL body frame), joints 0–21.
+/// SMPL mean rest offsets (parent-relative, metres, SMPL body frame), joints 0–21, verbatim from
+/// the source table.
+#[allow(clippy::excessive_precision)]
 pub const SMPL_MEAN_OFFSETS: [[f32; 3]; NUM_JOINTS] = [
     [0.0, 0.0, 0.0],
     [0.058_581_35, -0.082_280_04, -0.017_664_08],
@@ -315,7 +317,12 @@ mod tests {
             assert_eq!(MIRROR[MIRROR[j]], j);
             let n = JOINT_NAMES[j];
             let m = JOINT_NAMES[MIRROR[j]];
-            assert_eq!(n.replace("left", "X").replace("right", "left").replace('X', "right"), m);
+            assert_eq!(
+                n.replace("left", "X")
+                    .replace("right", "left")
+                    .replace('X', "right"),
+                m
+            );
         }
     }
 

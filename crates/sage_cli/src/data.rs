@@ -105,7 +105,10 @@ fn load_split(p: &PathBuf) -> Result<SplitManifest> {
         m.check_groups().map_err(anyhow::Error::msg)?;
         Ok(m)
     } else {
-        eprintln!("note: no split manifest at {} (every clip counts as train)", p.display());
+        eprintln!(
+            "note: no split manifest at {} (every clip counts as train)",
+            p.display()
+        );
         Ok(SplitManifest::default())
     }
 }
@@ -139,7 +142,12 @@ fn prepare(a: PrepareArgs) -> Result<()> {
     let mut skipped: Vec<(String, String)> = w
         .skipped
         .iter()
-        .map(|f| (f.relative.clone(), "not a motion file (.bvh / .npz)".to_string()))
+        .map(|f| {
+            (
+                f.relative.clone(),
+                "not a motion file (.bvh / .npz)".to_string(),
+            )
+        })
         .collect();
     let mut conventions: BTreeMap<String, usize> = BTreeMap::new();
     let results: Vec<_> = std::thread::scope(|s| {
@@ -148,17 +156,33 @@ fn prepare(a: PrepareArgs) -> Result<()> {
             .into_iter()
             .map(|chunk| {
                 let opts = &opts;
-                s.spawn(move || chunk.iter().map(|f| (f.clone(), import_file(f, opts))).collect::<Vec<_>>())
+                s.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|f| (f.clone(), import_file(f, opts)))
+                        .collect::<Vec<_>>()
+                })
             })
             .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("import thread")).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("import thread"))
+            .collect()
     });
     for (f, r) in results {
         match r {
             Ok(Imported::Clip(c, conv, reasons)) => {
                 *conventions.entry(conv.clone()).or_default() += 1;
-                let q = if reasons.is_empty() { String::new() } else { format!("  [quirks: {}]", reasons.join("; ")) };
-                println!("  ok   {:<48} {:>6} frames  {conv}{q}", f.relative, c.num_frames());
+                let q = if reasons.is_empty() {
+                    String::new()
+                } else {
+                    format!("  [quirks: {}]", reasons.join("; "))
+                };
+                println!(
+                    "  ok   {:<48} {:>6} frames  {conv}{q}",
+                    f.relative,
+                    c.num_frames()
+                );
                 clips.push(*c);
             }
             Ok(Imported::Skipped(why)) => skipped.push((f.relative.clone(), why)),
@@ -166,15 +190,27 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         }
     }
     if clips.is_empty() {
-        bail!("no clips imported ({} failed, {} skipped)", failed.len(), skipped.len());
+        bail!(
+            "no clips imported ({} failed, {} skipped)",
+            failed.len(),
+            skipped.len()
+        );
     }
     let mut names = std::collections::HashSet::new();
     for c in &clips {
         if !names.insert(c.name.clone()) {
-            bail!("two clips are named `{}`; clip names must be unique", c.name);
+            bail!(
+                "two clips are named `{}`; clip names must be unique",
+                c.name
+            );
         }
     }
-    let inputs: Vec<String> = a.source.input.iter().map(|p| p.display().to_string()).collect();
+    let inputs: Vec<String> = a
+        .source
+        .input
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
     let d = Dataset {
         description: format!(
             "SMPL-22 clips at 60 fps retargeted by sage_motion {} from {}",
@@ -183,7 +219,8 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         ),
         clips,
     };
-    d.save(&a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    d.save(&a.out)
+        .with_context(|| format!("writing {}", a.out.display()))?;
     println!();
     println!(
         "wrote {}: {} clips, {} frames, {:.1} min; conventions: {}",
@@ -191,7 +228,11 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         d.clips.len(),
         d.num_frames(),
         d.minutes(),
-        conventions.iter().map(|(k, v)| format!("{k} ×{v}")).collect::<Vec<_>>().join(", ")
+        conventions
+            .iter()
+            .map(|(k, v)| format!("{k} ×{v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     for (f, why) in &skipped {
         println!("  skipped {f}: {why}");
@@ -199,7 +240,12 @@ fn prepare(a: PrepareArgs) -> Result<()> {
     for (f, why) in &failed {
         println!("  FAILED  {f}: {why}");
     }
-    println!("{} imported, {} skipped, {} failed", d.clips.len(), skipped.len(), failed.len());
+    println!(
+        "{} imported, {} skipped, {} failed",
+        d.clips.len(),
+        skipped.len(),
+        failed.len()
+    );
     println!();
     print_stats(&d, &load_split(&a.split)?);
     Ok(())
@@ -212,11 +258,24 @@ fn print_stats(d: &Dataset, split: &SplitManifest) {
         None => format!("{:>5} {:>8}", 0, "-"),
     };
     println!("{:<10} {:>14} {:>14}", "", "train", "test");
-    println!("{:<10} {:>5} {:>8} {:>5} {:>8}", "subject", "clips", "min", "clips", "min");
+    println!(
+        "{:<10} {:>5} {:>8} {:>5} {:>8}",
+        "subject", "clips", "min", "clips", "min"
+    );
     for (subj, per) in &s.per_subject {
-        println!("{:<10} {} {}", subj, row(per.get(&Split::Train)), row(per.get(&Split::Test)));
+        println!(
+            "{:<10} {} {}",
+            subj,
+            row(per.get(&Split::Train)),
+            row(per.get(&Split::Test))
+        );
     }
-    println!("{:<10} {} {}", "all", row(s.per_split.get(&Split::Train)), row(s.per_split.get(&Split::Test)));
+    println!(
+        "{:<10} {} {}",
+        "all",
+        row(s.per_split.get(&Split::Train)),
+        row(s.per_split.get(&Split::Test))
+    );
     let total = d.num_frames().max(1) as f64;
     let test = s.per_split.get(&Split::Test).map(|t| t.frames).unwrap_or(0) as f64;
     println!("test share of frames: {:.1}%", 100.0 * test / total);
@@ -263,7 +322,14 @@ pub type Samples = BTreeMap<(usize, usize), Vec<sage_motion::retarget::BoneSampl
 /// Per-leaf orientation errors gathered over many files.
 pub type LeafSamples = BTreeMap<usize, Vec<f32>>;
 
-pub fn gather_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize, bones: &mut Samples, leaves: &mut LeafSamples) {
+pub fn gather_quality(
+    r: &Retargeter,
+    bvh: &Bvh,
+    first: usize,
+    stride: usize,
+    bones: &mut Samples,
+    leaves: &mut LeafSamples,
+) {
     let q = measure_quality(r, bvh, first, stride);
     for (k, v) in q.bones {
         bones.entry(k).or_default().extend(v);

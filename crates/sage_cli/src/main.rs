@@ -1,5 +1,8 @@
 //! `sage`: the sage_avatar command line.
 
+// Joint-indexed math reads better with explicit indices.
+#![allow(clippy::needless_range_loop)]
+
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 

@@ -1,7 +1,9 @@
 //! PNG output (plotters, bitmap backend, with an embedded font so no system fonts are needed)
 //! and the retarget quality report.
 
-use crate::data::{LeafSamples, ReportArgs, Samples, gather_quality, import_options, retargeter_for};
+use crate::data::{
+    LeafSamples, ReportArgs, Samples, gather_quality, import_options, retargeter_for,
+};
 use anyhow::Result;
 use glam::{Quat, Vec3};
 use plotters::prelude::*;
@@ -37,13 +39,23 @@ fn quantile(v: &mut [f32], q: f64) -> f32 {
 
 /// Draws source (blue) and retargeted SMPL (orange) skeletons side by side at a few frames, front
 /// and side views, each frame turned so the body faces the camera.
-pub fn draw_skeletons(path: &Path, title: &str, bvh: &Bvh, r: &Retargeter, frames: &[usize]) -> Result<()> {
+pub fn draw_skeletons(
+    path: &Path,
+    title: &str,
+    bvh: &Bvh,
+    r: &Retargeter,
+    frames: &[usize],
+) -> Result<()> {
     init_font();
     let cols = frames.len();
     let root = BitMapBackend::new(path, (360 * cols as u32, 820)).into_drawing_area();
     root.fill(&WHITE)?;
     let (top, body) = root.split_vertically(40);
-    top.draw(&Text::new(title.to_string(), (10, 10), ("sans-serif", 20).into_font()))?;
+    top.draw(&Text::new(
+        title.to_string(),
+        (10, 10),
+        ("sans-serif", 20).into_font(),
+    ))?;
     let rows = body.split_evenly((2, cols));
     for (ci, &f) in frames.iter().enumerate() {
         let src = r.source_positions(bvh, f);
@@ -67,24 +79,35 @@ pub fn draw_skeletons(path: &Path, title: &str, bvh: &Bvh, r: &Retargeter, frame
                 .caption(format!("frame {f} ({view})"), ("sans-serif", 14))
                 .margin(4)
                 .build_cartesian_2d(-1.2f32..1.2f32, -0.2f32..2.2f32)?;
-            chart.draw_series(std::iter::once(PathElement::new(vec![(-1.2, 0.0), (1.2, 0.0)], BLACK.mix(0.2))))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(-1.2, 0.0), (1.2, 0.0)],
+                BLACK.mix(0.2),
+            )))?;
             let blue = RGBColor(40, 90, 200);
             let orange = RGBColor(230, 120, 20);
             for (i, j) in bvh.joints.iter().enumerate() {
                 if let Some(p) = j.parent {
                     let a = proj(src[p], src_centre, -0.55);
                     let b = proj(src[i], src_centre, -0.55);
-                    chart.draw_series(std::iter::once(PathElement::new(vec![a, b], blue.stroke_width(3))))?;
+                    chart.draw_series(std::iter::once(PathElement::new(
+                        vec![a, b],
+                        blue.stroke_width(3),
+                    )))?;
                 }
             }
             for j in 1..NUM_JOINTS {
                 let p = PARENTS[j].expect("parent");
                 let a = proj(fk.positions[p], centre, 0.55);
                 let b = proj(fk.positions[j], centre, 0.55);
-                chart.draw_series(std::iter::once(PathElement::new(vec![a, b], orange.stroke_width(3))))?;
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![a, b],
+                    orange.stroke_width(3),
+                )))?;
             }
             chart.draw_series(
-                fk.positions.iter().map(|p| Circle::new(proj(*p, centre, 0.55), 3, orange.filled())),
+                fk.positions
+                    .iter()
+                    .map(|p| Circle::new(proj(*p, centre, 0.55), 3, orange.filled())),
             )?;
         }
     }
@@ -135,9 +158,16 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
             let n = bvh.num_frames - first;
             let frames: Vec<usize> = (0..4).map(|k| first + (n - 1) * (2 * k + 1) / 8).collect();
             let png = a.out.join(format!("{conv}.png"));
-            let title = format!("{} ({conv}): source (blue) | SMPL-22 retarget (orange)", f.relative);
+            let title = format!(
+                "{} ({conv}): source (blue) | SMPL-22 retarget (orange)",
+                f.relative
+            );
             draw_skeletons(&png, &title, &bvh, &r, &frames)?;
-            pictures.push((conv.clone(), png.file_name().unwrap().to_string_lossy().into_owned(), f.relative.clone()));
+            pictures.push((
+                conv.clone(),
+                png.file_name().unwrap().to_string_lossy().into_owned(),
+                f.relative.clone(),
+            ));
         }
         list.push(f.relative.clone());
         eprintln!("  measured {} ({conv})", f.relative);
@@ -161,24 +191,51 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
     writeln!(
         md,
         "Produced by `sage data retarget-report --input {} --out {} --stride {}`: {nfiles} BVH files, every {}-th source frame (after the quirks table's dropped frames).\n",
-        a.source.input.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "),
+        a.source
+            .input
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" "),
         a.out.display(),
         a.stride,
         a.stride
     )?;
-    writeln!(md, "For each SMPL bone a → b (b mapped, a its nearest mapped ancestor) and each frame:\n")?;
-    writeln!(md, "- **rest-aligned error**: how far the source segment s(a) → s(b) has turned, seen from the SMPL joint a's frame, since the rest pose — the bone-direction error after the constant rest-pose alignment (targets: median < 2°, p95 < 8°);")?;
-    writeln!(md, "- **raw error**: angle between the source segment and the SMPL bone in the world; for bones out of the pelvis and spine3 (three children each, one rotation) it includes the constant difference of the two skeletons' rest shapes, shown in its own column;")?;
-    writeln!(md, "- source segments of zero length at rest (CMU clavicles and `Neck`, `LowerBack` start at their parent) are not measured.\n")?;
-    writeln!(md, "Leaf orientation error: angle between the SMPL leaf's global orientation after FK and the source joint's global orientation after the constant rest alignment (target < 1°).\n")?;
+    writeln!(
+        md,
+        "For each SMPL bone a → b (b mapped, a its nearest mapped ancestor) and each frame:\n"
+    )?;
+    writeln!(
+        md,
+        "- **rest-aligned error**: how far the source segment s(a) → s(b) has turned, seen from the SMPL joint a's frame, since the rest pose — the bone-direction error after the constant rest-pose alignment (targets: median < 2°, p95 < 8°);"
+    )?;
+    writeln!(
+        md,
+        "- **raw error**: angle between the source segment and the SMPL bone in the world; for bones out of the pelvis and spine3 (three children each, one rotation) it includes the constant difference of the two skeletons' rest shapes, shown in its own column;"
+    )?;
+    writeln!(
+        md,
+        "- source segments of zero length at rest (CMU clavicles and `Neck`, `LowerBack` start at their parent) are not measured.\n"
+    )?;
+    writeln!(
+        md,
+        "Leaf orientation error: angle between the SMPL leaf's global orientation after FK and the source joint's global orientation after the constant rest alignment (target < 1°).\n"
+    )?;
     let pass = |m: f32, p: f32| if m < 2.0 && p < 8.0 { "yes" } else { "**no**" };
     writeln!(md, "## Per bone, all files\n")?;
-    writeln!(md, "| bone (SMPL) | rest-aligned median (°) | p95 (°) | max (°) | target met | raw median (°) | raw p95 (°) | rest-shape difference (°) | samples |\n|---|---|---|---|---|---|---|---|---|")?;
+    writeln!(
+        md,
+        "| bone (SMPL) | rest-aligned median (°) | p95 (°) | max (°) | target met | raw median (°) | raw p95 (°) | rest-shape difference (°) | samples |\n|---|---|---|---|---|---|---|---|---|"
+    )?;
     for ((pa, b), v) in all_b.iter() {
         let mut al: Vec<f32> = v.iter().map(|s| s.aligned).collect();
         let mut raw: Vec<f32> = v.iter().map(|s| s.raw).collect();
         let mut shape: Vec<f32> = v.iter().map(|s| s.rest_shape).collect();
-        let (m, p, x) = (quantile(&mut al, 0.5), quantile(&mut al, 0.95), quantile(&mut al, 1.0));
+        let (m, p, x) = (
+            quantile(&mut al, 0.5),
+            quantile(&mut al, 0.95),
+            quantile(&mut al, 1.0),
+        );
         writeln!(
             md,
             "| {} → {} | {m:.2} | {p:.2} | {x:.2} | {} | {:.2} | {:.2} | {:.1} | {} |",
@@ -192,13 +249,24 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
         )?;
     }
     writeln!(md, "\n## Leaf orientation, all files\n")?;
-    writeln!(md, "| joint | median (°) | p95 (°) | max (°) | samples |\n|---|---|---|---|---|")?;
+    writeln!(
+        md,
+        "| joint | median (°) | p95 (°) | max (°) | samples |\n|---|---|---|---|---|"
+    )?;
     for (j, v) in all_l.iter_mut() {
         let (m, p, x) = (quantile(v, 0.5), quantile(v, 0.95), quantile(v, 1.0));
-        writeln!(md, "| {} | {m:.3} | {p:.3} | {x:.3} | {} |", JOINT_NAMES[*j], v.len())?;
+        writeln!(
+            md,
+            "| {} | {m:.3} | {p:.3} | {x:.3} | {} |",
+            JOINT_NAMES[*j],
+            v.len()
+        )?;
     }
     writeln!(md, "\n## Per convention (rest-aligned error)\n")?;
-    writeln!(md, "| convention | files | worst bone median (°) | worst bone p95 (°) | worst leaf max (°) |\n|---|---|---|---|---|")?;
+    writeln!(
+        md,
+        "| convention | files | worst bone median (°) | worst bone p95 (°) | worst leaf max (°) |\n|---|---|---|---|---|"
+    )?;
     for (conv, s) in bones.iter() {
         let mut wm = 0.0f32;
         let mut wp = 0.0f32;
@@ -218,7 +286,11 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
                 wl = wl.max(quantile(v, 1.0));
             }
         }
-        writeln!(md, "| {conv} | {} | {wm:.2} | {wp:.2} ({worst}) | {wl:.3} |", files[conv].len())?;
+        writeln!(
+            md,
+            "| {conv} | {} | {wm:.2} | {wp:.2} ({worst}) | {wl:.3} |",
+            files[conv].len()
+        )?;
     }
     writeln!(md, "\n## Pictures\n")?;
     for (conv, png, file) in &pictures {

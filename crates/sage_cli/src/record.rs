@@ -39,18 +39,30 @@ pub fn run(cmd: RecordCommand) -> Result<()> {
     match cmd {
         RecordCommand::FromClip(a) => {
             let d = Dataset::load(&a.data)?;
-            let names: Vec<String> = if a.clip.is_empty() { d.clips.iter().map(|c| c.name.clone()).collect() } else { a.clip.clone() };
+            let names: Vec<String> = if a.clip.is_empty() {
+                d.clips.iter().map(|c| c.name.clone()).collect()
+            } else {
+                a.clip.clone()
+            };
             std::fs::create_dir_all(&a.out)?;
             for n in names {
-                let Some(c) = d.clip(&n) else { bail!("no clip `{n}` in {}", a.data.display()) };
+                let Some(c) = d.clip(&n) else {
+                    bail!("no clip `{n}` in {}", a.data.display())
+                };
                 let c = match a.seconds {
                     Some(s) => c.slice(0..((s * c.fps) as usize).min(c.num_frames())),
                     None => c.clone(),
                 };
                 let rec = Recording::from_clip(&c, &Skeleton::smpl_mean());
                 let p = a.out.join(format!("{n}.sagerec"));
-                rec.save(&p).with_context(|| format!("writing {}", p.display()))?;
-                println!("wrote {} ({} frames, {:.1} s)", p.display(), rec.frames.len(), rec.duration());
+                rec.save(&p)
+                    .with_context(|| format!("writing {}", p.display()))?;
+                println!(
+                    "wrote {} ({} frames, {:.1} s)",
+                    p.display(),
+                    rec.frames.len(),
+                    rec.duration()
+                );
             }
             Ok(())
         }
@@ -60,7 +72,11 @@ pub fn run(cmd: RecordCommand) -> Result<()> {
                 eprintln!("warning: {w}");
             }
             let gt = r.frames.iter().filter(|f| f.ground_truth.is_some()).count();
-            let invalid: usize = r.frames.iter().map(|f| f.valid.iter().filter(|v| !**v).count()).sum();
+            let invalid: usize = r
+                .frames
+                .iter()
+                .map(|f| f.valid.iter().filter(|v| !**v).count())
+                .sum();
             println!(
                 "{}: version {}, pose kind {:?}, source `{}`, {} frames over {:.2} s ({:.1} Hz mean), {gt} with ground truth, {invalid} invalid tracker poses",
                 file.display(),
@@ -69,7 +85,11 @@ pub fn run(cmd: RecordCommand) -> Result<()> {
                 r.header.source,
                 r.frames.len(),
                 r.duration(),
-                if r.duration() > 0.0 { (r.frames.len() - 1) as f64 / r.duration() } else { 0.0 }
+                if r.duration() > 0.0 {
+                    (r.frames.len() - 1) as f64 / r.duration()
+                } else {
+                    0.0
+                }
             );
             Ok(())
         }

@@ -55,17 +55,21 @@ pub enum AmassError {
     Bad(String, String),
 }
 
+/// An array's shape and its values as `f64`.
+type NpyArray = (Vec<u64>, Vec<f64>);
+
 fn read_array(
     zip: &mut zip::ZipArchive<std::fs::File>,
     name: &str,
     file: &str,
-) -> Result<Option<(Vec<u64>, Vec<f64>)>, AmassError> {
+) -> Result<Option<NpyArray>, AmassError> {
     let fmt = |e: String| AmassError::Format(file.to_string(), e);
     let entry = format!("{name}.npy");
     let mut bytes = Vec::new();
     match zip.by_name(&entry) {
         Ok(mut f) => {
-            f.read_to_end(&mut bytes).map_err(|e| fmt(format!("{entry}: {e}")))?;
+            f.read_to_end(&mut bytes)
+                .map_err(|e| fmt(format!("{entry}: {e}")))?;
         }
         Err(zip::result::ZipError::FileNotFound) => return Ok(None),
         Err(e) => return Err(fmt(format!("{entry}: {e}"))),
@@ -74,18 +78,23 @@ fn read_array(
     let shape = npy.shape().to_vec();
     let values: Vec<f64> = match npy.dtype() {
         npyz::DType::Plain(t) if t.type_char() == npyz::TypeChar::Float && t.size_field() == 8 => {
-            npy.into_vec::<f64>().map_err(|e| fmt(format!("{entry}: {e}")))?
+            npy.into_vec::<f64>()
+                .map_err(|e| fmt(format!("{entry}: {e}")))?
         }
-        npyz::DType::Plain(t) if t.type_char() == npyz::TypeChar::Float && t.size_field() == 4 => npy
-            .into_vec::<f32>()
-            .map_err(|e| fmt(format!("{entry}: {e}")))?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
+        npyz::DType::Plain(t) if t.type_char() == npyz::TypeChar::Float && t.size_field() == 4 => {
+            npy.into_vec::<f32>()
+                .map_err(|e| fmt(format!("{entry}: {e}")))?
+                .into_iter()
+                .map(f64::from)
+                .collect()
+        }
         other => {
             return Err(AmassError::Bad(
                 file.to_string(),
-                format!("`{name}` has dtype {}, expected float32 or float64", other.descr()),
+                format!(
+                    "`{name}` has dtype {}, expected float32 or float64",
+                    other.descr()
+                ),
             ));
         }
     };
@@ -101,23 +110,32 @@ pub fn load_amass_npz(
 ) -> Result<Clip, AmassError> {
     let path = path.as_ref();
     let file = path.display().to_string();
-    let f = std::fs::File::open(path).map_err(|e| AmassError::Format(file.clone(), e.to_string()))?;
-    let mut zip = zip::ZipArchive::new(f).map_err(|e| AmassError::Format(file.clone(), e.to_string()))?;
+    let f =
+        std::fs::File::open(path).map_err(|e| AmassError::Format(file.clone(), e.to_string()))?;
+    let mut zip =
+        zip::ZipArchive::new(f).map_err(|e| AmassError::Format(file.clone(), e.to_string()))?;
     let bad = |m: String| AmassError::Bad(file.clone(), m);
     let Some((_, fr)) = read_array(&mut zip, "mocap_framerate", &file)? else {
         return Err(AmassError::NotMotion(file));
     };
-    let fps = *fr.first().ok_or_else(|| bad("`mocap_framerate` is empty".into()))?;
+    let fps = *fr
+        .first()
+        .ok_or_else(|| bad("`mocap_framerate` is empty".into()))?;
     if !(fps.is_finite() && fps > 0.0) {
         return Err(bad(format!("`mocap_framerate` is {fps}")));
     }
-    let (ps, poses) = read_array(&mut zip, "poses", &file)?.ok_or_else(|| bad("no `poses` array".into()))?;
-    let (ts, trans) = read_array(&mut zip, "trans", &file)?.ok_or_else(|| bad("no `trans` array".into()))?;
+    let (ps, poses) =
+        read_array(&mut zip, "poses", &file)?.ok_or_else(|| bad("no `poses` array".into()))?;
+    let (ts, trans) =
+        read_array(&mut zip, "trans", &file)?.ok_or_else(|| bad("no `trans` array".into()))?;
     if ps.len() != 2 || ps[1] < 66 {
         return Err(bad(format!("`poses` has shape {ps:?}, expected (N, >=66)")));
     }
     if ts.len() != 2 || ts[1] != 3 || ts[0] != ps[0] {
-        return Err(bad(format!("`trans` has shape {ts:?}, expected ({}, 3)", ps[0])));
+        return Err(bad(format!(
+            "`trans` has shape {ts:?}, expected ({}, 3)",
+            ps[0]
+        )));
     }
     let n = ps[0] as usize;
     let width = ps[1] as usize;
@@ -133,11 +151,19 @@ pub fn load_amass_npz(
         let row = &poses[i * width..i * width + 66];
         let mut r = [Quat::IDENTITY; NUM_JOINTS];
         for (j, q) in r.iter_mut().enumerate() {
-            let aa = Vec3::new(row[3 * j] as f32, row[3 * j + 1] as f32, row[3 * j + 2] as f32);
+            let aa = Vec3::new(
+                row[3 * j] as f32,
+                row[3 * j + 1] as f32,
+                row[3 * j + 2] as f32,
+            );
             *q = axis_angle_to_quat(aa);
         }
         rots.push(r);
-        let t = Vec3::new(trans[3 * i] as f32, trans[3 * i + 1] as f32, trans[3 * i + 2] as f32);
+        let t = Vec3::new(
+            trans[3 * i] as f32,
+            trans[3 * i + 1] as f32,
+            trans[3 * i + 2] as f32,
+        );
         root.push(t + opts.pelvis_offset);
     }
     let clip = Clip {
@@ -164,7 +190,11 @@ pub fn load_amass_npz(
 
 /// Writes a minimal AMASS-style `.npz` (`poses` N×156 f64, `trans` N×3 f64, `mocap_framerate`);
 /// for tests and for exporting clips to Python tools.
-pub fn write_amass_npz(path: impl AsRef<Path>, clip: &Clip, pelvis_offset: Vec3) -> std::io::Result<()> {
+pub fn write_amass_npz(
+    path: impl AsRef<Path>,
+    clip: &Clip,
+    pelvis_offset: Vec3,
+) -> std::io::Result<()> {
     use npyz::WriterBuilder;
     use std::io::Write;
     let n = clip.num_frames() as u64;

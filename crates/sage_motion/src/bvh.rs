@@ -55,7 +55,10 @@ impl Channel {
 
     /// Whether this is a rotation channel.
     pub fn is_rotation(self) -> bool {
-        matches!(self, Channel::Xrotation | Channel::Yrotation | Channel::Zrotation)
+        matches!(
+            self,
+            Channel::Xrotation | Channel::Yrotation | Channel::Zrotation
+        )
     }
 }
 
@@ -184,7 +187,9 @@ impl Bvh {
                     l.pos += 1;
                     if kw == "ROOT" {
                         if saw_root || !stack.is_empty() {
-                            return Err(l.err(line, "a second ROOT (only one skeleton is supported)"));
+                            return Err(
+                                l.err(line, "a second ROOT (only one skeleton is supported)")
+                            );
                         }
                         saw_root = true;
                     } else if stack.is_empty() {
@@ -205,7 +210,9 @@ impl Bvh {
                     }
                     let (ol, o) = l.next("OFFSET")?;
                     if !o[0].eq_ignore_ascii_case("OFFSET") || o.len() != 4 {
-                        return Err(l.err(ol, format!("expected `OFFSET x y z` for joint `{name}`")));
+                        return Err(
+                            l.err(ol, format!("expected `OFFSET x y z` for joint `{name}`"))
+                        );
                     }
                     let offset = Vec3::new(
                         parse_f32(&l, ol, o[1], "OFFSET x")?,
@@ -214,16 +221,17 @@ impl Bvh {
                     );
                     let (cl, c) = l.next("CHANNELS")?;
                     if !c[0].eq_ignore_ascii_case("CHANNELS") || c.len() < 2 {
-                        return Err(l.err(cl, format!("expected `CHANNELS n ...` for joint `{name}`")));
+                        return Err(
+                            l.err(cl, format!("expected `CHANNELS n ...` for joint `{name}`"))
+                        );
                     }
-                    let n: usize = c[1]
-                        .parse()
-                        .map_err(|_| l.err(cl, format!("channel count `{}` is not a number", c[1])))?;
+                    let n: usize = c[1].parse().map_err(|_| {
+                        l.err(cl, format!("channel count `{}` is not a number", c[1]))
+                    })?;
                     if c.len() != n + 2 {
-                        return Err(l.err(
-                            cl,
-                            format!("CHANNELS says {n} but lists {}", c.len() - 2),
-                        ));
+                        return Err(
+                            l.err(cl, format!("CHANNELS says {n} but lists {}", c.len() - 2))
+                        );
                     }
                     let mut channels = Vec::with_capacity(n);
                     for s in &c[2..] {
@@ -276,7 +284,10 @@ impl Bvh {
                 }
                 "MOTION" => {
                     if !stack.is_empty() {
-                        return Err(l.err(line, format!("MOTION before {} block(s) were closed", stack.len())));
+                        return Err(l.err(
+                            line,
+                            format!("MOTION before {} block(s) were closed", stack.len()),
+                        ));
                     }
                     break;
                 }
@@ -295,7 +306,10 @@ impl Bvh {
             .parse()
             .map_err(|_| l.err(fl, format!("frame count `{}` is not a whole number", f[1])))?;
         let (tl, t) = l.next("`Frame Time: t`")?;
-        if t.len() != 3 || !t[0].eq_ignore_ascii_case("Frame") || !t[1].eq_ignore_ascii_case("Time:") {
+        if t.len() != 3
+            || !t[0].eq_ignore_ascii_case("Frame")
+            || !t[1].eq_ignore_ascii_case("Time:")
+        {
             return Err(l.err(tl, "expected `Frame Time: seconds`"));
         }
         let frame_time: f64 = t[2]
@@ -306,14 +320,21 @@ impl Bvh {
         }
         let mut motion = Vec::with_capacity(num_frames * num_channels);
         for frame in 0..num_frames {
-            let (ml, m) = l.next(&format!("frame {} of {num_frames}", frame + 1)).map_err(|mut e| {
-                e.message = format!("file ends after {frame} of {num_frames} frames (truncated?)");
-                e
-            })?;
+            let (ml, m) = l
+                .next(&format!("frame {} of {num_frames}", frame + 1))
+                .map_err(|mut e| {
+                    e.message =
+                        format!("file ends after {frame} of {num_frames} frames (truncated?)");
+                    e
+                })?;
             if m.len() != num_channels {
                 return Err(l.err(
                     ml,
-                    format!("frame {} has {} values, expected {num_channels}", frame + 1, m.len()),
+                    format!(
+                        "frame {} has {} values, expected {num_channels}",
+                        frame + 1,
+                        m.len()
+                    ),
                 ));
             }
             for s in m {
@@ -321,7 +342,10 @@ impl Bvh {
             }
         }
         if let Some((el, _)) = l.peek() {
-            return Err(l.err(*el, format!("unexpected data after the {num_frames} declared frames")));
+            return Err(l.err(
+                *el,
+                format!("unexpected data after the {num_frames} declared frames"),
+            ));
         }
         Ok(Bvh {
             joints,
@@ -376,7 +400,14 @@ impl Bvh {
         for (i, j) in self.joints.iter().enumerate() {
             let (r, t) = match frame {
                 Some(f) => self.local_transform(f, i),
-                None => (Quat::IDENTITY, if j.parent.is_some() { j.offset } else { Vec3::ZERO }),
+                None => (
+                    Quat::IDENTITY,
+                    if j.parent.is_some() {
+                        j.offset
+                    } else {
+                        Vec3::ZERO
+                    },
+                ),
             };
             match j.parent {
                 Some(pa) => {
@@ -413,6 +444,157 @@ impl Bvh {
     }
 }
 
+impl Bvh {
+    /// A BVH with `joints` whose frames are given as local rotations (one per joint) and root
+    /// translations; channel values are encoded in each joint's own channel order. Joints with
+    /// position channels take them from `root_translation` (root) or their `OFFSET` (others).
+    pub fn from_local_poses(
+        joints: Vec<BvhJoint>,
+        frame_time: f64,
+        rotations: &[Vec<Quat>],
+        root_translation: &[Vec3],
+    ) -> Bvh {
+        let mut first = 0;
+        let mut joints = joints;
+        for j in &mut joints {
+            j.first_channel = first;
+            first += j.channels.len();
+        }
+        let mut motion = Vec::with_capacity(rotations.len() * first);
+        for (rots, root) in rotations.iter().zip(root_translation) {
+            for (i, j) in joints.iter().enumerate() {
+                let pos = if j.parent.is_none() { *root } else { j.offset };
+                let euler = encode_rotation(&j.channels, rots[i]);
+                let mut r = euler.iter();
+                for ch in &j.channels {
+                    motion.push(match ch {
+                        Channel::Xposition => pos.x,
+                        Channel::Yposition => pos.y,
+                        Channel::Zposition => pos.z,
+                        _ => *r.next().unwrap_or(&0.0),
+                    });
+                }
+            }
+        }
+        Bvh {
+            num_frames: rotations.len(),
+            num_channels: first,
+            joints,
+            frame_time,
+            motion,
+        }
+    }
+
+    /// BVH text of this file (LF line ends, tabs, six decimals). Joints are written depth-first,
+    /// so a file whose joints were not in that order is re-read with other joint indices.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::from("HIERARCHY\n");
+        let children = |p: usize| {
+            self.joints
+                .iter()
+                .enumerate()
+                .filter(move |(_, j)| j.parent == Some(p))
+                .map(|(i, _)| i)
+        };
+        fn write_joint(
+            bvh: &Bvh,
+            s: &mut String,
+            i: usize,
+            depth: usize,
+            children: &dyn Fn(usize) -> Vec<usize>,
+        ) {
+            let ind = "\t".repeat(depth);
+            let j = &bvh.joints[i];
+            let kw = if j.parent.is_none() { "ROOT" } else { "JOINT" };
+            let _ = writeln!(s, "{ind}{kw} {}\n{ind}{{", j.name);
+            let _ = writeln!(
+                s,
+                "{ind}\tOFFSET {:.6} {:.6} {:.6}",
+                j.offset.x, j.offset.y, j.offset.z
+            );
+            let names: Vec<&str> = j
+                .channels
+                .iter()
+                .map(|c| match c {
+                    Channel::Xposition => "Xposition",
+                    Channel::Yposition => "Yposition",
+                    Channel::Zposition => "Zposition",
+                    Channel::Xrotation => "Xrotation",
+                    Channel::Yrotation => "Yrotation",
+                    Channel::Zrotation => "Zrotation",
+                })
+                .collect();
+            let _ = writeln!(s, "{ind}\tCHANNELS {} {}", names.len(), names.join(" "));
+            for c in children(i) {
+                write_joint(bvh, s, c, depth + 1, children);
+            }
+            if let Some(e) = j.end_site {
+                let _ = writeln!(
+                    s,
+                    "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {:.6} {:.6} {:.6}\n{ind}\t}}",
+                    e.x, e.y, e.z
+                );
+            }
+            let _ = writeln!(s, "{ind}}}");
+        }
+        let kids = |p: usize| children(p).collect::<Vec<_>>();
+        // The hierarchy is written depth-first; a reader assigns channels in that order.
+        let mut order = Vec::with_capacity(self.joints.len());
+        fn dfs(i: usize, kids: &dyn Fn(usize) -> Vec<usize>, out: &mut Vec<usize>) {
+            out.push(i);
+            for c in kids(i) {
+                dfs(c, kids, out);
+            }
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            if j.parent.is_none() {
+                write_joint(self, &mut s, i, 0, &kids);
+                dfs(i, &kids, &mut order);
+            }
+        }
+        let _ = writeln!(
+            s,
+            "MOTION\nFrames: {}\nFrame Time: {:.8}",
+            self.num_frames, self.frame_time
+        );
+        for f in 0..self.num_frames {
+            let values = self.frame(f);
+            let line: Vec<String> = order
+                .iter()
+                .flat_map(|&i| {
+                    let j = &self.joints[i];
+                    values[j.first_channel..j.first_channel + j.channels.len()].iter()
+                })
+                .map(|v| format!("{v:.6}"))
+                .collect();
+            let _ = writeln!(s, "{}", line.join(" "));
+        }
+        s
+    }
+}
+
+/// Euler angles (degrees, in the order of the rotation channels listed) that compose to `q`.
+pub fn encode_rotation(channels: &[Channel], q: Quat) -> Vec<f32> {
+    let rot: Vec<Channel> = channels
+        .iter()
+        .copied()
+        .filter(|c| c.is_rotation())
+        .collect();
+    use Channel::*;
+    let order = match rot.as_slice() {
+        [Xrotation, Yrotation, Zrotation] => EulerRot::XYZ,
+        [Xrotation, Zrotation, Yrotation] => EulerRot::XZY,
+        [Yrotation, Xrotation, Zrotation] => EulerRot::YXZ,
+        [Yrotation, Zrotation, Xrotation] => EulerRot::YZX,
+        [Zrotation, Xrotation, Yrotation] => EulerRot::ZXY,
+        [Zrotation, Yrotation, Xrotation] => EulerRot::ZYX,
+        _ => return vec![0.0; rot.len()],
+    };
+    let (a, b, c) = q.to_euler(order);
+    vec![a.to_degrees(), b.to_degrees(), c.to_degrees()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,11 +620,17 @@ mod tests {
             let o: Vec<char> = order.chars().collect();
             let (r0, t0) = bvh.local_transform(0, 0);
             let want0 = axis(o[0], a) * axis(o[1], b) * axis(o[2], c);
-            assert!(r0.abs_diff_eq(want0, 1e-5) || r0.abs_diff_eq(-want0, 1e-5), "{order}");
+            assert!(
+                r0.abs_diff_eq(want0, 1e-5) || r0.abs_diff_eq(-want0, 1e-5),
+                "{order}"
+            );
             assert_eq!(t0, Vec3::new(1.0, 2.0, 3.0));
             let (r1, t1) = bvh.local_transform(0, 1);
             let want1 = axis(o[0], c) * axis(o[1], b) * axis(o[2], a);
-            assert!(r1.abs_diff_eq(want1, 1e-5) || r1.abs_diff_eq(-want1, 1e-5), "{order}");
+            assert!(
+                r1.abs_diff_eq(want1, 1e-5) || r1.abs_diff_eq(-want1, 1e-5),
+                "{order}"
+            );
             assert_eq!(t1, Vec3::new(0.0, 10.0, 0.0));
             // the Euler decomposition glam reports agrees
             let e = bvh.euler_order(1).unwrap();
@@ -452,8 +640,41 @@ mod tests {
             // global pose chains the child below the root
             let (g, p) = bvh.global_pose(Some(0));
             assert!(g[1].abs_diff_eq(r0 * r1, 1e-5));
-            assert!(p[1].abs_diff_eq(Vec3::new(1.0, 2.0, 3.0) + r0 * Vec3::new(0.0, 10.0, 0.0), 1e-4));
+            assert!(p[1].abs_diff_eq(
+                Vec3::new(1.0, 2.0, 3.0) + r0 * Vec3::new(0.0, 10.0, 0.0),
+                1e-4
+            ));
             assert_eq!(bvh.joints[1].end_site, Some(Vec3::new(0.0, 5.0, 0.0)));
+        }
+    }
+
+    #[test]
+    fn writer_round_trips_every_order() {
+        for order in ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"] {
+            let chans: Vec<String> = order.chars().map(|c| format!("{c}rotation")).collect();
+            let text = two_joint(&chans.join(" "), "1 2 3 10 20 30 40 50 60");
+            let bvh = Bvh::parse(&text, "t.bvh").unwrap();
+            let q = [
+                Quat::from_euler(EulerRot::YXZ, 0.3, -1.1, 2.0),
+                Quat::from_euler(EulerRot::XYZ, -0.2, 0.5, 2.9),
+            ];
+            let made = Bvh::from_local_poses(
+                bvh.joints.clone(),
+                0.01,
+                &[q.to_vec()],
+                &[Vec3::new(4.0, 5.0, 6.0)],
+            );
+            let back = Bvh::parse(&made.to_text(), "w.bvh").unwrap();
+            for i in 0..2 {
+                let (r, _) = back.local_transform(0, i);
+                assert!(
+                    r.abs_diff_eq(q[i], 1e-4) || r.abs_diff_eq(-q[i], 1e-4),
+                    "{order} joint {i}: {r:?} vs {:?}",
+                    q[i]
+                );
+            }
+            assert_eq!(back.local_transform(0, 0).1, Vec3::new(4.0, 5.0, 6.0));
+            assert_eq!(back.joints[1].end_site, bvh.joints[1].end_site);
         }
     }
 

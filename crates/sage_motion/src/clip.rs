@@ -62,7 +62,12 @@ impl Clip {
         if !(self.fps.is_finite() && self.fps > 0.0) {
             return Err(ClipError::BadFps(self.name.clone(), self.fps));
         }
-        for (f, (r, t)) in self.local_rotations.iter().zip(&self.root_translation).enumerate() {
+        for (f, (r, t)) in self
+            .local_rotations
+            .iter()
+            .zip(&self.root_translation)
+            .enumerate()
+        {
             let ok = t.is_finite()
                 && r.iter()
                     .all(|q| q.is_finite() && (q.length_squared() - 1.0).abs() < 1e-3);
@@ -99,7 +104,10 @@ impl Clip {
         for j in 0..NUM_JOINTS {
             r[j] = r0[j].slerp(r1[j], a).normalize();
         }
-        (r, self.root_translation[i].lerp(self.root_translation[k], a))
+        (
+            r,
+            self.root_translation[i].lerp(self.root_translation[k], a),
+        )
     }
 
     /// Resampled to `fps` by time: slerp for rotations, linear for the translation. The output
@@ -107,7 +115,10 @@ impl Clip {
     pub fn resample(&self, fps: f32) -> Clip {
         let n = self.num_frames();
         if n == 0 || (fps - self.fps).abs() < 1e-6 {
-            return Clip { fps, ..self.clone() };
+            return Clip {
+                fps,
+                ..self.clone()
+            };
         }
         let span = (n - 1) as f64 / self.fps as f64;
         let out_n = (span * fps as f64 + 1e-6).floor() as usize + 1;

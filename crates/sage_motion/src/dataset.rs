@@ -116,7 +116,12 @@ impl Dataset {
             buffers.push((
                 format!("clip{i}.rotations"),
                 vec![n, NUM_JOINTS, 4],
-                f32_bytes(c.local_rotations.iter().flatten().flat_map(|q| q.to_array())),
+                f32_bytes(
+                    c.local_rotations
+                        .iter()
+                        .flatten()
+                        .flat_map(|q| q.to_array()),
+                ),
             ));
             buffers.push((
                 format!("clip{i}.root"),
@@ -126,7 +131,12 @@ impl Dataset {
         }
         let views: Vec<(String, TensorView<'_>)> = buffers
             .iter()
-            .map(|(k, s, b)| Ok((k.clone(), TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| e.to_string())?)))
+            .map(|(k, s, b)| {
+                Ok((
+                    k.clone(),
+                    TensorView::new(Dtype::F32, s.clone(), b).map_err(|e| e.to_string())?,
+                ))
+            })
             .collect::<Result<_, String>>()?;
         let meta = HashMap::from([(
             "sagedata".to_string(),
@@ -139,7 +149,9 @@ impl Dataset {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), DatasetError> {
         let path = path.as_ref();
         let shown = path.display().to_string();
-        let bytes = self.to_bytes().map_err(|e| DatasetError::Format(shown.clone(), e))?;
+        let bytes = self
+            .to_bytes()
+            .map_err(|e| DatasetError::Format(shown.clone(), e))?;
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| DatasetError::Io(shown.clone(), e))?;
         }
@@ -158,7 +170,8 @@ impl Dataset {
             .as_ref()
             .and_then(|m| m.get("sagedata"))
             .ok_or_else(|| bad("no `sagedata` header (is this a weight file?)".into()))?;
-        let header: DatasetHeader = serde_json::from_str(json).map_err(|e| bad(format!("header: {e}")))?;
+        let header: DatasetHeader =
+            serde_json::from_str(json).map_err(|e| bad(format!("header: {e}")))?;
         if header.version != FORMAT_VERSION {
             return Err(bad(format!(
                 "format version {} (this build reads {FORMAT_VERSION}); re-run `sage data prepare`",
@@ -274,14 +287,32 @@ impl SplitManifest {
     /// subject's test frames stay within 125% of `fraction` of its frames, until they reach 85% of
     /// it (the smallest group if every group is larger); subjects with fewer than 3 groups stay in
     /// train. Deterministic for a given `seed`. `groups` are clips that belong together; every other clip is its own group.
-    pub fn make(dataset: &Dataset, groups: Vec<Vec<String>>, fraction: f64, seed: u64) -> SplitManifest {
+    pub fn make(
+        dataset: &Dataset,
+        groups: Vec<Vec<String>>,
+        fraction: f64,
+        seed: u64,
+    ) -> SplitManifest {
         use rand::SeedableRng;
         use rand::seq::SliceRandom;
-        let frames: HashMap<&str, usize> = dataset.clips.iter().map(|c| (c.name.as_str(), c.num_frames())).collect();
-        let subject: HashMap<&str, &str> = dataset.clips.iter().map(|c| (c.name.as_str(), c.subject.as_str())).collect();
+        let frames: HashMap<&str, usize> = dataset
+            .clips
+            .iter()
+            .map(|c| (c.name.as_str(), c.num_frames()))
+            .collect();
+        let subject: HashMap<&str, &str> = dataset
+            .clips
+            .iter()
+            .map(|c| (c.name.as_str(), c.subject.as_str()))
+            .collect();
         let mut all_groups: Vec<Vec<String>> = groups
             .iter()
-            .map(|g| g.iter().filter(|c| frames.contains_key(c.as_str())).cloned().collect::<Vec<_>>())
+            .map(|g| {
+                g.iter()
+                    .filter(|c| frames.contains_key(c.as_str()))
+                    .cloned()
+                    .collect::<Vec<_>>()
+            })
             .filter(|g| !g.is_empty())
             .collect();
         for c in &dataset.clips {
@@ -321,7 +352,9 @@ impl SplitManifest {
             }
             if held == 0 {
                 // every group is bigger than the target: hold out the smallest one
-                let i = (0..gs.len()).min_by_key(|&i| size(&gs[i])).expect("at least 3 groups");
+                let i = (0..gs.len())
+                    .min_by_key(|&i| size(&gs[i]))
+                    .expect("at least 3 groups");
                 chosen[i] = true;
             }
             for (g, c) in gs.into_iter().zip(chosen) {
@@ -381,7 +414,10 @@ impl Augment {
             c = mirror(&c);
         }
         if self.yaw_deg > 0.0 {
-            c = rotate_yaw(&c, rng.random_range(-self.yaw_deg..=self.yaw_deg).to_radians());
+            c = rotate_yaw(
+                &c,
+                rng.random_range(-self.yaw_deg..=self.yaw_deg).to_radians(),
+            );
         }
         c
     }
@@ -399,7 +435,11 @@ pub fn mirror(clip: &Clip) -> Clip {
             .iter()
             .map(|r| std::array::from_fn(|j| m(r[MIRROR[j]])))
             .collect(),
-        root_translation: clip.root_translation.iter().map(|t| Vec3::new(-t.x, t.y, t.z)).collect(),
+        root_translation: clip
+            .root_translation
+            .iter()
+            .map(|t| Vec3::new(-t.x, t.y, t.z))
+            .collect(),
         ..clip.clone()
     }
 }
@@ -465,7 +505,12 @@ pub fn stats(dataset: &Dataset, split: &SplitManifest) -> Stats {
     for c in &dataset.clips {
         let side = split.side(&c.name);
         s.per_split.entry(side).or_default().add(c);
-        s.per_subject.entry(c.subject.clone()).or_default().entry(side).or_default().add(c);
+        s.per_subject
+            .entry(c.subject.clone())
+            .or_default()
+            .entry(side)
+            .or_default()
+            .add(c);
     }
     s
 }
@@ -485,11 +530,18 @@ mod tests {
             local_rotations: (0..n)
                 .map(|i| {
                     std::array::from_fn(|j| {
-                        Quat::from_euler(glam::EulerRot::XYZ, 0.01 * (i + j) as f32, 0.2, -0.1 * j as f32)
+                        Quat::from_euler(
+                            glam::EulerRot::XYZ,
+                            0.01 * (i + j) as f32,
+                            0.2,
+                            -0.1 * j as f32,
+                        )
                     })
                 })
                 .collect(),
-            root_translation: (0..n).map(|i| Vec3::new(0.01 * i as f32, 0.3, 0.9)).collect(),
+            root_translation: (0..n)
+                .map(|i| Vec3::new(0.01 * i as f32, 0.3, 0.9))
+                .collect(),
         }
     }
 
@@ -507,7 +559,10 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         assert!(Dataset::from_bytes(&bytes[..bytes.len() / 2], "half").is_err());
         assert!(Dataset::from_bytes(b"nonsense", "junk").is_err());
-        assert!(matches!(Dataset::load(dir.path().join("missing")), Err(DatasetError::Io(..))));
+        assert!(matches!(
+            Dataset::load(dir.path().join("missing")),
+            Err(DatasetError::Io(..))
+        ));
     }
 
     #[test]
@@ -517,7 +572,9 @@ mod tests {
         // a left/right symmetric skeleton, so mirrored FK must be exactly the reflection
         let base = Skeleton::smpl_mean();
         let flip = |v: Vec3| Vec3::new(-v.x, v.y, v.z);
-        let s = Skeleton::from_offsets(std::array::from_fn(|j| 0.5 * (base.offsets[j] + flip(base.offsets[MIRROR[j]]))));
+        let s = Skeleton::from_offsets(std::array::from_fn(|j| {
+            0.5 * (base.offsets[j] + flip(base.offsets[MIRROR[j]]))
+        }));
         let (f, g) = (c.fk(&s), m.fk(&s));
         for t in 0..4 {
             for j in 0..NUM_JOINTS {
@@ -570,15 +627,23 @@ mod tests {
             clips.push(clip(&format!("60_{k:02}"), "60", 100));
             clips.push(clip(&format!("61_{k:02}"), "61", 100));
         }
-        let d = Dataset { description: String::new(), clips };
-        let groups: Vec<Vec<String>> = (0..5).map(|k| vec![format!("60_{k:02}"), format!("61_{k:02}")]).collect();
+        let d = Dataset {
+            description: String::new(),
+            clips,
+        };
+        let groups: Vec<Vec<String>> = (0..5)
+            .map(|k| vec![format!("60_{k:02}"), format!("61_{k:02}")])
+            .collect();
         let m = SplitManifest::make(&d, groups, 0.1, 7);
         m.check_groups().unwrap();
         let st = stats(&d, &m);
         let test = st.per_split[&Split::Test].frames as f64 / d.num_frames() as f64;
         assert!((0.08..0.25).contains(&test), "{test}");
         for s in ["01", "02"] {
-            assert!(st.per_subject[s].contains_key(&Split::Test), "{s} has test clips");
+            assert!(
+                st.per_subject[s].contains_key(&Split::Test),
+                "{s} has test clips"
+            );
         }
         // the pair subjects are held out together
         assert_eq!(

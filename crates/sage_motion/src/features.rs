@@ -47,7 +47,10 @@ impl TrackerFrame {
 
 /// Tracker poses of every frame of a clip (FK on `skeleton`).
 pub fn tracker_frames(clip: &Clip, skeleton: &Skeleton) -> Vec<TrackerFrame> {
-    clip.fk(skeleton).iter().map(TrackerFrame::from_fk).collect()
+    clip.fk(skeleton)
+        .iter()
+        .map(TrackerFrame::from_fk)
+        .collect()
 }
 
 /// One feature frame from the previous and the current tracker poses.
@@ -124,7 +127,9 @@ mod tests {
                     r
                 })
                 .collect(),
-            root_translation: (0..3).map(|t| Vec3::new(0.1 * t as f32, 0.0, 1.0)).collect(),
+            root_translation: (0..3)
+                .map(|t| Vec3::new(0.1 * t as f32, 0.0, 1.0))
+                .collect(),
         };
         let s = Skeleton::smpl_mean();
         let f = SparseFeatures::from_clip(&clip, &s);
@@ -137,7 +142,9 @@ mod tests {
                 let v = f.tracker(t - 1, k);
                 // rotation 6D: first two columns of Rz(0.2t)·Rx(90°)
                 let m = glam::Mat3::from_quat(g);
-                let want_rot = [m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z];
+                let want_rot = [
+                    m.x_axis.x, m.x_axis.y, m.x_axis.z, m.y_axis.x, m.y_axis.y, m.y_axis.z,
+                ];
                 // rotational velocity: R(t-1)^T R(t) = Rx(-90) Rz(0.2) Rx(90) = rotation 0.2 about
                 // Rx(-90)·Z = +Y  => columns (cos, 0, -sin), (0, 1, 0)
                 let (sn, cs) = 0.2f32.sin_cos();
@@ -146,7 +153,12 @@ mod tests {
                 let prev = Vec3::new(0.1 * (t - 1) as f32, 0.0, 1.0) + gp * rest[j];
                 for i in 0..6 {
                     assert!((v[i] - want_rot[i]).abs() < 1e-5, "rot t{t} k{k} i{i}");
-                    assert!((v[6 + i] - want_vel[i]).abs() < 1e-5, "rotvel t{t} k{k} i{i}: {} vs {}", v[6 + i], want_vel[i]);
+                    assert!(
+                        (v[6 + i] - want_vel[i]).abs() < 1e-5,
+                        "rotvel t{t} k{k} i{i}: {} vs {}",
+                        v[6 + i],
+                        want_vel[i]
+                    );
                 }
                 for i in 0..3 {
                     assert!((v[12 + i] - pos[i]).abs() < 1e-5, "pos");

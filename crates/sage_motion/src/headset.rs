@@ -46,7 +46,8 @@ impl HeadsetModel {
     pub fn apply(&self, frames: &[TrackerFrame]) -> (Vec<TrackerFrame>, Vec<[bool; NUM_TRACKERS]>) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.seed);
         let pos_n = Normal::new(0.0f32, self.position_noise_m.max(0.0)).expect("finite sigma");
-        let rot_n = Normal::new(0.0f32, self.rotation_noise_deg.max(0.0).to_radians()).expect("finite sigma");
+        let rot_n = Normal::new(0.0f32, self.rotation_noise_deg.max(0.0).to_radians())
+            .expect("finite sigma");
         let mut out = Vec::with_capacity(frames.len());
         let mut valid = Vec::with_capacity(frames.len());
         let mut last: Option<TrackerFrame> = None;
@@ -55,22 +56,30 @@ impl HeadsetModel {
             let mut f = src;
             let mut v = [true; NUM_TRACKERS];
             for k in 0..NUM_TRACKERS {
-                let noise = Vec3::new(pos_n.sample(&mut rng), pos_n.sample(&mut rng), pos_n.sample(&mut rng));
-                let aa = Vec3::new(rot_n.sample(&mut rng), rot_n.sample(&mut rng), rot_n.sample(&mut rng));
+                let noise = Vec3::new(
+                    pos_n.sample(&mut rng),
+                    pos_n.sample(&mut rng),
+                    pos_n.sample(&mut rng),
+                );
+                let aa = Vec3::new(
+                    rot_n.sample(&mut rng),
+                    rot_n.sample(&mut rng),
+                    rot_n.sample(&mut rng),
+                );
                 if self.position_noise_m > 0.0 {
                     f.positions[k] += noise;
                 }
                 if self.rotation_noise_deg > 0.0 {
-                    f.rotations[k] = (sage_body::rotation::axis_angle_to_quat(aa) * f.rotations[k]).normalize();
+                    f.rotations[k] =
+                        (sage_body::rotation::axis_angle_to_quat(aa) * f.rotations[k]).normalize();
                 }
                 let dropped = rand::Rng::random::<f32>(&mut rng) < self.drop_probability;
-                if dropped {
-                    if let Some(l) = &last {
+                if dropped
+                    && let Some(l) = &last {
                         f.positions[k] = l.positions[k];
                         f.rotations[k] = l.rotations[k];
                         v[k] = false;
                     }
-                }
             }
             last = Some(f);
             out.push(f);
@@ -100,7 +109,11 @@ mod tests {
         (0..n)
             .map(|t| TrackerFrame {
                 rotations: [Quat::from_rotation_z(0.01 * t as f32); 3],
-                positions: [Vec3::new(t as f32, 0.0, 1.6), Vec3::new(t as f32, 0.3, 1.0), Vec3::new(t as f32, -0.3, 1.0)],
+                positions: [
+                    Vec3::new(t as f32, 0.0, 1.6),
+                    Vec3::new(t as f32, 0.3, 1.0),
+                    Vec3::new(t as f32, -0.3, 1.0),
+                ],
             })
             .collect()
     }
@@ -111,7 +124,11 @@ mod tests {
         let (o, v) = HeadsetModel::perfect().apply(&f);
         assert_eq!(o, f);
         assert!(v.iter().all(|v| v.iter().all(|&x| x)));
-        let (o, _) = HeadsetModel { latency_frames: 2, ..HeadsetModel::perfect() }.apply(&f);
+        let (o, _) = HeadsetModel {
+            latency_frames: 2,
+            ..HeadsetModel::perfect()
+        }
+        .apply(&f);
         assert_eq!(o[5], f[3]);
         assert_eq!(o[0], f[0]);
     }
@@ -119,18 +136,38 @@ mod tests {
     #[test]
     fn noise_has_the_stated_size_and_is_seeded() {
         let f = frames(4000);
-        let m = HeadsetModel { position_noise_m: 0.01, rotation_noise_deg: 1.0, ..HeadsetModel::perfect() };
+        let m = HeadsetModel {
+            position_noise_m: 0.01,
+            rotation_noise_deg: 1.0,
+            ..HeadsetModel::perfect()
+        };
         let (o, _) = m.apply(&f);
-        let var: f32 = o.iter().zip(&f).map(|(a, b)| (a.positions[0] - b.positions[0]).length_squared()).sum::<f32>() / (3.0 * f.len() as f32);
+        let var: f32 = o
+            .iter()
+            .zip(&f)
+            .map(|(a, b)| (a.positions[0] - b.positions[0]).length_squared())
+            .sum::<f32>()
+            / (3.0 * f.len() as f32);
         assert!((var.sqrt() - 0.01).abs() < 0.001, "{}", var.sqrt());
         assert_eq!(m.apply(&f).0, o);
-        assert_ne!(HeadsetModel { seed: 11, ..m.clone() }.apply(&f).0, o);
+        assert_ne!(
+            HeadsetModel {
+                seed: 11,
+                ..m.clone()
+            }
+            .apply(&f)
+            .0,
+            o
+        );
     }
 
     #[test]
     fn dropped_frames_hold_and_are_flagged() {
         let f = frames(2000);
-        let m = HeadsetModel { drop_probability: 0.2, ..HeadsetModel::perfect() };
+        let m = HeadsetModel {
+            drop_probability: 0.2,
+            ..HeadsetModel::perfect()
+        };
         let (o, v) = m.apply(&f);
         let dropped: usize = v.iter().flatten().filter(|x| !**x).count();
         assert!((900..1500).contains(&dropped), "{dropped}");

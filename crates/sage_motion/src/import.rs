@@ -52,7 +52,9 @@ fn push_file(root: &Path, p: &Path, out: &mut Walk) {
         path: p.to_path_buf(),
         relative: rel,
     };
-    let ext = p.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    let ext = p
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
     match ext.as_deref() {
         Some("bvh") | Some("npz") => out.motion.push(f),
         _ => out.skipped.push(f),
@@ -102,18 +104,26 @@ pub enum Imported {
 /// directory names the subject.
 pub fn name_and_subject(relative: &str) -> (String, String) {
     let path = Path::new(relative);
-    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    if let Some((a, b)) = stem.split_once('_') {
-        if !a.is_empty() && a.chars().all(|c| c.is_ascii_digit()) && b.chars().all(|c| c.is_ascii_digit()) {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    if let Some((a, b)) = stem.split_once('_')
+        && !a.is_empty()
+            && a.chars().all(|c| c.is_ascii_digit())
+            && b.chars().all(|c| c.is_ascii_digit())
+        {
             return (stem.clone(), a.to_string());
         }
-    }
     let parent = path
         .parent()
         .and_then(|p| p.file_name())
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "unknown".into());
-    let name = relative.trim_end_matches(".npz").trim_end_matches(".bvh").replace('/', "_");
+    let name = relative
+        .trim_end_matches(".npz")
+        .trim_end_matches(".bvh")
+        .replace('/', "_");
     (name, parent)
 }
 
@@ -128,7 +138,7 @@ pub fn import_file(file: &FoundFile, opts: &ImportOptions) -> Result<Imported, S
     if is_npz {
         return match load_amass_npz(&file.path, &name, &subject, &opts.amass) {
             Ok(c) => Ok(Imported::Clip(Box::new(c), "amass".into(), q.reasons)),
-            Err(AmassError::NotMotion(m)) => Ok(Imported::Skipped(format!("{m}"))),
+            Err(AmassError::NotMotion(m)) => Ok(Imported::Skipped(m.to_string())),
             Err(e) => Err(e.to_string()),
         };
     }
@@ -156,7 +166,10 @@ mod tests {
 
     #[test]
     fn names() {
-        assert_eq!(name_and_subject("mb/02/02_01.bvh"), ("02_01".into(), "02".into()));
+        assert_eq!(
+            name_and_subject("mb/02/02_01.bvh"),
+            ("02_01".into(), "02".into())
+        );
         assert_eq!(
             name_and_subject("ACCAD/Female1/B3_walk_poses.npz"),
             ("ACCAD_Female1_B3_walk_poses".into(), "Female1".into())

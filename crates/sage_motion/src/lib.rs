@@ -12,7 +12,9 @@
 //! * [`recording`]: the tracker recording format;
 //! * [`metrics`]: MPJRE, MPJPE, MPJVE, Jitter, Hand/Upper/Lower/Root PE as SAGE evaluates them.
 
-
+// Joint-indexed math (parents, offsets, per-joint arrays) reads better with explicit indices.
+#![warn(missing_docs)]
+#![allow(clippy::needless_range_loop)]
 
 pub mod amass;
 pub mod bvh;

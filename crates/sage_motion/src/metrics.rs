@@ -54,7 +54,11 @@ pub fn wrapped_axis_angle_diff(gt: Quat, pred: Quat) -> Vec3 {
 }
 
 /// Joint positions of a sequence, predicted root placed so joint 15 meets `head`.
-pub fn head_aligned_positions(skeleton: &Skeleton, local: &[[Quat; NUM_JOINTS]], head: &[Vec3]) -> Vec<[Vec3; NUM_JOINTS]> {
+pub fn head_aligned_positions(
+    skeleton: &Skeleton,
+    local: &[[Quat; NUM_JOINTS]],
+    head: &[Vec3],
+) -> Vec<[Vec3; NUM_JOINTS]> {
     local
         .iter()
         .zip(head)
@@ -100,8 +104,16 @@ pub fn evaluate_sequence(
     gt_root: &[Vec3],
     fps: f64,
 ) -> Metrics {
-    assert_eq!(pred_local.len(), gt_local.len(), "prediction and ground truth lengths differ");
-    assert_eq!(gt_local.len(), gt_root.len(), "one root per ground-truth frame");
+    assert_eq!(
+        pred_local.len(),
+        gt_local.len(),
+        "prediction and ground truth lengths differ"
+    );
+    assert_eq!(
+        gt_local.len(),
+        gt_root.len(),
+        "one root per ground-truth frame"
+    );
     let n = gt_local.len();
     let gt: Vec<[Vec3; NUM_JOINTS]> = gt_local
         .iter()
@@ -129,7 +141,11 @@ pub fn evaluate_sequence(
             vel += vp.distance(vg) as f64;
         }
     }
-    let mpjve = if n > 1 { vel / ((n - 1) * NUM_JOINTS) as f64 * 100.0 } else { 0.0 };
+    let mpjve = if n > 1 {
+        vel / ((n - 1) * NUM_JOINTS) as f64 * 100.0
+    } else {
+        0.0
+    };
     Metrics {
         mpjre,
         mpjpe: mean_error(&pred, &gt, &all) * 100.0,
@@ -169,7 +185,15 @@ pub fn format_table(rows: &[(&str, Metrics)]) -> String {
     for (label, m) in rows {
         s.push_str(&format!(
             "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-            m.mpjre, m.mpjpe, m.mpjve, m.jitter, m.hand_pe, m.upper_pe, m.lower_pe, m.root_pe, m.gt_jitter
+            m.mpjre,
+            m.mpjpe,
+            m.mpjve,
+            m.jitter,
+            m.hand_pe,
+            m.upper_pe,
+            m.lower_pe,
+            m.root_pe,
+            m.gt_jitter
         ));
     }
     s
@@ -190,7 +214,10 @@ mod tests {
         let (r, t) = still(10);
         let m = evaluate_sequence(&Skeleton::smpl_mean(), &r, &r, &t, 60.0);
         assert!(m.mpjre.abs() < 1e-9, "{m:?}");
-        assert!(m.mpjpe.abs() < 1e-4 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-4, "{m:?}");
+        assert!(
+            m.mpjpe.abs() < 1e-4 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-4,
+            "{m:?}"
+        );
     }
 
     #[test]
@@ -222,8 +249,14 @@ mod tests {
         let s = Skeleton::smpl_mean();
         let m = evaluate_sequence(&s, &pred, &gt, &t, 60.0);
         let o = s.offsets[20];
-        let d = (Quat::from_rotation_y(std::f32::consts::FRAC_PI_2) * o - o).length() as f64 * 100.0;
-        assert!((m.mpjpe - d / 22.0).abs() < 1e-3, "{} vs {}", m.mpjpe, d / 22.0);
+        let d =
+            (Quat::from_rotation_y(std::f32::consts::FRAC_PI_2) * o - o).length() as f64 * 100.0;
+        assert!(
+            (m.mpjpe - d / 22.0).abs() < 1e-3,
+            "{} vs {}",
+            m.mpjpe,
+            d / 22.0
+        );
         assert!((m.hand_pe - d / 2.0).abs() < 1e-3);
         assert!((m.upper_pe - d / 13.0).abs() < 1e-3);
         assert!(m.lower_pe.abs() < 1e-4 && m.root_pe.abs() < 1e-4);
@@ -238,10 +271,15 @@ mod tests {
         // head-aligned, so it moves the same way; then rotate the pred's knee on frame 3 only.
         let n = 6;
         let (gt, _) = still(n);
-        let root: Vec<Vec3> = (0..n).map(|i| Vec3::new(0.01 * i as f32, 0.0, 1.0)).collect();
+        let root: Vec<Vec3> = (0..n)
+            .map(|i| Vec3::new(0.01 * i as f32, 0.0, 1.0))
+            .collect();
         let s = Skeleton::smpl_mean();
         let m = evaluate_sequence(&s, &gt, &gt, &root, 60.0);
-        assert!(m.gt_jitter.abs() < 1e-3 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-3, "{m:?}");
+        assert!(
+            m.gt_jitter.abs() < 1e-3 && m.jitter.abs() < 1e-3 && m.mpjve.abs() < 1e-3,
+            "{m:?}"
+        );
         // one joint displaced by e on one frame: the third differences over t=3..5 see it with
         // weights 1, 3, 3, 1 depending on position. Frame 3 displaced: terms t=3 (coef 1),
         // t=4 (coef 3), t=5 (coef 3) → sum 7e·fps³ over (n−3)·22 terms.
@@ -252,7 +290,11 @@ mod tests {
         let e = fk_a.positions[10].distance(fk_b.positions[10]) as f64;
         let m = evaluate_sequence(&s, &pred, &gt, &root, 60.0);
         let want = 7.0 * e * 60f64.powi(3) / (3.0 * 22.0) / 100.0;
-        assert!((m.jitter - want).abs() < 1e-3 * want.max(1.0), "{} vs {want}", m.jitter);
+        assert!(
+            (m.jitter - want).abs() < 1e-3 * want.max(1.0),
+            "{} vs {want}",
+            m.jitter
+        );
         // velocity error: frames 3 and 4 differ by e·fps on one joint → 2·e·60 over 5·22 terms
         let want_v = 2.0 * e * 60.0 / (5.0 * 22.0) * 100.0;
         assert!((m.mpjve - want_v).abs() < 1e-3, "{} vs {want_v}", m.mpjve);
@@ -260,8 +302,14 @@ mod tests {
 
     #[test]
     fn per_sequence_then_mean_over_sequences() {
-        let a = Metrics { mpjpe: 1.0, ..Default::default() };
-        let b = Metrics { mpjpe: 3.0, ..Default::default() };
+        let a = Metrics {
+            mpjpe: 1.0,
+            ..Default::default()
+        };
+        let b = Metrics {
+            mpjpe: 3.0,
+            ..Default::default()
+        };
         // a long and a short sequence count equally
         assert_eq!(mean_over_sequences(&[a, b]).mpjpe, 2.0);
         let t = format_table(&[("x", a)]);

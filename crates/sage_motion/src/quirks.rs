@@ -72,9 +72,11 @@ pub enum QuirksError {
 impl Quirks {
     /// Parses a TOML table and checks every glob.
     pub fn from_toml(text: &str, name: &str) -> Result<Quirks, QuirksError> {
-        let q: Quirks = toml::from_str(text).map_err(|e| QuirksError::Parse(name.into(), e.to_string()))?;
+        let q: Quirks =
+            toml::from_str(text).map_err(|e| QuirksError::Parse(name.into(), e.to_string()))?;
         for row in &q.quirks {
-            glob::Pattern::new(&row.files).map_err(|e| QuirksError::Glob(row.files.clone(), e.to_string()))?;
+            glob::Pattern::new(&row.files)
+                .map_err(|e| QuirksError::Glob(row.files.clone(), e.to_string()))?;
         }
         Ok(q)
     }
@@ -96,7 +98,9 @@ impl Quirks {
             require_literal_leading_dot: false,
         };
         for row in &self.quirks {
-            let Ok(p) = glob::Pattern::new(&row.files) else { continue };
+            let Ok(p) = glob::Pattern::new(&row.files) else {
+                continue;
+            };
             if p.matches_with(relative_path, opts) {
                 if let Some(d) = row.drop_first_frames {
                     a.drop_first_frames = d;

@@ -32,7 +32,10 @@
 
 use crate::clip::Clip;
 use glam::{Quat, Vec3};
-use sage_body::{NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot};
+use sage_body::{
+    NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos,
+    model_to_bevy_rot,
+};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, Write};
 use std::path::Path;
@@ -177,14 +180,19 @@ fn check_frame(l: &FrameLine) -> Result<RecordingFrame, String> {
             return Err(format!("pose {k} has a non-finite value"));
         }
         if l.valid[k] && (p.rotation.length() - 1.0).abs() > 1e-3 {
-            return Err(format!("pose {k} is valid but its quaternion is not unit length"));
+            return Err(format!(
+                "pose {k} is valid but its quaternion is not unit length"
+            ));
         }
     }
     let ground_truth = match &l.gt {
         None => None,
         Some(g) => {
             if g.rot.len() != NUM_JOINTS {
-                return Err(format!("gt has {} rotations, expected {NUM_JOINTS}", g.rot.len()));
+                return Err(format!(
+                    "gt has {} rotations, expected {NUM_JOINTS}",
+                    g.rot.len()
+                ));
             }
             let root_position = Vec3::from_array(g.root);
             let mut local_rotations = [Quat::IDENTITY; NUM_JOINTS];
@@ -198,7 +206,10 @@ fn check_frame(l: &FrameLine) -> Result<RecordingFrame, String> {
             if !root_position.is_finite() {
                 return Err("gt root is not finite".into());
             }
-            Some(GroundTruth { root_position, local_rotations })
+            Some(GroundTruth {
+                root_position,
+                local_rotations,
+            })
         }
     };
     Ok(RecordingFrame {
@@ -253,18 +264,38 @@ impl Recording {
 
     /// Reads a recording; `file` names it in errors.
     pub fn read(r: impl BufRead, file: &str) -> Result<Recording, RecordingError> {
-        let err = |line: usize, message: String| RecordingError { file: file.into(), line, message };
-        let lines: Vec<String> = r.lines().collect::<Result<_, _>>().map_err(|e| err(0, e.to_string()))?;
+        let err = |line: usize, message: String| RecordingError {
+            file: file.into(),
+            line,
+            message,
+        };
+        let lines: Vec<String> = r
+            .lines()
+            .collect::<Result<_, _>>()
+            .map_err(|e| err(0, e.to_string()))?;
         let first = lines.first().ok_or_else(|| err(1, "empty file".into()))?;
         let header: RecordingHeader =
             serde_json::from_str(first).map_err(|e| err(1, format!("bad header: {e}")))?;
         if header.format != FORMAT_TAG {
-            return Err(err(1, format!("format is `{}`, expected `{FORMAT_TAG}`", header.format)));
+            return Err(err(
+                1,
+                format!("format is `{}`, expected `{FORMAT_TAG}`", header.format),
+            ));
         }
         if header.version != VERSION {
-            return Err(err(1, format!("version {} is not supported (this build reads {VERSION})", header.version)));
+            return Err(err(
+                1,
+                format!(
+                    "version {} is not supported (this build reads {VERSION})",
+                    header.version
+                ),
+            ));
         }
-        let mut rec = Recording { header, frames: Vec::new(), warnings: Vec::new() };
+        let mut rec = Recording {
+            header,
+            frames: Vec::new(),
+            warnings: Vec::new(),
+        };
         let n = lines.len();
         for (i, text) in lines.iter().enumerate().skip(1) {
             let line_no = i + 1;
@@ -283,11 +314,16 @@ impl Recording {
                 Err(e) => return Err(err(line_no, format!("bad frame: {e}"))),
             };
             let frame = check_frame(&parsed).map_err(|m| err(line_no, m))?;
-            if let Some(prev) = rec.frames.last() {
-                if frame.time <= prev.time {
-                    return Err(err(line_no, format!("time {} does not increase (previous {})", frame.time, prev.time)));
+            if let Some(prev) = rec.frames.last()
+                && frame.time <= prev.time {
+                    return Err(err(
+                        line_no,
+                        format!(
+                            "time {} does not increase (previous {})",
+                            frame.time, prev.time
+                        ),
+                    ));
                 }
-            }
             rec.frames.push(frame);
         }
         Ok(rec)
@@ -297,14 +333,22 @@ impl Recording {
     pub fn from_path(path: impl AsRef<Path>) -> Result<Recording, RecordingError> {
         let path = path.as_ref();
         let shown = path.display().to_string();
-        let f = std::fs::File::open(path).map_err(|e| RecordingError { file: shown.clone(), line: 0, message: e.to_string() })?;
+        let f = std::fs::File::open(path).map_err(|e| RecordingError {
+            file: shown.clone(),
+            line: 0,
+            message: e.to_string(),
+        })?;
         Recording::read(std::io::BufReader::new(f), &shown)
     }
 
     /// A `joint` recording of a clip: the SMPL joints 15/20/21 (FK on the mean skeleton) and the
     /// ground truth, converted to the Bevy frame; time stamps `k / fps`.
     pub fn from_clip(clip: &Clip, skeleton: &Skeleton) -> Recording {
-        let mut rec = Recording::new(PoseKind::Joint, &clip.name, &format!("synthesised from clip {} ({})", clip.name, clip.source));
+        let mut rec = Recording::new(
+            PoseKind::Joint,
+            &clip.name,
+            &format!("synthesised from clip {} ({})", clip.name, clip.source),
+        );
         for (k, f) in clip.fk(skeleton).iter().enumerate() {
             let poses = sage_body::skeleton::TRACKER_JOINTS.map(|j| Pose {
                 position: model_to_bevy_pos(f.positions[j]),
@@ -358,7 +402,10 @@ pub struct RecordingWriter<W: Write> {
 impl RecordingWriter<std::io::BufWriter<std::fs::File>> {
     /// Creates the file and writes the header.
     pub fn create(path: impl AsRef<Path>, header: &RecordingHeader) -> std::io::Result<Self> {
-        RecordingWriter::new(std::io::BufWriter::new(std::fs::File::create(path)?), header)
+        RecordingWriter::new(
+            std::io::BufWriter::new(std::fs::File::create(path)?),
+            header,
+        )
     }
 }
 
@@ -377,7 +424,10 @@ impl<W: Write> RecordingWriter<W> {
         let line = frame_to_line(frame);
         check_frame(&line).map_err(|m| std::io::Error::new(std::io::ErrorKind::InvalidInput, m))?;
         if self.last_time.is_some_and(|t| frame.time <= t) {
-            return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, "time does not increase"));
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "time does not increase",
+            ));
         }
         serde_json::to_writer(&mut self.w, &line)?;
         self.w.write_all(b"\n")?;
@@ -411,7 +461,9 @@ mod tests {
                     r
                 })
                 .collect(),
-            root_translation: (0..5).map(|i| Vec3::new(0.1 * i as f32, 0.0, 0.95)).collect(),
+            root_translation: (0..5)
+                .map(|i| Vec3::new(0.1 * i as f32, 0.0, 0.95))
+                .collect(),
         }
     }
 
@@ -458,7 +510,11 @@ mod tests {
         assert_eq!(e.line, 3);
         // time going backwards
         let mut l: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
-        l[3] = l[3].replacen("\"t\":0.033333335", "\"t\":0.0", 1).replacen("\"t\":0.03333333333333333", "\"t\":0.0", 1);
+        l[3] = l[3].replacen("\"t\":0.033333335", "\"t\":0.0", 1).replacen(
+            "\"t\":0.03333333333333333",
+            "\"t\":0.0",
+            1,
+        );
         let e = read(l.join("\n")).unwrap_err();
         assert!(e.message.contains("does not increase"), "{e}");
         // NaN is not JSON; a null position is a type error

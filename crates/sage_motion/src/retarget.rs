@@ -149,8 +149,10 @@ impl Retargeter {
 
         // Body frames: source rest and SMPL rest.
         let head = rest[req(15)];
-        let b_src = body_frame(rest[req(1)] - rest[req(2)], head - rest[req(0)])
-            .ok_or_else(|| RetargetError::Degenerate("hips coincide or head is level with the pelvis".into()))?;
+        let b_src =
+            body_frame(rest[req(1)] - rest[req(2)], head - rest[req(0)]).ok_or_else(|| {
+                RetargetError::Degenerate("hips coincide or head is level with the pelvis".into())
+            })?;
         let b_smpl = body_frame(smpl_rest[1] - smpl_rest[2], smpl_rest[15] - smpl_rest[0])
             .expect("SMPL rest is not degenerate");
         let body = Quat::from_mat3(&(b_src * b_smpl.transpose())).normalize();
@@ -176,11 +178,20 @@ impl Retargeter {
             driver[j] = s(j);
             if let Some(c) = MAIN_CHILD[j] {
                 let a = if s(c).is_some() {
-                    Aim::Joint { b: c, smpl_dir: off[c] }
+                    Aim::Joint {
+                        b: c,
+                        smpl_dir: off[c],
+                    }
                 } else if let Some(c2) = MAIN_CHILD[c].filter(|&c2| s(c2).is_some()) {
-                    Aim::Joint { b: c2, smpl_dir: off[c] + off[c2] }
+                    Aim::Joint {
+                        b: c2,
+                        smpl_dir: off[c] + off[c2],
+                    }
                 } else if let Some(end) = s(j).and_then(|sj| bvh.joints[sj].end_site) {
-                    Aim::EndSite { end, smpl_dir: off[c] }
+                    Aim::EndSite {
+                        end,
+                        smpl_dir: off[c],
+                    }
                 } else {
                     Aim::None
                 };
@@ -206,11 +217,14 @@ impl Retargeter {
         // The first mapped joint of `chain` whose source position differs from `from`'s.
         let first_apart = |from: usize, chain: &[usize]| -> Option<usize> {
             let sf = rest[s(from)?];
-            chain.iter().copied().find(|&c| s(c).is_some_and(|sc| (rest[sc] - sf).length() > 1e-6))
+            chain
+                .iter()
+                .copied()
+                .find(|&c| s(c).is_some_and(|sc| (rest[sc] - sf).length() > 1e-6))
         };
         // Pelvis: spine primary, hips secondary.
-        if let Some(b) = first_apart(0, &[3, 6, 9, 12, 15]) {
-            if let Some(q) = triad(
+        if let Some(b) = first_apart(0, &[3, 6, 9, 12, 15])
+            && let Some(q) = triad(
                 smpl_rest[b] - smpl_rest[0],
                 smpl_rest[1] - smpl_rest[2],
                 rest[req(b)] - rest[req(0)],
@@ -218,10 +232,9 @@ impl Retargeter {
             ) {
                 align[0] = q;
             }
-        }
         // Spine3: neck (or head) primary, shoulders secondary.
-        if let Some(b) = s(9).and_then(|_| first_apart(9, &[12, 15])) {
-            if let Some(q) = triad(
+        if let Some(b) = s(9).and_then(|_| first_apart(9, &[12, 15]))
+            && let Some(q) = triad(
                 smpl_rest[b] - smpl_rest[9],
                 smpl_rest[16] - smpl_rest[17],
                 rest[req(b)] - rest[s(9).expect("mapped")],
@@ -229,11 +242,10 @@ impl Retargeter {
             ) {
                 align[9] = q;
             }
-        }
         // Unmapped leaves follow their parent's source joint.
         for &j in &LEAF_JOINTS {
             if driver[j].is_none() {
-                driver[j] = PARENTS[j].and_then(|p| s(p));
+                driver[j] = PARENTS[j].and_then(&s);
                 align[j] = body;
             }
         }
@@ -283,7 +295,9 @@ impl Retargeter {
     /// Source joint positions of `frame` in the model frame, scaled to SMPL size.
     pub fn source_positions(&self, bvh: &Bvh, frame: usize) -> Vec<Vec3> {
         let (_, p) = bvh.global_pose(Some(frame));
-        p.into_iter().map(|x| self.to_model_pos(x) * self.scale).collect()
+        p.into_iter()
+            .map(|x| self.to_model_pos(x) * self.scale)
+            .collect()
     }
 
     /// The aligned source orientation `W · G_src · C_j` of every SMPL joint that has a driver.
@@ -312,9 +326,10 @@ impl Retargeter {
             if mapped(j) {
                 let sj = self.map.source[j].expect("mapped");
                 let (target, smpl_dir) = match self.aim[j] {
-                    Aim::Joint { b, smpl_dir } => {
-                        (p[self.map.source[b].expect("aim at mapped")] - p[sj], smpl_dir)
-                    }
+                    Aim::Joint { b, smpl_dir } => (
+                        p[self.map.source[b].expect("aim at mapped")] - p[sj],
+                        smpl_dir,
+                    ),
                     Aim::EndSite { end, smpl_dir } => (g[sj] * end, smpl_dir),
                     Aim::None => (Vec3::ZERO, Vec3::ZERO),
                 };
@@ -369,12 +384,15 @@ impl Retargeter {
                             dir += acc * self.target.offsets[next];
                         }
                         if let Some(t) = reaim {
-                            out[parent] = (sage_body::rotation::swing_between(dir, t) * out[parent]).normalize();
+                            out[parent] = (sage_body::rotation::swing_between(dir, t)
+                                * out[parent])
+                                .normalize();
                         }
                     }
                     // final shares for the re-aimed parent
                     let ga = out[parent];
-                    let step = Quat::IDENTITY.slerp(ga.conjugate() * out[b], 1.0 / (chain.len() + 1) as f32);
+                    let step = Quat::IDENTITY
+                        .slerp(ga.conjugate() * out[b], 1.0 / (chain.len() + 1) as f32);
                     let mut acc = ga;
                     for &k in &chain {
                         acc = (acc * step).normalize();
@@ -384,7 +402,9 @@ impl Retargeter {
                 None => out[j] = out[parent],
             }
         }
-        let hips = 0.5 * (p[self.map.source[1].expect("hip mapped")] + p[self.map.source[2].expect("hip mapped")]);
+        let hips = 0.5
+            * (p[self.map.source[1].expect("hip mapped")]
+                + p[self.map.source[2].expect("hip mapped")]);
         let root = self.to_model_pos(hips) * self.scale + out[0] * self.pelvis_from_hips;
         (out, root)
     }
@@ -404,7 +424,9 @@ impl Retargeter {
     pub fn measured_bones(&self) -> Vec<(usize, usize, usize, usize)> {
         let mut v = Vec::new();
         for b in 1..NUM_JOINTS {
-            let Some(sb) = self.map.source[b] else { continue };
+            let Some(sb) = self.map.source[b] else {
+                continue;
+            };
             let mut a = PARENTS[b];
             while let Some(x) = a {
                 if self.map.source[x].is_some() {
@@ -453,7 +475,10 @@ pub struct BoneSample {
 pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -> RetargetQuality {
     let bones = r.measured_bones();
     let mut q = RetargetQuality {
-        bones: bones.iter().map(|&(a, b, _, _)| ((a, b), Vec::new())).collect(),
+        bones: bones
+            .iter()
+            .map(|&(a, b, _, _)| ((a, b), Vec::new()))
+            .collect(),
         leaf_errors: LEAF_JOINTS.iter().map(|&j| (j, Vec::new())).collect(),
     };
     let (rest_g, rest) = bvh.global_pose(None);
@@ -465,7 +490,10 @@ pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -
         .map(|&(a, b, sa, sb)| {
             let u = rest_global[a].conjugate() * r.to_model_pos(rest[sb] - rest[sa]);
             let v = rest_fk.positions[b] - rest_fk.positions[a];
-            (u, u.angle_between(rest_global[a].conjugate() * v).to_degrees())
+            (
+                u,
+                u.angle_between(rest_global[a].conjugate() * v).to_degrees(),
+            )
         })
         .collect();
     for f in (first..bvh.num_frames).step_by(stride.max(1)) {
@@ -528,7 +556,10 @@ pub fn retarget_bvh(
     opts: &RetargetOptions,
 ) -> Result<(Clip, Retargeter), RetargetError> {
     if bvh.num_frames <= opts.drop_first_frames {
-        return Err(RetargetError::NoFrames(bvh.num_frames, opts.drop_first_frames));
+        return Err(RetargetError::NoFrames(
+            bvh.num_frames,
+            opts.drop_first_frames,
+        ));
     }
     let r = Retargeter::new(bvh, map, Skeleton::smpl_mean())?;
     let (rots, trans) = r.retarget_frames(bvh, opts.drop_first_frames);

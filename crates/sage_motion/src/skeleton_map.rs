@@ -53,7 +53,9 @@ pub struct SkeletonMap {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MapError {
     /// No built-in convention matched.
-    #[error("no built-in skeleton convention matches this hierarchy (joints: {0}); write a map file")]
+    #[error(
+        "no built-in skeleton convention matches this hierarchy (joints: {0}); write a map file"
+    )]
     NoConvention(String),
     /// A required SMPL joint is not mapped.
     #[error("map `{0}` leaves required SMPL joint(s) unmapped: {1}")]
@@ -297,7 +299,12 @@ pub fn detect(bvh: &Bvh) -> Result<SkeletonMap, MapError> {
             source: h,
         });
     }
-    let listed: Vec<&str> = bvh.joints.iter().take(12).map(|j| j.name.as_str()).collect();
+    let listed: Vec<&str> = bvh
+        .joints
+        .iter()
+        .take(12)
+        .map(|j| j.name.as_str())
+        .collect();
     Err(MapError::NoConvention(format!(
         "{}{}",
         listed.join(", "),
@@ -320,9 +327,11 @@ impl MapFile {
     pub fn from_path(path: impl AsRef<Path>) -> Result<MapFile, MapError> {
         let path = path.as_ref();
         let shown = path.display().to_string();
-        let text =
-            std::fs::read_to_string(path).map_err(|e| MapError::File(shown.clone(), e.to_string()))?;
-        let is_json = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| MapError::File(shown.clone(), e.to_string()))?;
+        let is_json = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"));
         let mut m: MapFile = if is_json {
             serde_json::from_str(&text).map_err(|e| MapError::File(shown.clone(), e.to_string()))?
         } else {
@@ -370,7 +379,10 @@ impl SkeletonMap {
         if missing.is_empty() {
             Ok(())
         } else {
-            Err(MapError::MissingRequired(self.convention.clone(), missing.join(", ")))
+            Err(MapError::MissingRequired(
+                self.convention.clone(),
+                missing.join(", "),
+            ))
         }
     }
 }
