@@ -16,7 +16,6 @@
 //! (+X = body's left, +Z = facing direction).
 
 #![warn(missing_docs)]
-
 // Joint-indexed math (parents, offsets, per-joint arrays) reads better with explicit indices.
 #![allow(clippy::needless_range_loop)]
 

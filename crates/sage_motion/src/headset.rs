@@ -74,12 +74,11 @@ impl HeadsetModel {
                         (sage_body::rotation::axis_angle_to_quat(aa) * f.rotations[k]).normalize();
                 }
                 let dropped = rand::Rng::random::<f32>(&mut rng) < self.drop_probability;
-                if dropped
-                    && let Some(l) = &last {
-                        f.positions[k] = l.positions[k];
-                        f.rotations[k] = l.rotations[k];
-                        v[k] = false;
-                    }
+                if dropped && let Some(l) = &last {
+                    f.positions[k] = l.positions[k];
+                    f.rotations[k] = l.rotations[k];
+                    v[k] = false;
+                }
             }
             last = Some(f);
             out.push(f);

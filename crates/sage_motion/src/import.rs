@@ -110,11 +110,11 @@ pub fn name_and_subject(relative: &str) -> (String, String) {
         .unwrap_or_default();
     if let Some((a, b)) = stem.split_once('_')
         && !a.is_empty()
-            && a.chars().all(|c| c.is_ascii_digit())
-            && b.chars().all(|c| c.is_ascii_digit())
-        {
-            return (stem.clone(), a.to_string());
-        }
+        && a.chars().all(|c| c.is_ascii_digit())
+        && b.chars().all(|c| c.is_ascii_digit())
+    {
+        return (stem.clone(), a.to_string());
+    }
     let parent = path
         .parent()
         .and_then(|p| p.file_name())

@@ -315,15 +315,16 @@ impl Recording {
             };
             let frame = check_frame(&parsed).map_err(|m| err(line_no, m))?;
             if let Some(prev) = rec.frames.last()
-                && frame.time <= prev.time {
-                    return Err(err(
-                        line_no,
-                        format!(
-                            "time {} does not increase (previous {})",
-                            frame.time, prev.time
-                        ),
-                    ));
-                }
+                && frame.time <= prev.time
+            {
+                return Err(err(
+                    line_no,
+                    format!(
+                        "time {} does not increase (previous {})",
+                        frame.time, prev.time
+                    ),
+                ));
+            }
             rec.frames.push(frame);
         }
         Ok(rec)

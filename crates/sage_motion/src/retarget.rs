@@ -229,9 +229,10 @@ impl Retargeter {
                 smpl_rest[1] - smpl_rest[2],
                 rest[req(b)] - rest[req(0)],
                 rest[req(1)] - rest[req(2)],
-            ) {
-                align[0] = q;
-            }
+            )
+        {
+            align[0] = q;
+        }
         // Spine3: neck (or head) primary, shoulders secondary.
         if let Some(b) = s(9).and_then(|_| first_apart(9, &[12, 15]))
             && let Some(q) = triad(
@@ -239,9 +240,10 @@ impl Retargeter {
                 smpl_rest[16] - smpl_rest[17],
                 rest[req(b)] - rest[s(9).expect("mapped")],
                 rest[req(16)] - rest[req(17)],
-            ) {
-                align[9] = q;
-            }
+            )
+        {
+            align[9] = q;
+        }
         // Unmapped leaves follow their parent's source joint.
         for &j in &LEAF_JOINTS {
             if driver[j].is_none() {
