@@ -1,0 +1,335 @@
+//! Inference: the streaming [`Estimator`] for online use (one avatar, or many batched with
+//! [`step_batch`]) and [`estimate_clip`] for offline use, which batches every window of a clip.
+//!
+//! As the official inference: the stream starts with the first feature frame repeated to fill
+//! the 20-frame window; each new frame slides the window; the upper latent is sampled (DDIM from
+//! `N(0, I) × 0.01`), then the lower latent conditioned on it, then the decoder gives 20 frames of
+//! which only the last is kept; the refiner GRU carries its state from frame to frame.
+//!
+//! Sampling is seeded and reproducible: the initial noise of window `i` (the window ending at
+//! feature frame `i`) is drawn from its own RNG seeded by `(seed, i)`, so streaming and batched
+//! inference see the same noise. (candle's CPU RNG cannot be seeded.)
+
+use crate::input::canonicalize;
+use crate::model::SageModel;
+use crate::refiner::RefinerState;
+use candle_core::{Result, Tensor};
+use glam::Quat;
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use sage_body::NUM_JOINTS;
+use sage_body::rotation::rot6d_to_quat;
+use sage_motion::features::{FEATURE_DIM, SparseFeatures, TrackerFrame, feature_frame};
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+/// One estimated pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseEstimate {
+    /// Local rotations of the 22 joints (joint 0 global, model frame).
+    pub local_rotations: [Quat; NUM_JOINTS],
+    /// The refined 6D output (root 6, then joints 1–21), canonical frame.
+    pub rot6d: Vec<f32>,
+    /// The decoder's output before the refiner, canonical frame.
+    pub unrefined: Vec<f32>,
+}
+
+/// The initial noise of window `index`: `(upper, lower)`, each `T/2 × latent`, scaled by the
+/// sampler's initial-noise factor.
+pub fn window_noise(
+    seed: u64,
+    index: u64,
+    half: usize,
+    latent: usize,
+    scale: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mix = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(mix);
+    let mut draw = || -> Vec<f32> {
+        (0..half * latent)
+            .map(|_| {
+                let z: f32 = StandardNormal.sample(&mut rng);
+                scale * z
+            })
+            .collect::<Vec<f32>>()
+    };
+    let u = draw();
+    let l = draw();
+    (u, l)
+}
+
+/// Per-stream state.
+#[derive(Clone, Debug)]
+pub struct StreamState {
+    window: VecDeque<[f32; FEATURE_DIM]>,
+    frames: u64,
+    refiner: Option<RefinerState>,
+    last_trackers: Option<TrackerFrame>,
+    /// Sampling seed.
+    pub seed: u64,
+    /// Run the refiner (on by default).
+    pub use_refiner: bool,
+}
+
+impl StreamState {
+    /// A fresh stream.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            window: VecDeque::new(),
+            frames: 0,
+            refiner: None,
+            last_trackers: None,
+            seed,
+            use_refiner: true,
+        }
+    }
+
+    /// Forgets the history (the next frame starts a new stream).
+    pub fn reset(&mut self) {
+        *self = Self {
+            seed: self.seed,
+            use_refiner: self.use_refiner,
+            ..Self::new(self.seed)
+        };
+    }
+
+    /// Frames pushed so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    fn push(&mut self, f: &[f32; FEATURE_DIM], window: usize) -> Vec<f32> {
+        if self.window.is_empty() {
+            for _ in 0..window - 1 {
+                self.window.push_back(*f);
+            }
+        }
+        self.window.push_back(*f);
+        while self.window.len() > window {
+            self.window.pop_front();
+        }
+        self.window.iter().flatten().copied().collect()
+    }
+}
+
+/// The decoder's last-frame outputs `(B, 132)` for windows `(B, T·54)` flat, with their noise.
+fn infer_windows(
+    model: &SageModel,
+    windows: &[f32],
+    b: usize,
+    noise_u: &[f32],
+    noise_l: &[f32],
+) -> Result<Tensor> {
+    let cfg = &model.config;
+    let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
+    let dev = &model.device;
+    let sparse = Tensor::from_slice(windows, (b, t, 3, 18), dev)?;
+    let nu = Tensor::from_slice(noise_u, (b, half, lat), dev)?;
+    let nl = Tensor::from_slice(noise_l, (b, half, lat), dev)?;
+    let cu = model.diffusion_upper.condition(&sparse)?;
+    let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
+    let cl = model.diffusion_lower.condition(&sparse)?;
+    let lower = model.diffusion_lower.sample(&nl, Some(&upper), &cl)?;
+    model.decoder.forward_last(&upper, &lower, &sparse)
+}
+
+fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
+    let mut local = [Quat::IDENTITY; NUM_JOINTS];
+    for (j, q) in local.iter_mut().enumerate() {
+        let r: [f32; 6] = refined[6 * j..6 * j + 6].try_into().expect("6 values");
+        *q = rot6d_to_quat(&r);
+    }
+    if yaw != 0.0 {
+        local[0] = (Quat::from_rotation_z(yaw) * local[0]).normalize();
+    }
+    PoseEstimate {
+        local_rotations: local,
+        rot6d: refined.to_vec(),
+        unrefined: unrefined.to_vec(),
+    }
+}
+
+/// Advances many streams by one frame each, in one batched pass (one avatar per stream).
+pub fn step_batch(
+    model: &SageModel,
+    states: &mut [&mut StreamState],
+    features: &[[f32; FEATURE_DIM]],
+) -> Result<Vec<PoseEstimate>> {
+    let cfg = &model.config;
+    if states.len() != features.len() {
+        candle_core::bail!(
+            "{} streams but {} feature frames",
+            states.len(),
+            features.len()
+        );
+    }
+    if let Some(i) = features
+        .iter()
+        .position(|f| f.iter().any(|v| !v.is_finite()))
+    {
+        candle_core::bail!("stream {i}: non-finite tracker features (state unchanged)");
+    }
+    let b = states.len();
+    if b == 0 {
+        return Ok(Vec::new());
+    }
+    let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+    let mut windows = Vec::with_capacity(b * cfg.window * FEATURE_DIM);
+    let mut yaws = Vec::with_capacity(b);
+    let mut nu = Vec::with_capacity(b * half * lat);
+    let mut nl = Vec::with_capacity(b * half * lat);
+    for (s, f) in states.iter_mut().zip(features) {
+        let mut w = s.push(f, cfg.window);
+        yaws.push(canonicalize(&mut w, cfg.canonicalization));
+        windows.extend(w);
+        let (u, l) = window_noise(s.seed, s.frames, half, lat, cfg.sampler.init_noise);
+        nu.extend(u);
+        nl.extend(l);
+        s.frames += 1;
+    }
+    let out = infer_windows(model, &windows, b, &nu, &nl)?;
+    let unrefined: Vec<Vec<f32>> = out.to_vec2()?;
+    let mut poses = Vec::with_capacity(b);
+    // The refiner runs per stream (its state is per stream); batch the ones that use it.
+    let mut refined: Vec<Vec<f32>> = unrefined.clone();
+    let idx: Vec<usize> = (0..b).filter(|&i| states[i].use_refiner).collect();
+    if !idx.is_empty() {
+        let dev = &model.device;
+        let x = Tensor::stack(
+            &idx.iter()
+                .map(|&i| out.get(i))
+                .collect::<Result<Vec<_>>>()?,
+            0,
+        )?;
+        let mut h: Vec<Tensor> = Vec::new();
+        for layer in 0..cfg.refiner.layers {
+            let rows = idx
+                .iter()
+                .map(|&i| match &states[i].refiner {
+                    Some(s) => Ok(s.h[layer].clone()),
+                    None => Tensor::zeros((1, cfg.refiner.hidden), candle_core::DType::F32, dev),
+                })
+                .collect::<Result<Vec<_>>>()?;
+            h.push(Tensor::cat(&rows, 0)?);
+        }
+        let mut st = RefinerState { h };
+        let y: Vec<Vec<f32>> = model.refiner.step(&x, &mut st)?.to_vec2()?;
+        for (k, &i) in idx.iter().enumerate() {
+            refined[i] = y[k].clone();
+            states[i].refiner = Some(RefinerState {
+                h: st
+                    .h
+                    .iter()
+                    .map(|t| t.narrow(0, k, 1))
+                    .collect::<Result<_>>()?,
+            });
+        }
+    }
+    for i in 0..b {
+        poses.push(to_pose(&refined[i], &unrefined[i], yaws[i]));
+    }
+    Ok(poses)
+}
+
+/// Streaming inference for one avatar.
+#[derive(Clone, Debug)]
+pub struct Estimator {
+    model: Arc<SageModel>,
+    /// The stream state.
+    pub state: StreamState,
+}
+
+impl Estimator {
+    /// A new stream on `model`, sampling with `seed`.
+    pub fn new(model: Arc<SageModel>, seed: u64) -> Self {
+        Self {
+            model,
+            state: StreamState::new(seed),
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &SageModel {
+        &self.model
+    }
+
+    /// One feature frame in, one pose out.
+    pub fn push_features(&mut self, f: &[f32; FEATURE_DIM]) -> Result<PoseEstimate> {
+        let mut v = step_batch(&self.model, &mut [&mut self.state], std::slice::from_ref(f))?;
+        Ok(v.pop().expect("one pose"))
+    }
+
+    /// One tracker frame (model frame, SMPL joint frames) in, one pose out. The first frame of a
+    /// stream has zero velocities.
+    pub fn push(&mut self, trackers: &TrackerFrame) -> Result<PoseEstimate> {
+        if !trackers.is_finite() {
+            candle_core::bail!("non-finite tracker pose (state unchanged)");
+        }
+        let prev = self.state.last_trackers.unwrap_or(*trackers);
+        let f = feature_frame(&prev, trackers);
+        let pose = self.push_features(&f)?;
+        self.state.last_trackers = Some(*trackers);
+        Ok(pose)
+    }
+
+    /// Forgets the history.
+    pub fn reset(&mut self) {
+        self.state.reset();
+    }
+}
+
+/// Offline inference of a whole feature sequence: every window batched (`batch` at a time), then
+/// the refiner over the sequence. Equal to pushing the frames one by one with the same seed.
+pub fn estimate_clip(
+    model: &SageModel,
+    features: &SparseFeatures,
+    seed: u64,
+    batch: usize,
+    use_refiner: bool,
+) -> Result<Vec<PoseEstimate>> {
+    let cfg = &model.config;
+    let n = features.num_frames();
+    let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
+    if features.data.iter().any(|v| !v.is_finite()) {
+        candle_core::bail!("non-finite features");
+    }
+    let frame = |i: isize| -> &[f32] { features.frame(i.max(0) as usize) };
+    let mut unrefined: Vec<Vec<f32>> = Vec::with_capacity(n);
+    let mut yaws = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let b = batch.max(1).min(n - start);
+        let mut windows = Vec::with_capacity(b * t * FEATURE_DIM);
+        let mut nu = Vec::with_capacity(b * half * lat);
+        let mut nl = Vec::with_capacity(b * half * lat);
+        for i in start..start + b {
+            let mut w: Vec<f32> = (0..t)
+                .flat_map(|k| {
+                    frame(i as isize + k as isize + 1 - t as isize)
+                        .iter()
+                        .copied()
+                })
+                .collect();
+            yaws.push(canonicalize(&mut w, cfg.canonicalization));
+            windows.extend(w);
+            let (u, l) = window_noise(seed, i as u64, half, lat, cfg.sampler.init_noise);
+            nu.extend(u);
+            nl.extend(l);
+        }
+        unrefined.extend(infer_windows(model, &windows, b, &nu, &nl)?.to_vec2::<f32>()?);
+        start += b;
+    }
+    let refined: Vec<Vec<f32>> = if use_refiner && n > 0 {
+        let x = Tensor::from_vec(
+            unrefined.iter().flatten().copied().collect::<Vec<f32>>(),
+            (1, n, 132),
+            &model.device,
+        )?;
+        model.refiner.forward_seq(&x)?.squeeze(0)?.to_vec2()?
+    } else {
+        unrefined.clone()
+    };
+    Ok((0..n)
+        .map(|i| to_pose(&refined[i], &unrefined[i], yaws[i]))
+        .collect())
+}

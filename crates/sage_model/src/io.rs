@@ -1,0 +1,230 @@
+//! Weight files: safetensors with the [`SageConfig`] inside, checked name by name on load, and
+//! the rename table for checkpoints exported from the official PyTorch code.
+//!
+//! **Layout.** One tensor per parameter, named `<module>.<path>` with modules `vqvae_upper`,
+//! `vqvae_lower`, `diffusion_upper`, `diffusion_lower`, `decoder`, `refiner` (the sections of the
+//! official state-dict listing). The metadata key `sage_config` holds the config as JSON and
+//! `format` is `sage-weights/1`.
+//!
+//! **Official names → ours** ([`official_to_ours`]), for a checkpoint whose state dicts were
+//! exported to safetensors with the module name as prefix:
+//!
+//! | official | ours | why |
+//! |---|---|---|
+//! | `diffusion_{upper,lower}.denoiser_upper.*` | `diffusion_{upper,lower}.denoiser.*` | the official code names both denoisers `denoiser_upper` |
+//! | `refiner.refine_net.{weight,bias}_{ih,hh}_l{k}` | `refiner.refine_net.l{k}.{weight,bias}_{ih,hh}_l0` | candle's GRU is one layer; layers are stacked |
+//! | `*.pos.0.pe` | — (dropped) | positional encodings are computed, not stored |
+//! | everything else | unchanged | |
+//!
+//! One unverified assumption for official checkpoints: the diffusion `down_dim` input is taken
+//! as `[latent | condition]` (the listing gives its width, 896, not the order).
+
+use crate::config::SageConfig;
+use crate::model::SageModel;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use candle_nn::var_builder::SimpleBackend;
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+/// The `format` metadata value.
+pub const FORMAT: &str = "sage-weights/1";
+
+/// Why a weight file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// Cannot read the file.
+    #[error("{0}: cannot read: {1}")]
+    Io(String, std::io::Error),
+    /// Not safetensors, or cut short.
+    #[error("{0}: not a valid safetensors file (truncated or corrupt?): {1}")]
+    Format(String, String),
+    /// No or bad config inside.
+    #[error("{0}: {1}")]
+    Config(String, String),
+    /// Names or shapes do not match the config.
+    #[error("{file}: the weights do not match the `{preset}` config:\n{problems}")]
+    Mismatch {
+        /// File.
+        file: String,
+        /// Config name.
+        preset: String,
+        /// One line per problem.
+        problems: String,
+    },
+    /// candle failed building the model.
+    #[error("{0}: {1}")]
+    Candle(String, candle_core::Error),
+}
+
+/// Records requested names and shapes without allocating (every tensor is a broadcast zero).
+struct ShapeRecorder(Arc<Mutex<Vec<(String, Vec<usize>)>>>);
+
+impl SimpleBackend for ShapeRecorder {
+    fn get(
+        &self,
+        s: candle_core::Shape,
+        name: &str,
+        _: candle_nn::Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        self.0
+            .lock()
+            .expect("recorder lock")
+            .push((name.to_string(), s.dims().to_vec()));
+        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
+    }
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("unchecked get of {name}")
+    }
+    fn contains_tensor(&self, _: &str) -> bool {
+        true
+    }
+}
+
+/// Every parameter name and shape a config expects, sorted by name.
+pub fn expected_tensors(cfg: &SageConfig) -> candle_core::Result<BTreeMap<String, Vec<usize>>> {
+    let names = Arc::new(Mutex::new(Vec::new()));
+    let vb = VarBuilder::from_backend(
+        Box::new(ShapeRecorder(names.clone())),
+        DType::F32,
+        Device::Cpu,
+    );
+    // Build the networks only to record what they ask for (no per-step precompute).
+    SageModel::new_unprepared(cfg, vb)?;
+    let v = names.lock().expect("recorder lock");
+    Ok(v.iter().cloned().collect())
+}
+
+/// Maps an official checkpoint name (prefixed by its module) to ours; `None` for buffers we
+/// compute instead of storing.
+pub fn official_to_ours(name: &str) -> Option<String> {
+    if name.ends_with(".pos.0.pe") {
+        return None;
+    }
+    let n = name.replace(".denoiser_upper.", ".denoiser.");
+    if let Some(rest) = n.strip_prefix("refiner.refine_net.") {
+        for kind in ["weight_ih", "weight_hh", "bias_ih", "bias_hh"] {
+            if let Some(k) = rest.strip_prefix(&format!("{kind}_l")) {
+                return Some(format!("refiner.refine_net.l{k}.{kind}_l0"));
+            }
+        }
+    }
+    Some(n)
+}
+
+/// Saves weights (`tensors`: name → tensor) and the config.
+pub fn save(
+    path: impl AsRef<Path>,
+    cfg: &SageConfig,
+    tensors: &HashMap<String, Tensor>,
+) -> candle_core::Result<()> {
+    let mut meta = HashMap::new();
+    meta.insert("format".to_string(), FORMAT.to_string());
+    meta.insert(
+        "sage_config".to_string(),
+        serde_json::to_string(cfg).map_err(candle_core::Error::msg)?,
+    );
+    let path = path.as_ref();
+    let tmp = path.with_extension("safetensors.tmp");
+    let mut sorted: Vec<(&String, &Tensor)> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    safetensors::serialize_to_file(sorted, Some(meta), &tmp).map_err(candle_core::Error::wrap)?;
+    std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
+}
+
+/// The values of every variable of a `VarMap`.
+pub fn varmap_tensors(varmap: &candle_nn::VarMap) -> HashMap<String, Tensor> {
+    varmap
+        .data()
+        .lock()
+        .expect("varmap lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect()
+}
+
+/// Reads the config of a weight file without building the model.
+pub fn read_config(bytes: &[u8], file: &str) -> Result<SageConfig, LoadError> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let m = meta.metadata().as_ref().ok_or_else(|| {
+        LoadError::Config(file.into(), "no metadata: not a sage weight file".into())
+    })?;
+    let json = m.get("sage_config").ok_or_else(|| {
+        LoadError::Config(
+            file.into(),
+            "no `sage_config` in the metadata: not a sage weight file".into(),
+        )
+    })?;
+    let cfg: SageConfig = serde_json::from_str(json)
+        .map_err(|e| LoadError::Config(file.into(), format!("bad `sage_config`: {e}")))?;
+    cfg.validate()
+        .map_err(|e| LoadError::Config(file.into(), format!("invalid config: {e}")))?;
+    Ok(cfg)
+}
+
+/// Checks names and shapes of the tensors in `bytes` against `cfg`.
+pub fn check(bytes: &[u8], cfg: &SageConfig, file: &str) -> Result<(), LoadError> {
+    let st = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let expected = expected_tensors(cfg).map_err(|e| LoadError::Candle(file.into(), e))?;
+    let have: BTreeMap<String, Vec<usize>> = st
+        .tensors()
+        .into_iter()
+        .map(|(k, v)| (k, v.shape().to_vec()))
+        .collect();
+    let mut problems = Vec::new();
+    for (k, s) in &expected {
+        match have.get(k) {
+            None => problems.push(format!("  missing   {k} {s:?}")),
+            Some(h) if h != s => problems.push(format!(
+                "  shape     {k}: file has {h:?}, config needs {s:?}"
+            )),
+            _ => {}
+        }
+    }
+    for (k, s) in &have {
+        if !expected.contains_key(k) {
+            problems.push(format!("  unexpected {k} {s:?}"));
+        }
+    }
+    for (k, v) in st.tensors() {
+        if v.dtype() != safetensors::Dtype::F32 && expected.contains_key(&k) {
+            problems.push(format!("  dtype     {k}: {:?}, expected F32", v.dtype()));
+        }
+    }
+    if problems.is_empty() {
+        Ok(())
+    } else {
+        let n = problems.len();
+        if n > 40 {
+            problems.truncate(40);
+            problems.push(format!("  ... and {} more", n - 40));
+        }
+        Err(LoadError::Mismatch {
+            file: file.into(),
+            preset: cfg.name.clone(),
+            problems: problems.join("\n"),
+        })
+    }
+}
+
+/// Loads a weight file: reads the config inside, checks every tensor, builds the model.
+pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<SageModel, LoadError> {
+    let path = path.as_ref();
+    let file = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| LoadError::Io(file.clone(), e))?;
+    load_bytes(bytes, &file, device)
+}
+
+/// [`load`] from bytes.
+pub fn load_bytes(bytes: Vec<u8>, file: &str, device: &Device) -> Result<SageModel, LoadError> {
+    let cfg = read_config(&bytes, file)?;
+    check(&bytes, &cfg, file)?;
+    let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
+        .map_err(|e| LoadError::Candle(file.into(), e))?;
+    SageModel::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))
+}

@@ -1,0 +1,29 @@
+//! # sage_model
+//!
+//! The SAGE networks in [candle](https://github.com/huggingface/candle), faithful to the
+//! official code (see `config::SageConfig::paper`), with smaller presets for the CPU, weight I/O
+//! and the streaming estimator.
+//!
+//! One model per file, candle-transformers style (a config, `new(vb)`, `forward`):
+//! [`vqvae`] (+ [`quantizer`]), [`diffusion`] (+ [`schedule`]), [`decoder`], [`refiner`];
+//! [`nn`] holds the shared blocks, [`model`] puts them together, [`io`] reads and writes weight
+//! files, [`input`] shapes the sparse input and [`estimator`] runs inference.
+
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod decoder;
+pub mod diffusion;
+pub mod estimator;
+pub mod input;
+pub mod io;
+pub mod model;
+pub mod nn;
+pub mod quantizer;
+pub mod refiner;
+pub mod schedule;
+pub mod vqvae;
+
+pub use config::{Canonicalization, SageConfig};
+pub use estimator::{Estimator, PoseEstimate, StreamState, estimate_clip, step_batch};
+pub use model::SageModel;

@@ -1,0 +1,371 @@
+//! Shapes, names, weight files, sampling and the streaming / batched estimator.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use sage_model::config::{PRESETS, SageConfig};
+use sage_model::estimator::{Estimator, StreamState, estimate_clip, step_batch};
+use sage_model::io::{LoadError, expected_tensors, load, official_to_ours, save, varmap_tensors};
+use sage_model::model::SageModel;
+use sage_motion::features::{FEATURE_DIM, SparseFeatures};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+fn tiny() -> (SageModel, candle_nn::VarMap) {
+    SageModel::random(&SageConfig::preset("tiny").unwrap(), 7, &Device::Cpu).unwrap()
+}
+
+/// Smooth synthetic tracker features: a standing body swaying, built through sage_motion so the
+/// layout is the real one.
+fn features(n: usize) -> SparseFeatures {
+    use glam::{Quat, Vec3};
+    let clip = sage_motion::Clip {
+        name: "sway".into(),
+        subject: "t".into(),
+        source: "test".into(),
+        fps: 60.0,
+        local_rotations: (0..n + 1)
+            .map(|i| {
+                let a = i as f32 * 0.05;
+                let mut r = [Quat::IDENTITY; 22];
+                r[0] = Quat::from_rotation_z(0.3 * a.sin()) * sage_body::BEVY_TO_MODEL;
+                r[16] = Quat::from_rotation_z(-1.0 + 0.2 * a.cos());
+                r[17] = Quat::from_rotation_z(1.0 - 0.2 * a.sin());
+                r
+            })
+            .collect(),
+        root_translation: (0..n + 1)
+            .map(|i| Vec3::new(0.01 * i as f32, 0.0, 0.95))
+            .collect(),
+    };
+    SparseFeatures::from_clip(&clip, &sage_body::Skeleton::smpl_mean())
+}
+
+#[test]
+fn every_preset_builds_and_every_module_has_the_right_shapes() {
+    for name in PRESETS {
+        let cfg = SageConfig::preset(name).unwrap();
+        cfg.validate().unwrap();
+        // zero weights: shapes only (the paper preset is 137 M parameters)
+        let m = SageModel::new(&cfg, VarBuilder::zeros(DType::F32, &Device::Cpu)).unwrap();
+        let b = 2;
+        let (t, l) = (cfg.window, cfg.latent_dim);
+        let sparse = Tensor::zeros((b, t, 3, 18), DType::F32, &Device::Cpu).unwrap();
+        for (vq, j) in [(&m.vqvae_upper, 14), (&m.vqvae_lower, 9)] {
+            let rot = Tensor::zeros((b, t, j, 6), DType::F32, &Device::Cpu).unwrap();
+            let z = vq.encode(&rot, &sparse, false).unwrap();
+            assert_eq!(z.dims(), &[b, t / 2, l], "{name} encoder");
+            let q = vq.quantize(&z).unwrap();
+            assert_eq!(q.indices.dims(), &[b, t / 2, 8]);
+            assert_eq!(
+                vq.decode(&q.z_q, false).unwrap().dims(),
+                &[b, t, j, 6],
+                "{name} vq decoder"
+            );
+        }
+        let noise = Tensor::zeros((b, t / 2, l), DType::F32, &Device::Cpu).unwrap();
+        let cu = m.diffusion_upper.condition(&sparse).unwrap();
+        let up = m.diffusion_upper.sample(&noise, None, &cu).unwrap();
+        assert_eq!(up.dims(), &[b, t / 2, l]);
+        let cl = m.diffusion_lower.condition(&sparse).unwrap();
+        let lo = m.diffusion_lower.sample(&noise, Some(&up), &cl).unwrap();
+        assert_eq!(lo.dims(), &[b, t / 2, l]);
+        assert!(
+            m.diffusion_lower.sample(&noise, None, &cl).is_err(),
+            "lower needs the upper latent"
+        );
+        let y = m.decoder.forward(&up, &lo, &sparse, false).unwrap();
+        assert_eq!(y.dims(), &[b, t, 132], "{name} decoder");
+        assert_eq!(
+            m.decoder.forward_last(&up, &lo, &sparse).unwrap().dims(),
+            &[b, 132]
+        );
+        let r = m.refiner.forward_seq(&y).unwrap();
+        assert_eq!(r.dims(), &[b, t, 132]);
+    }
+}
+
+#[test]
+fn paper_preset_matches_the_official_state_dict() {
+    let text = include_str!("fixtures/official-state-dict.txt");
+    let mut official: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    let mut module = String::new();
+    for line in text.lines() {
+        if let Some(m) = line.strip_prefix("## ") {
+            module = m.split_whitespace().next().unwrap().to_string();
+            continue;
+        }
+        let Some((k, shape)) = line.split_once('\t') else {
+            continue;
+        };
+        let dims: Vec<usize> = shape
+            .trim_matches(|c| c == '(' || c == ')')
+            .split(',')
+            .filter_map(|d| d.trim().parse().ok())
+            .collect();
+        official.insert(format!("{module}.{k}"), dims);
+    }
+    assert!(
+        official.len() > 600,
+        "parsed {} official tensors",
+        official.len()
+    );
+    let ours = expected_tensors(&SageConfig::paper()).unwrap();
+    let mut mapped = BTreeMap::new();
+    let mut dropped = 0;
+    for (k, s) in &official {
+        match official_to_ours(k) {
+            Some(n) => {
+                assert!(
+                    mapped.insert(n.clone(), s.clone()).is_none(),
+                    "two official names map to {n}"
+                );
+            }
+            None => dropped += 1,
+        }
+    }
+    assert_eq!(
+        dropped, 5,
+        "positional-encoding buffers: encoder + decoder of each VQ-VAE, and the decoder"
+    );
+    let missing: Vec<_> = ours.keys().filter(|k| !mapped.contains_key(*k)).collect();
+    let extra: Vec<_> = mapped.keys().filter(|k| !ours.contains_key(*k)).collect();
+    assert!(missing.is_empty(), "ours but not official: {missing:?}");
+    assert!(extra.is_empty(), "official but not ours: {extra:?}");
+    for (k, s) in &ours {
+        assert_eq!(&mapped[k], s, "shape of {k}");
+    }
+    // parameter count as stated in the design notes: ≈137.3 M in all
+    let total: usize = ours
+        .iter()
+        .filter(|(k, _)| !k.ends_with("embed_prob"))
+        .map(|(_, s)| s.iter().product::<usize>())
+        .sum();
+    assert!((137_000_000..137_600_000).contains(&total), "{total}");
+}
+
+#[test]
+fn save_load_round_trip_and_bad_files() {
+    let (m, vm) = tiny();
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("w.safetensors");
+    save(&p, &m.config, &varmap_tensors(&vm)).unwrap();
+    let back = load(&p, &Device::Cpu).unwrap();
+    assert_eq!(back.config, m.config);
+    let f = features(25);
+    let a = estimate_clip(&m, &f, 3, 8, true).unwrap();
+    let b = estimate_clip(&back, &f, 3, 8, true).unwrap();
+    assert_eq!(
+        a, b,
+        "a loaded model computes exactly what the saved one did"
+    );
+
+    // truncated
+    let bytes = std::fs::read(&p).unwrap();
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
+    let e = load(&cut, &Device::Cpu).unwrap_err();
+    assert!(matches!(e, LoadError::Format(..)), "{e}");
+    assert!(e.to_string().contains("truncated"));
+    // missing file
+    assert!(matches!(
+        load(dir.path().join("none"), &Device::Cpu),
+        Err(LoadError::Io(..))
+    ));
+    // weights of another config under this config's name: every problem is listed
+    let (other, vm2) =
+        SageModel::random(&SageConfig::preset("cpu-64").unwrap(), 1, &Device::Cpu).unwrap();
+    let wrong = dir.path().join("wrong.safetensors");
+    save(&wrong, &m.config, &varmap_tensors(&vm2)).unwrap();
+    let e = load(&wrong, &Device::Cpu).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, LoadError::Mismatch { .. }), "{msg}");
+    assert!(msg.contains("shape") && msg.contains("decoder."), "{msg}");
+    drop(other);
+    // a missing tensor is named
+    let mut t = varmap_tensors(&vm);
+    t.remove("refiner.linear.bias");
+    let miss = dir.path().join("miss.safetensors");
+    save(&miss, &m.config, &t).unwrap();
+    let msg = load(&miss, &Device::Cpu).unwrap_err().to_string();
+    assert!(
+        msg.contains("missing") && msg.contains("refiner.linear.bias"),
+        "{msg}"
+    );
+    // not a sage file
+    let plain = dir.path().join("plain.safetensors");
+    safetensors::serialize_to_file(Vec::<(&str, &Tensor)>::new(), None, &plain).unwrap();
+    assert!(matches!(
+        load(&plain, &Device::Cpu),
+        Err(LoadError::Config(..))
+    ));
+}
+
+#[test]
+fn streaming_push_equals_batched_clip() {
+    let (m, _) = tiny();
+    let m = Arc::new(m);
+    let f = features(30);
+    let batched = estimate_clip(&m, &f, 11, 16, true).unwrap();
+    let mut est = Estimator::new(m.clone(), 11);
+    for i in 0..f.num_frames() {
+        let frame: [f32; FEATURE_DIM] = f.frame(i).try_into().unwrap();
+        let p = est.push_features(&frame).unwrap();
+        let q = &batched[i];
+        let d = p
+            .rot6d
+            .iter()
+            .zip(&q.rot6d)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d <= 1e-5, "frame {i}: max diff {d}");
+    }
+    // same seed, same result; another seed, another result
+    let again = estimate_clip(&m, &f, 11, 5, true).unwrap();
+    for (a, b) in again.iter().zip(&batched) {
+        let d = a
+            .rot6d
+            .iter()
+            .zip(&b.rot6d)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d <= 1e-5);
+    }
+    let other = estimate_clip(&m, &f, 12, 16, true).unwrap();
+    assert_ne!(other[5].unrefined, batched[5].unrefined);
+}
+
+#[test]
+fn many_streams_batched_equal_their_single_runs() {
+    let (m, _) = tiny();
+    let fa = features(12);
+    let fb = SparseFeatures {
+        data: fa.data.iter().map(|v| v * 0.9).collect(),
+    };
+    let single = |f: &SparseFeatures, seed| estimate_clip(&m, f, seed, 4, true).unwrap();
+    let (ra, rb) = (single(&fa, 1), single(&fb, 2));
+    let (mut sa, mut sb) = (StreamState::new(1), StreamState::new(2));
+    for i in 0..12 {
+        let a: [f32; FEATURE_DIM] = fa.frame(i).try_into().unwrap();
+        let b: [f32; FEATURE_DIM] = fb.frame(i).try_into().unwrap();
+        let out = step_batch(&m, &mut [&mut sa, &mut sb], &[a, b]).unwrap();
+        for (o, r) in out.iter().zip([&ra[i], &rb[i]]) {
+            let d = o
+                .rot6d
+                .iter()
+                .zip(&r.rot6d)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(d <= 1e-5, "frame {i}: {d}");
+        }
+    }
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let (m, _) = tiny();
+    let mut est = Estimator::new(Arc::new(m), 0);
+    let mut f = [0.0f32; FEATURE_DIM];
+    f[3] = f32::NAN;
+    assert!(est.push_features(&f).is_err());
+    assert_eq!(est.state.frames(), 0, "nothing was consumed");
+}
+
+#[test]
+fn quantizer_picks_the_nearest_code_and_passes_gradients_straight_through() {
+    let (m, _) = tiny();
+    let q = &m.vqvae_upper.quantizer;
+    let book = q.codebook(0).clone(); // (64, chunk)
+    let chunk = book.dim(1).unwrap();
+    // rows = code 5 and code 17 plus a little noise
+    let pick = Tensor::new(&[5u32, 17], &Device::Cpu).unwrap();
+    let x = (book.index_select(&pick, 0).unwrap() + 1e-4).unwrap();
+    let idx: Vec<u32> = q.nearest(&x, 0).unwrap().to_vec1().unwrap();
+    assert_eq!(idx, vec![5, 17]);
+    // brute force on random rows
+    let r = Tensor::randn(0f32, 0.02, (10, chunk), &Device::Cpu).unwrap();
+    let got: Vec<u32> = q.nearest(&r, 0).unwrap().to_vec1().unwrap();
+    let rows: Vec<Vec<f32>> = r.to_vec2().unwrap();
+    let codes: Vec<Vec<f32>> = book.to_vec2().unwrap();
+    for (row, g) in rows.iter().zip(got) {
+        let d = |c: &Vec<f32>| {
+            c.iter()
+                .zip(row)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f32>()
+        };
+        let best = (0..codes.len())
+            .min_by(|&a, &b| d(&codes[a]).total_cmp(&d(&codes[b])))
+            .unwrap();
+        assert!((d(&codes[best]) - d(&codes[g as usize])).abs() < 1e-9);
+    }
+    // straight-through: d(sum z_q)/dz = 1 everywhere
+    let lat = m.config.latent_dim;
+    let z = candle_core::Var::from_tensor(
+        &Tensor::randn(0f32, 0.02, (1, 2, lat), &Device::Cpu).unwrap(),
+    )
+    .unwrap();
+    let out = q.forward(z.as_tensor()).unwrap();
+    let grads = out.z_q.sum_all().unwrap().backward().unwrap();
+    let g: Vec<f32> = grads
+        .get(&z)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    assert!(g.iter().all(|v| (v - 1.0).abs() < 1e-6));
+    // the forward value is the codes
+    let zq: Vec<f32> = out.z_q.flatten_all().unwrap().to_vec1().unwrap();
+    let i: Vec<u32> = out.indices.flatten_all().unwrap().to_vec1().unwrap();
+    let first: Vec<f32> = q.codebook(0).get(i[0] as usize).unwrap().to_vec1().unwrap();
+    for k in 0..chunk {
+        assert!((zq[k] - first[k]).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn up_conv_equals_candles_transposed_convolution() {
+    let (m, vm) = tiny();
+    drop(m);
+    let data = vm.data().lock().unwrap();
+    let w = data["decoder.decoder_stacks.0.up_conv.conv.weight"]
+        .as_tensor()
+        .clone();
+    let b = data["decoder.decoder_stacks.0.up_conv.conv.bias"]
+        .as_tensor()
+        .clone();
+    drop(data);
+    let c = w.dim(0).unwrap();
+    let x = Tensor::randn(0f32, 1.0, (2, 10, c), &Device::Cpu).unwrap();
+    let ours = {
+        let mut hm = std::collections::HashMap::new();
+        hm.insert("weight".to_string(), w.clone());
+        hm.insert("bias".to_string(), b.clone());
+        let vb = VarBuilder::from_tensors(hm, DType::F32, &Device::Cpu);
+        sage_model::nn::UpConv::new(c, vb)
+            .unwrap()
+            .forward(&x)
+            .unwrap()
+    };
+    let reference = x
+        .transpose(1, 2)
+        .unwrap()
+        .conv_transpose1d(&w, 0, 0, 2, 1, 1)
+        .unwrap(); // (B, C, 21)
+    let reference = reference
+        .broadcast_add(&b.unsqueeze(1).unwrap())
+        .unwrap()
+        .narrow(2, 1, 20)
+        .unwrap()
+        .transpose(1, 2)
+        .unwrap();
+    let d = (ours - reference)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(d < 1e-5, "{d}");
+}
