@@ -6,7 +6,9 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod data;
+mod infer;
 mod plot;
 mod record;
 
@@ -26,6 +28,11 @@ enum Command {
     /// Tracker recordings.
     #[command(subcommand)]
     Record(record::RecordCommand),
+    /// Estimator latency (batch 1) and throughput (many avatars). Set RAYON_NUM_THREADS=1 to
+    /// measure the single-thread case a game would use.
+    Bench(bench::BenchArgs),
+    /// Run the model on a features file.
+    Infer(infer::InferArgs),
 }
 
 fn main() -> Result<()> {
@@ -33,5 +40,7 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Data(c) => data::run(c),
         Command::Record(c) => record::run(c),
+        Command::Bench(a) => bench::run(a),
+        Command::Infer(a) => infer::run(a),
     }
 }

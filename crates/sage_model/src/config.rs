@@ -237,7 +237,7 @@ impl SageConfig {
     /// Checks the sizes fit together.
     pub fn validate(&self) -> Result<(), String> {
         let mut errs = Vec::new();
-        if self.window < 2 || self.window % 2 != 0 {
+        if self.window < 2 || !self.window.is_multiple_of(2) {
             errs.push(format!(
                 "window {} must be even and ≥ 2 (the VQ-VAE halves it)",
                 self.window
@@ -247,14 +247,14 @@ impl SageConfig {
             ("vqvae_upper", &self.vqvae_upper),
             ("vqvae_lower", &self.vqvae_lower),
         ] {
-            if self.latent_dim % v.n_codebooks != 0 {
+            if !self.latent_dim.is_multiple_of(v.n_codebooks) {
                 errs.push(format!(
                     "{n}: latent_dim {} not divisible by {} codebooks",
                     self.latent_dim, v.n_codebooks
                 ));
             }
             for s in [&v.encoder, &v.decoder] {
-                if s.width % s.heads != 0 {
+                if !s.width.is_multiple_of(s.heads) {
                     errs.push(format!(
                         "{n}: width {} not divisible by {} heads",
                         s.width, s.heads
@@ -269,17 +269,22 @@ impl SageConfig {
             ("diffusion_upper", &self.diffusion_upper),
             ("diffusion_lower", &self.diffusion_lower),
         ] {
-            if d.width % d.heads != 0 {
+            if !d.width.is_multiple_of(d.heads) {
                 errs.push(format!(
                     "{n}: width {} not divisible by {} heads",
                     d.width, d.heads
                 ));
             }
-            if d.time_dim % 2 != 0 {
+            if !d.time_dim.is_multiple_of(2) {
                 errs.push(format!("{n}: time_dim must be even"));
             }
         }
-        if self.decoder.stack.width % self.decoder.stack.heads != 0 {
+        if !self
+            .decoder
+            .stack
+            .width
+            .is_multiple_of(self.decoder.stack.heads)
+        {
             errs.push("decoder: width not divisible by heads".into());
         }
         if self.sampler.ddim_steps == 0 || self.sampler.ddim_steps > self.sampler.train_steps {

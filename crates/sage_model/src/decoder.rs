@@ -8,8 +8,9 @@
 
 use crate::config::SageConfig;
 use crate::nn::{Conv1x1, Head, Stack, UpConv};
+use crate::nn::{Linear, linear};
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
 
 /// Full-body decoder.
 #[derive(Clone, Debug)]

@@ -15,9 +15,10 @@
 
 use crate::config::{DiffusionConfig, SageConfig};
 use crate::nn::{Conv1x1, LayerNorm, attention};
+use crate::nn::{Linear, linear};
 use crate::schedule::Schedule;
 use candle_core::{D, Device, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
 
 /// Sinusoidal timestep embedding `[cos | sin]` of `(B,)` timesteps, `(B, dim)`.
 pub fn timestep_embedding(t: &[f32], dim: usize, device: &Device) -> Result<Tensor> {

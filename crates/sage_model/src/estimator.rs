@@ -10,9 +10,9 @@
 //! feature frame `i`) is drawn from its own RNG seeded by `(seed, i)`, so streaming and batched
 //! inference see the same noise. (candle's CPU RNG cannot be seeded.)
 
+use crate::fast::{FastModel, Workspace};
 use crate::input::canonicalize;
 use crate::model::SageModel;
-use crate::refiner::RefinerState;
 use candle_core::{Result, Tensor};
 use glam::Quat;
 use rand::SeedableRng;
@@ -51,7 +51,7 @@ pub fn window_noise(
                 let z: f32 = StandardNormal.sample(&mut rng);
                 scale * z
             })
-            .collect::<Vec<f32>>()
+            .collect()
     };
     let u = draw();
     let l = draw();
@@ -63,7 +63,7 @@ pub fn window_noise(
 pub struct StreamState {
     window: VecDeque<[f32; FEATURE_DIM]>,
     frames: u64,
-    refiner: Option<RefinerState>,
+    refiner: Option<Vec<Vec<f32>>>,
     last_trackers: Option<TrackerFrame>,
     /// Sampling seed.
     pub seed: u64,
@@ -112,14 +112,15 @@ impl StreamState {
     }
 }
 
-/// The decoder's last-frame outputs `(B, 132)` for windows `(B, T·54)` flat, with their noise.
-fn infer_windows(
+/// The decoder's last-frame outputs `(B, 132)` computed with the candle modules: the reference
+/// the engine is tested against (and the path training evaluates through).
+pub fn reference_windows(
     model: &SageModel,
     windows: &[f32],
     b: usize,
     noise_u: &[f32],
     noise_l: &[f32],
-) -> Result<Tensor> {
+) -> Result<Vec<f32>> {
     let cfg = &model.config;
     let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
     let dev = &model.device;
@@ -130,7 +131,11 @@ fn infer_windows(
     let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
     let cl = model.diffusion_lower.condition(&sparse)?;
     let lower = model.diffusion_lower.sample(&nl, Some(&upper), &cl)?;
-    model.decoder.forward_last(&upper, &lower, &sparse)
+    model
+        .decoder
+        .forward_last(&upper, &lower, &sparse)?
+        .flatten_all()?
+        .to_vec1()
 }
 
 fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
@@ -150,8 +155,10 @@ fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
 }
 
 /// Advances many streams by one frame each, in one batched pass (one avatar per stream).
+/// Non-finite input is refused with an error and leaves every stream unchanged.
 pub fn step_batch(
-    model: &SageModel,
+    model: &FastModel,
+    ws: &mut Workspace,
     states: &mut [&mut StreamState],
     features: &[[f32; FEATURE_DIM]],
 ) -> Result<Vec<PoseEstimate>> {
@@ -173,7 +180,7 @@ pub fn step_batch(
     if b == 0 {
         return Ok(Vec::new());
     }
-    let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+    let (half, lat, hid) = (cfg.window / 2, cfg.latent_dim, cfg.refiner.hidden);
     let mut windows = Vec::with_capacity(b * cfg.window * FEATURE_DIM);
     let mut yaws = Vec::with_capacity(b);
     let mut nu = Vec::with_capacity(b * half * lat);
@@ -187,75 +194,79 @@ pub fn step_batch(
         nl.extend(l);
         s.frames += 1;
     }
-    let out = infer_windows(model, &windows, b, &nu, &nl)?;
-    let unrefined: Vec<Vec<f32>> = out.to_vec2()?;
-    let mut poses = Vec::with_capacity(b);
-    // The refiner runs per stream (its state is per stream); batch the ones that use it.
-    let mut refined: Vec<Vec<f32>> = unrefined.clone();
+    let unrefined = model.infer_windows(&windows, b, &nu, &nl, ws);
+    let mut refined = unrefined.clone();
+    // The refiner state is per stream; batch the streams that use it.
     let idx: Vec<usize> = (0..b).filter(|&i| states[i].use_refiner).collect();
     if !idx.is_empty() {
-        let dev = &model.device;
-        let x = Tensor::stack(
-            &idx.iter()
-                .map(|&i| out.get(i))
-                .collect::<Result<Vec<_>>>()?,
-            0,
-        )?;
-        let mut h: Vec<Tensor> = Vec::new();
-        for layer in 0..cfg.refiner.layers {
-            let rows = idx
-                .iter()
-                .map(|&i| match &states[i].refiner {
-                    Some(s) => Ok(s.h[layer].clone()),
-                    None => Tensor::zeros((1, cfg.refiner.hidden), candle_core::DType::F32, dev),
-                })
-                .collect::<Result<Vec<_>>>()?;
-            h.push(Tensor::cat(&rows, 0)?);
-        }
-        let mut st = RefinerState { h };
-        let y: Vec<Vec<f32>> = model.refiner.step(&x, &mut st)?.to_vec2()?;
+        let layers = cfg.refiner.layers;
+        let x: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
+            .collect();
+        let mut st: Vec<Vec<f32>> = (0..layers)
+            .map(|l| {
+                idx.iter()
+                    .flat_map(|&i| match &states[i].refiner {
+                        Some(s) => s[l].clone(),
+                        None => vec![0.0; hid],
+                    })
+                    .collect()
+            })
+            .collect();
+        let y = model.refine_step(&x, idx.len(), &mut st, ws);
         for (k, &i) in idx.iter().enumerate() {
-            refined[i] = y[k].clone();
-            states[i].refiner = Some(RefinerState {
-                h: st
-                    .h
-                    .iter()
-                    .map(|t| t.narrow(0, k, 1))
-                    .collect::<Result<_>>()?,
-            });
+            refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
+            states[i].refiner = Some(
+                (0..layers)
+                    .map(|l| st[l][k * hid..(k + 1) * hid].to_vec())
+                    .collect(),
+            );
         }
     }
-    for i in 0..b {
-        poses.push(to_pose(&refined[i], &unrefined[i], yaws[i]));
-    }
-    Ok(poses)
+    Ok((0..b)
+        .map(|i| {
+            to_pose(
+                &refined[i * 132..(i + 1) * 132],
+                &unrefined[i * 132..(i + 1) * 132],
+                yaws[i],
+            )
+        })
+        .collect())
 }
 
 /// Streaming inference for one avatar.
 #[derive(Clone, Debug)]
 pub struct Estimator {
-    model: Arc<SageModel>,
+    model: Arc<FastModel>,
+    ws: Workspace,
     /// The stream state.
     pub state: StreamState,
 }
 
 impl Estimator {
     /// A new stream on `model`, sampling with `seed`.
-    pub fn new(model: Arc<SageModel>, seed: u64) -> Self {
+    pub fn new(model: Arc<FastModel>, seed: u64) -> Self {
         Self {
             model,
+            ws: Workspace::default(),
             state: StreamState::new(seed),
         }
     }
 
     /// The model.
-    pub fn model(&self) -> &SageModel {
+    pub fn model(&self) -> &FastModel {
         &self.model
     }
 
     /// One feature frame in, one pose out.
     pub fn push_features(&mut self, f: &[f32; FEATURE_DIM]) -> Result<PoseEstimate> {
-        let mut v = step_batch(&self.model, &mut [&mut self.state], std::slice::from_ref(f))?;
+        let mut v = step_batch(
+            &self.model,
+            &mut self.ws,
+            &mut [&mut self.state],
+            std::slice::from_ref(f),
+        )?;
         Ok(v.pop().expect("one pose"))
     }
 
@@ -278,9 +289,85 @@ impl Estimator {
     }
 }
 
+/// The windows of a feature sequence (first frame repeated in front) and their noise, for
+/// windows `range`.
+fn clip_windows(
+    cfg: &crate::SageConfig,
+    features: &SparseFeatures,
+    seed: u64,
+    range: std::ops::Range<usize>,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
+    let frame = |i: isize| -> &[f32] { features.frame(i.max(0) as usize) };
+    let b = range.len();
+    let mut windows = Vec::with_capacity(b * t * FEATURE_DIM);
+    let mut yaws = Vec::with_capacity(b);
+    let mut nu = Vec::with_capacity(b * half * lat);
+    let mut nl = Vec::with_capacity(b * half * lat);
+    for i in range {
+        let mut w: Vec<f32> = (0..t)
+            .flat_map(|k| {
+                frame(i as isize + k as isize + 1 - t as isize)
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        yaws.push(canonicalize(&mut w, cfg.canonicalization));
+        windows.extend(w);
+        let (u, l) = window_noise(seed, i as u64, half, lat, cfg.sampler.init_noise);
+        nu.extend(u);
+        nl.extend(l);
+    }
+    (windows, nu, nl, yaws)
+}
+
 /// Offline inference of a whole feature sequence: every window batched (`batch` at a time), then
 /// the refiner over the sequence. Equal to pushing the frames one by one with the same seed.
 pub fn estimate_clip(
+    model: &FastModel,
+    features: &SparseFeatures,
+    seed: u64,
+    batch: usize,
+    use_refiner: bool,
+) -> Result<Vec<PoseEstimate>> {
+    let cfg = &model.config;
+    if features.data.iter().any(|v| !v.is_finite()) {
+        candle_core::bail!("non-finite features");
+    }
+    let n = features.num_frames();
+    let mut ws = Workspace::default();
+    let mut unrefined = Vec::with_capacity(n * 132);
+    let mut yaws = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let b = batch.max(1).min(n - start);
+        let (windows, nu, nl, y) = clip_windows(cfg, features, seed, start..start + b);
+        unrefined.extend(model.infer_windows(&windows, b, &nu, &nl, &mut ws));
+        yaws.extend(y);
+        start += b;
+    }
+    let mut refined = unrefined.clone();
+    if use_refiner {
+        let mut st: Vec<Vec<f32>> = vec![vec![0.0; cfg.refiner.hidden]; cfg.refiner.layers];
+        for i in 0..n {
+            let y = model.refine_step(&unrefined[i * 132..(i + 1) * 132], 1, &mut st, &mut ws);
+            refined[i * 132..(i + 1) * 132].copy_from_slice(&y);
+        }
+    }
+    Ok((0..n)
+        .map(|i| {
+            to_pose(
+                &refined[i * 132..(i + 1) * 132],
+                &unrefined[i * 132..(i + 1) * 132],
+                yaws[i],
+            )
+        })
+        .collect())
+}
+
+/// [`estimate_clip`] on the candle modules (the reference path): for tests and for evaluating
+/// a model being trained.
+pub fn estimate_clip_reference(
     model: &SageModel,
     features: &SparseFeatures,
     seed: u64,
@@ -289,47 +376,29 @@ pub fn estimate_clip(
 ) -> Result<Vec<PoseEstimate>> {
     let cfg = &model.config;
     let n = features.num_frames();
-    let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
-    if features.data.iter().any(|v| !v.is_finite()) {
-        candle_core::bail!("non-finite features");
-    }
-    let frame = |i: isize| -> &[f32] { features.frame(i.max(0) as usize) };
-    let mut unrefined: Vec<Vec<f32>> = Vec::with_capacity(n);
+    let mut unrefined = Vec::with_capacity(n * 132);
     let mut yaws = Vec::with_capacity(n);
     let mut start = 0;
     while start < n {
         let b = batch.max(1).min(n - start);
-        let mut windows = Vec::with_capacity(b * t * FEATURE_DIM);
-        let mut nu = Vec::with_capacity(b * half * lat);
-        let mut nl = Vec::with_capacity(b * half * lat);
-        for i in start..start + b {
-            let mut w: Vec<f32> = (0..t)
-                .flat_map(|k| {
-                    frame(i as isize + k as isize + 1 - t as isize)
-                        .iter()
-                        .copied()
-                })
-                .collect();
-            yaws.push(canonicalize(&mut w, cfg.canonicalization));
-            windows.extend(w);
-            let (u, l) = window_noise(seed, i as u64, half, lat, cfg.sampler.init_noise);
-            nu.extend(u);
-            nl.extend(l);
-        }
-        unrefined.extend(infer_windows(model, &windows, b, &nu, &nl)?.to_vec2::<f32>()?);
+        let (windows, nu, nl, y) = clip_windows(cfg, features, seed, start..start + b);
+        unrefined.extend(reference_windows(model, &windows, b, &nu, &nl)?);
+        yaws.extend(y);
         start += b;
     }
-    let refined: Vec<Vec<f32>> = if use_refiner && n > 0 {
-        let x = Tensor::from_vec(
-            unrefined.iter().flatten().copied().collect::<Vec<f32>>(),
-            (1, n, 132),
-            &model.device,
-        )?;
-        model.refiner.forward_seq(&x)?.squeeze(0)?.to_vec2()?
+    let refined: Vec<f32> = if use_refiner && n > 0 {
+        let x = Tensor::from_vec(unrefined.clone(), (1, n, 132), &model.device)?;
+        model.refiner.forward_seq(&x)?.flatten_all()?.to_vec1()?
     } else {
         unrefined.clone()
     };
     Ok((0..n)
-        .map(|i| to_pose(&refined[i], &unrefined[i], yaws[i]))
+        .map(|i| {
+            to_pose(
+                &refined[i * 132..(i + 1) * 132],
+                &unrefined[i * 132..(i + 1) * 132],
+                yaws[i],
+            )
+        })
         .collect())
 }

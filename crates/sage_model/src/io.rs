@@ -59,7 +59,9 @@ pub enum LoadError {
 }
 
 /// Records requested names and shapes without allocating (every tensor is a broadcast zero).
-struct ShapeRecorder(Arc<Mutex<Vec<(String, Vec<usize>)>>>);
+type Recorded = Arc<Mutex<Vec<(String, Vec<usize>)>>>;
+
+struct ShapeRecorder(Recorded);
 
 impl SimpleBackend for ShapeRecorder {
     fn get(
@@ -212,19 +214,42 @@ pub fn check(bytes: &[u8], cfg: &SageConfig, file: &str) -> Result<(), LoadError
     }
 }
 
-/// Loads a weight file: reads the config inside, checks every tensor, builds the model.
-pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<SageModel, LoadError> {
+/// Reads a weight file: its config and every tensor, checked against the config.
+pub fn load_tensors(
+    path: impl AsRef<Path>,
+    device: &Device,
+) -> Result<(SageConfig, HashMap<String, Tensor>), LoadError> {
     let path = path.as_ref();
     let file = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| LoadError::Io(file.clone(), e))?;
-    load_bytes(bytes, &file, device)
+    tensors_from_bytes(&bytes, &file, device)
 }
 
-/// [`load`] from bytes.
-pub fn load_bytes(bytes: Vec<u8>, file: &str, device: &Device) -> Result<SageModel, LoadError> {
-    let cfg = read_config(&bytes, file)?;
-    check(&bytes, &cfg, file)?;
-    let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, device)
+/// [`load_tensors`] from bytes; `file` names the source in errors.
+pub fn tensors_from_bytes(
+    bytes: &[u8],
+    file: &str,
+    device: &Device,
+) -> Result<(SageConfig, HashMap<String, Tensor>), LoadError> {
+    let cfg = read_config(bytes, file)?;
+    check(bytes, &cfg, file)?;
+    let t = candle_core::safetensors::load_buffer(bytes, device)
         .map_err(|e| LoadError::Candle(file.into(), e))?;
-    SageModel::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))
+    Ok((cfg, t))
+}
+
+/// Loads a weight file as candle modules (for training, and as the reference path).
+pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<SageModel, LoadError> {
+    let path = path.as_ref();
+    let (cfg, t) = load_tensors(path, device)?;
+    let vb = VarBuilder::from_tensors(t, DType::F32, device);
+    SageModel::new(&cfg, vb).map_err(|e| LoadError::Candle(path.display().to_string(), e))
+}
+
+/// Loads a weight file into the inference engine.
+pub fn load_engine(path: impl AsRef<Path>) -> Result<crate::fast::FastModel, LoadError> {
+    let path = path.as_ref();
+    let (cfg, t) = load_tensors(path, &Device::Cpu)?;
+    crate::fast::FastModel::new(&cfg, &t)
+        .map_err(|e| LoadError::Candle(path.display().to_string(), e))
 }

@@ -10,11 +10,14 @@
 //! files, [`input`] shapes the sparse input and [`estimator`] runs inference.
 
 #![warn(missing_docs)]
+// Index-heavy numeric kernels read better with explicit indices.
+#![allow(clippy::needless_range_loop)]
 
 pub mod config;
 pub mod decoder;
 pub mod diffusion;
 pub mod estimator;
+pub mod fast;
 pub mod input;
 pub mod io;
 pub mod model;
@@ -26,4 +29,5 @@ pub mod vqvae;
 
 pub use config::{Canonicalization, SageConfig};
 pub use estimator::{Estimator, PoseEstimate, StreamState, estimate_clip, step_batch};
+pub use fast::FastModel;
 pub use model::SageModel;

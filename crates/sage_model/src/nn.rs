@@ -5,7 +5,62 @@
 //! with `train = false` the fused kernels are used (same values to ~1e-6).
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear, linear_no_bias};
+use candle_nn::VarBuilder;
+
+/// A linear layer (PyTorch layout: `weight (out, in)`, `bias (out,)`) that multiplies all
+/// leading dimensions at once: `(…, in)` is flattened to one `(N, in)` product rather than
+/// candle-nn's batched per-sample products, which matters for small sequences.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    weight: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl Linear {
+    /// The weight `(out, in)`.
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The bias, if any.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let in_dim = *dims.last().expect("at least 1-D");
+        let n: usize = dims[..dims.len() - 1].iter().product();
+        let y = x.reshape((n, in_dim))?.matmul(&self.weight.t()?)?;
+        let y = match &self.bias {
+            Some(b) => y.broadcast_add(b)?,
+            None => y,
+        };
+        let mut out = dims;
+        *out.last_mut().expect("at least 1-D") = self.weight.dim(0)?;
+        y.reshape(out)
+    }
+}
+
+/// `Linear` with bias, PyTorch's default initialisation bounds.
+pub fn linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear> {
+    let l = candle_nn::linear(in_dim, out_dim, vb)?;
+    Ok(Linear {
+        weight: l.weight().clone(),
+        bias: l.bias().cloned(),
+    })
+}
+
+/// `Linear` without bias.
+pub fn linear_no_bias(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear> {
+    let l = candle_nn::linear_no_bias(in_dim, out_dim, vb)?;
+    Ok(Linear {
+        weight: l.weight().clone(),
+        bias: None,
+    })
+}
 
 /// Layer normalisation over the last dimension, optionally without affine parameters.
 #[derive(Clone, Debug)]

@@ -3,9 +3,10 @@
 //! stacked (`refine_net.l{k}.*_l0` here, `refine_net.*_l{k}` in the official checkpoint).
 
 use crate::config::SageConfig;
+use crate::nn::{Linear, linear};
 use candle_core::{Module, Result, Tensor};
 use candle_nn::rnn::{GRU, GRUConfig, GRUState, RNN};
-use candle_nn::{Linear, VarBuilder, gru, linear};
+use candle_nn::{VarBuilder, gru};
 
 /// The refiner.
 #[derive(Clone, Debug)]

@@ -9,9 +9,10 @@
 
 use crate::config::{SageConfig, VqVaeConfig};
 use crate::nn::{Conv1x1, Head, Stack, UpConv};
+use crate::nn::{Linear, linear};
 use crate::quantizer::{ProductQuantizer, Quantized};
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Conv1d, Conv1dConfig, Linear, VarBuilder, conv1d, linear};
+use candle_nn::{Conv1d, Conv1dConfig, VarBuilder, conv1d};
 
 /// Which body part.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -1,10 +1,18 @@
 //! Shapes, names, weight files, sampling and the streaming / batched estimator.
+#![allow(clippy::needless_range_loop)]
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use sage_model::FastModel;
+use sage_model::config::Canonicalization;
 use sage_model::config::{PRESETS, SageConfig};
-use sage_model::estimator::{Estimator, StreamState, estimate_clip, step_batch};
-use sage_model::io::{LoadError, expected_tensors, load, official_to_ours, save, varmap_tensors};
+use sage_model::estimator::{
+    Estimator, StreamState, estimate_clip, estimate_clip_reference, step_batch,
+};
+use sage_model::fast::Workspace;
+use sage_model::io::{
+    LoadError, expected_tensors, load, load_engine, official_to_ours, save, varmap_tensors,
+};
 use sage_model::model::SageModel;
 use sage_motion::features::{FEATURE_DIM, SparseFeatures};
 use std::collections::BTreeMap;
@@ -12,6 +20,17 @@ use std::sync::Arc;
 
 fn tiny() -> (SageModel, candle_nn::VarMap) {
     SageModel::random(&SageConfig::preset("tiny").unwrap(), 7, &Device::Cpu).unwrap()
+}
+
+fn engine(m: &SageModel, vm: &candle_nn::VarMap) -> FastModel {
+    FastModel::new(&m.config, &varmap_tensors(vm)).unwrap()
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max)
 }
 
 /// Smooth synthetic tracker features: a standing body swaying, built through sage_motion so the
@@ -152,11 +171,16 @@ fn save_load_round_trip_and_bad_files() {
     let back = load(&p, &Device::Cpu).unwrap();
     assert_eq!(back.config, m.config);
     let f = features(25);
-    let a = estimate_clip(&m, &f, 3, 8, true).unwrap();
-    let b = estimate_clip(&back, &f, 3, 8, true).unwrap();
+    let a = estimate_clip_reference(&m, &f, 3, 8, true).unwrap();
+    let b = estimate_clip_reference(&back, &f, 3, 8, true).unwrap();
     assert_eq!(
         a, b,
         "a loaded model computes exactly what the saved one did"
+    );
+    let e = load_engine(&p).unwrap();
+    assert_eq!(
+        estimate_clip(&e, &f, 3, 8, true).unwrap(),
+        estimate_clip(&engine(&m, &vm), &f, 3, 8, true).unwrap()
     );
 
     // truncated
@@ -201,9 +225,36 @@ fn save_load_round_trip_and_bad_files() {
 }
 
 #[test]
+fn engine_equals_the_candle_modules() {
+    for (name, canon) in [
+        ("tiny", Canonicalization::World),
+        ("cpu-64", Canonicalization::World),
+        ("tiny", Canonicalization::HeadRelativeYaw),
+    ] {
+        let mut cfg = SageConfig::preset(name).unwrap();
+        cfg.canonicalization = canon;
+        let (m, vm) = SageModel::random(&cfg, 3, &Device::Cpu).unwrap();
+        let e = engine(&m, &vm);
+        let f = features(24);
+        let a = estimate_clip_reference(&m, &f, 5, 7, true).unwrap();
+        let b = estimate_clip(&e, &f, 5, 7, true).unwrap();
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            let du = max_diff(&x.unrefined, &y.unrefined);
+            let dr = max_diff(&x.rot6d, &y.rot6d);
+            assert!(
+                du <= 1e-4 && dr <= 1e-4,
+                "{name} {canon:?} frame {i}: decoder {du}, refined {dr}"
+            );
+        }
+        // the outputs are not trivially constant
+        assert!(max_diff(&b[0].unrefined, &b[20].unrefined) > 1e-4);
+    }
+}
+
+#[test]
 fn streaming_push_equals_batched_clip() {
-    let (m, _) = tiny();
-    let m = Arc::new(m);
+    let (m, vm) = tiny();
+    let m = Arc::new(engine(&m, &vm));
     let f = features(30);
     let batched = estimate_clip(&m, &f, 11, 16, true).unwrap();
     let mut est = Estimator::new(m.clone(), 11);
@@ -236,7 +287,9 @@ fn streaming_push_equals_batched_clip() {
 
 #[test]
 fn many_streams_batched_equal_their_single_runs() {
-    let (m, _) = tiny();
+    let (m, vm) = tiny();
+    let m = engine(&m, &vm);
+    let mut ws = Workspace::default();
     let fa = features(12);
     let fb = SparseFeatures {
         data: fa.data.iter().map(|v| v * 0.9).collect(),
@@ -247,7 +300,7 @@ fn many_streams_batched_equal_their_single_runs() {
     for i in 0..12 {
         let a: [f32; FEATURE_DIM] = fa.frame(i).try_into().unwrap();
         let b: [f32; FEATURE_DIM] = fb.frame(i).try_into().unwrap();
-        let out = step_batch(&m, &mut [&mut sa, &mut sb], &[a, b]).unwrap();
+        let out = step_batch(&m, &mut ws, &mut [&mut sa, &mut sb], &[a, b]).unwrap();
         for (o, r) in out.iter().zip([&ra[i], &rb[i]]) {
             let d = o
                 .rot6d
@@ -262,8 +315,8 @@ fn many_streams_batched_equal_their_single_runs() {
 
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
-    let (m, _) = tiny();
-    let mut est = Estimator::new(Arc::new(m), 0);
+    let (m, vm) = tiny();
+    let mut est = Estimator::new(Arc::new(engine(&m, &vm)), 0);
     let mut f = [0.0f32; FEATURE_DIM];
     f[3] = f32::NAN;
     assert!(est.push_features(&f).is_err());

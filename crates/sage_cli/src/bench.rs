@@ -1,0 +1,234 @@
+//! `sage bench`: per-frame streaming latency and multi-avatar throughput of the estimator.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use sage_model::config::SageConfig;
+use sage_model::estimator::{StreamState, reference_windows, step_batch};
+use sage_model::fast::{FastModel, Workspace};
+use sage_model::model::SageModel;
+use sage_motion::features::FEATURE_DIM;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// A weight file.
+    #[arg(long, conflicts_with = "preset")]
+    pub weights: Option<std::path::PathBuf>,
+    /// A preset with seeded random weights (paper, cpu-256, cpu-128, cpu-64, tiny).
+    #[arg(long)]
+    pub preset: Option<String>,
+    /// Streaming frames timed at batch 1 (after 20 warm-up frames).
+    #[arg(long, default_value_t = 300)]
+    pub frames: usize,
+    /// Batch sizes for the throughput rows.
+    #[arg(long, num_args = 0.., default_values_t = [16usize, 64])]
+    pub batch: Vec<usize>,
+    /// Steps timed per batch size.
+    #[arg(long, default_value_t = 20)]
+    pub batch_steps: usize,
+    /// Also time the candle modules (the training/reference path) on the same windows.
+    #[arg(long)]
+    pub reference: bool,
+    /// Time a grid of small configurations instead (widths × blocks × DDIM steps) and print a
+    /// Markdown table.
+    #[arg(long)]
+    pub grid: bool,
+}
+
+/// Latency statistics in milliseconds.
+pub struct Latency {
+    pub median: f64,
+    pub p99: f64,
+    pub mean: f64,
+}
+
+fn stats(mut v: Vec<f64>) -> Latency {
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    Latency {
+        median: q(0.5),
+        p99: q(0.99),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+    }
+}
+
+/// A plausible tracker feature frame that changes over time (values only matter for timing).
+fn frame(i: usize) -> [f32; FEATURE_DIM] {
+    let mut f = [0.0f32; FEATURE_DIM];
+    for (k, v) in f.iter_mut().enumerate() {
+        *v = ((i * 7 + k * 13) as f32 * 0.01).sin() * 0.5;
+    }
+    f
+}
+
+/// Streaming latency at batch 1, ms per frame.
+pub fn streaming_latency(model: &FastModel, frames: usize) -> Result<Latency> {
+    let mut s = StreamState::new(1);
+    let mut ws = Workspace::default();
+    for i in 0..20 {
+        step_batch(model, &mut ws, &mut [&mut s], &[frame(i)])?;
+    }
+    let mut times = Vec::with_capacity(frames);
+    for i in 0..frames {
+        let t = Instant::now();
+        step_batch(model, &mut ws, &mut [&mut s], &[frame(20 + i)])?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(stats(times))
+}
+
+/// Throughput with `b` avatars: (ms per step, avatar-frames per second).
+pub fn throughput(model: &FastModel, b: usize, steps: usize) -> Result<(f64, f64)> {
+    let mut states: Vec<StreamState> = (0..b).map(|i| StreamState::new(i as u64)).collect();
+    let mut ws = Workspace::default();
+    let mut run = |i: usize| -> Result<()> {
+        let mut refs: Vec<&mut StreamState> = states.iter_mut().collect();
+        let frames: Vec<[f32; FEATURE_DIM]> = (0..b).map(|k| frame(i + k)).collect();
+        step_batch(model, &mut ws, &mut refs, &frames)?;
+        Ok(())
+    };
+    for i in 0..3 {
+        run(i)?;
+    }
+    let t = Instant::now();
+    for i in 0..steps {
+        run(3 + i)?;
+    }
+    let ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    Ok((ms, b as f64 * 1e3 / ms))
+}
+
+fn threads() -> String {
+    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default (physical cores)".into())
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    let dev = candle_core::Device::Cpu;
+    if a.grid {
+        return grid(&a);
+    }
+    let (cfg, tensors, what) = match (&a.weights, &a.preset) {
+        (Some(w), _) => {
+            let (c, t) = sage_model::io::load_tensors(w, &dev)?;
+            (c, t, format!("weights {}", w.display()))
+        }
+        (None, Some(p)) => {
+            let cfg = SageConfig::preset(p).with_context(|| {
+                format!(
+                    "unknown preset `{p}` (try {:?})",
+                    sage_model::config::PRESETS
+                )
+            })?;
+            let (_, vm) = SageModel::random(&cfg, 10, &dev)?;
+            (
+                cfg,
+                sage_model::io::varmap_tensors(&vm),
+                format!("preset {p}, random weights"),
+            )
+        }
+        (None, None) => bail!("give --weights or --preset"),
+    };
+    let model = FastModel::new(&cfg, &tensors)?;
+    let params = sage_model::io::expected_tensors(&cfg)?
+        .iter()
+        .filter(|(k, _)| !k.starts_with("vqvae_"))
+        .map(|(_, s)| s.iter().product::<usize>())
+        .sum::<usize>();
+    println!(
+        "{what}: {:.2} M inference parameters, {} denoiser evaluations per part, RAYON_NUM_THREADS={}",
+        params as f64 / 1e6,
+        model.evaluations(),
+        threads()
+    );
+    if a.reference {
+        let reference = SageModel::new(
+            &cfg,
+            candle_nn::VarBuilder::from_tensors(tensors.clone(), candle_core::DType::F32, &dev),
+        )?;
+        reference_times(&reference, a.frames.min(100), &a.batch)?;
+    }
+    let l = streaming_latency(&model, a.frames)?;
+    println!(
+        "streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames)",
+        l.median, l.p99, l.mean, a.frames
+    );
+    for &b in &a.batch {
+        let (ms, fps) = throughput(&model, b, a.batch_steps)?;
+        println!(
+            "batch {b:>3}: {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame)",
+            1e3 / fps
+        );
+    }
+    Ok(())
+}
+
+fn reference_times(model: &SageModel, n: usize, batches: &[usize]) -> Result<()> {
+    let cfg = &model.config;
+    let (t, h, l) = (cfg.window, cfg.window / 2, cfg.latent_dim);
+    for &b in std::iter::once(&1usize).chain(batches) {
+        let windows: Vec<f32> = (0..b * t).flat_map(frame).collect();
+        let noise = vec![0.01f32; b * h * l];
+        let runs = if b == 1 { n } else { (n / 10).max(3) };
+        let mut times = Vec::with_capacity(runs);
+        for _ in 0..runs {
+            let t0 = Instant::now();
+            let y = reference_windows(model, &windows, b, &noise, &noise)?;
+            let mut st = model.refiner.zero_state(b, &model.device)?;
+            model
+                .refiner
+                .step(
+                    &candle_core::Tensor::from_vec(y, (b, 132), &model.device)?,
+                    &mut st,
+                )?
+                .to_vec2::<f32>()?;
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        let s = stats(times);
+        println!(
+            "candle modules (reference), batch {b:>3}: median {:.2} ms per step ({:.2} ms per avatar-frame)",
+            s.median,
+            s.median / b as f64
+        );
+    }
+    Ok(())
+}
+
+fn grid(a: &BenchArgs) -> Result<()> {
+    let dev = candle_core::Device::Cpu;
+    println!(
+        "RAYON_NUM_THREADS={}; streaming batch 1, {} frames per row; seeded random weights\n",
+        threads(),
+        a.frames
+    );
+    println!(
+        "| width | DiT blocks | decoder layers | DDIM steps (evaluations) | inference params (M) | median (ms) | p99 (ms) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for &w in &[64usize, 128, 256] {
+        for &blocks in &[1usize, 2, 4, 6] {
+            for &steps in &[1usize, 3, 5] {
+                let cfg = SageConfig::small(
+                    &format!("w{w}-b{blocks}-s{steps}"),
+                    w,
+                    blocks,
+                    2,
+                    w.min(192),
+                    256,
+                    steps,
+                );
+                let (_, vm) = SageModel::random(&cfg, 10, &dev)?;
+                let (params, _) = SageModel::parameter_counts(&vm);
+                let m = FastModel::new(&cfg, &sage_model::io::varmap_tensors(&vm))?;
+                let l = streaming_latency(&m, a.frames)?;
+                println!(
+                    "| {w} | {blocks} | 2 | {steps} ({}) | {:.2} | {:.2} | {:.2} |",
+                    m.evaluations(),
+                    params as f64 / 1e6,
+                    l.median,
+                    l.p99
+                );
+            }
+        }
+    }
+    Ok(())
+}

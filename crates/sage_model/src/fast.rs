@@ -1,0 +1,968 @@
+//! The inference engine: the same forward pass as the candle modules, on plain `f32` buffers
+//! with `matrixmultiply`'s SGEMM, for the hot path of a game frame.
+//!
+//! At batch 1 the networks are small enough that candle's per-operation overhead (a few µs per
+//! tensor op, hundreds of ops per frame) dominates; this engine runs the same arithmetic with
+//! weights copied once into row-major buffers and a workspace that is reused between calls, so
+//! the per-frame path does no allocation after the first frame. It also computes only what
+//! inference keeps: the decoder's last output frame (the transposed convolution's last frame
+//! depends on the last latent frame only), and it skips a final DDIM step whose update does not
+//! depend on the model. Tests hold it equal to the candle modules (≤ 1e-4).
+
+use crate::config::SageConfig;
+use crate::diffusion::timestep_embedding;
+use crate::schedule::Schedule;
+use candle_core::{Device, Result, Tensor};
+use std::collections::HashMap;
+
+fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
+    let v = t
+        .get(name)
+        .ok_or_else(|| candle_core::Error::msg(format!("engine: missing tensor {name}")))?;
+    v.flatten_all()?.to_vec1::<f32>()
+}
+
+/// `out (n × m) = x (n × k) · wᵀ (+ bias)`, `w` row-major `(m, k)`.
+#[allow(clippy::too_many_arguments)]
+fn linear(x: &[f32], n: usize, k: usize, w: &[f32], b: Option<&[f32]>, m: usize, out: &mut [f32]) {
+    assert!(
+        x.len() >= n * k && w.len() == m * k && out.len() >= n * m,
+        "linear: bad buffer sizes"
+    );
+    // SAFETY: the asserts above keep every index sgemm touches inside the three slices: A is
+    // n×k with row stride k, B = wᵀ is k×m read through w (m×k, strides 1 and k), C is n×m with
+    // row stride m.
+    unsafe {
+        matrixmultiply::sgemm(
+            n,
+            k,
+            m,
+            1.0,
+            x.as_ptr(),
+            k as isize,
+            1,
+            w.as_ptr(),
+            1,
+            k as isize,
+            0.0,
+            out.as_mut_ptr(),
+            m as isize,
+            1,
+        );
+    }
+    if let Some(b) = b {
+        for row in out[..n * m].chunks_exact_mut(m) {
+            for (o, bi) in row.iter_mut().zip(b) {
+                *o += bi;
+            }
+        }
+    }
+}
+
+fn layer_norm(x: &mut [f32], dim: usize, eps: f32, affine: Option<(&[f32], &[f32])>) {
+    for row in x.chunks_exact_mut(dim) {
+        let mean = row.iter().sum::<f32>() / dim as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / dim as f32;
+        let inv = 1.0 / (var + eps).sqrt();
+        match affine {
+            Some((w, b)) => {
+                for ((v, wi), bi) in row.iter_mut().zip(w).zip(b) {
+                    *v = (*v - mean) * inv * wi + bi;
+                }
+            }
+            None => {
+                for v in row.iter_mut() {
+                    *v = (*v - mean) * inv;
+                }
+            }
+        }
+    }
+}
+
+fn gelu_tanh(v: f32) -> f32 {
+    0.5 * v * (1.0 + ((2.0f32 / std::f32::consts::PI).sqrt() * (v + 0.044715 * v * v * v)).tanh())
+}
+
+fn gelu_erf(v: f32) -> f32 {
+    0.5 * v * (1.0 + libm::erff(v / std::f32::consts::SQRT_2))
+}
+
+fn sigmoid(v: f32) -> f32 {
+    1.0 / (1.0 + (-v).exp())
+}
+
+/// Self-attention over `batch` sequences of `len` tokens: `q, k, v` read from rows of `qkv`
+/// (row stride `stride`, at column offsets `oq, ok, ov`), result `(batch·len, width)`.
+#[allow(clippy::too_many_arguments)]
+fn attention(
+    qkv: &[f32],
+    stride: usize,
+    (oq, ok, ov): (usize, usize, usize),
+    batch: usize,
+    len: usize,
+    width: usize,
+    heads: usize,
+    out: &mut [f32],
+    scores: &mut Vec<f32>,
+) {
+    let d = width / heads;
+    let scale = 1.0 / (d as f32).sqrt();
+    scores.resize(len, 0.0);
+    for b in 0..batch {
+        for h in 0..heads {
+            for i in 0..len {
+                let qi = &qkv[(b * len + i) * stride + oq + h * d..][..d];
+                let mut max = f32::NEG_INFINITY;
+                for j in 0..len {
+                    let kj = &qkv[(b * len + j) * stride + ok + h * d..][..d];
+                    let s = qi.iter().zip(kj).map(|(a, c)| a * c).sum::<f32>() * scale;
+                    scores[j] = s;
+                    max = max.max(s);
+                }
+                let mut sum = 0.0;
+                for s in scores.iter_mut() {
+                    *s = (*s - max).exp();
+                    sum += *s;
+                }
+                let o = &mut out[(b * len + i) * width + h * d..][..d];
+                o.fill(0.0);
+                for j in 0..len {
+                    let p = scores[j] / sum;
+                    let vj = &qkv[(b * len + j) * stride + ov + h * d..][..d];
+                    for (oo, vv) in o.iter_mut().zip(vj) {
+                        *oo += p * vv;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `y[b, o, :] = Σ_t w[o, t] · x[b, t, :] + bias[o]` — a 1×1 conv over the time axis.
+#[allow(clippy::too_many_arguments)]
+fn time_conv(
+    x: &[f32],
+    batch: usize,
+    t_in: usize,
+    t_out: usize,
+    width: usize,
+    w: &[f32],
+    bias: &[f32],
+    out: &mut [f32],
+) {
+    for b in 0..batch {
+        for o in 0..t_out {
+            let dst = &mut out[(b * t_out + o) * width..][..width];
+            dst.fill(bias[o]);
+            for t in 0..t_in {
+                let wt = w[o * t_in + t];
+                let src = &x[(b * t_in + t) * width..][..width];
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d += wt * s;
+                }
+            }
+        }
+    }
+}
+
+/// The sparse-input encoder shared by the diffusion models and the decoder: a 1×1 conv from 3
+/// tracker channels to `joints` (over the 18 features), a linear layer, and the 1×1 time conv.
+#[derive(Clone, Debug)]
+struct CondEncoder {
+    joints: usize,
+    w1: Vec<f32>,
+    b1: Vec<f32>,
+    w2: Vec<f32>,
+    b2: Vec<f32>,
+    out: usize,
+    wt: Vec<f32>,
+    bt: Vec<f32>,
+}
+
+impl CondEncoder {
+    fn new(
+        t: &HashMap<String, Tensor>,
+        p: &str,
+        time_prefix: &str,
+        joints: usize,
+        out: usize,
+    ) -> Result<Self> {
+        Ok(Self {
+            joints,
+            w1: get(t, &format!("{p}cond_encoder.weight"))?,
+            b1: get(t, &format!("{p}cond_encoder.bias"))?,
+            w2: get(t, &format!("{p}cond_encoder2.weight"))?,
+            b2: get(t, &format!("{p}cond_encoder2.bias"))?,
+            out,
+            wt: get(t, &format!("{p}{time_prefix}sparse_up_conv.weight"))?,
+            bt: get(t, &format!("{p}{time_prefix}sparse_up_conv.bias"))?,
+        })
+    }
+
+    /// `(B·T, 54)` → `(B·T/2, out)`.
+    fn forward(
+        &self,
+        sparse: &[f32],
+        batch: usize,
+        t: usize,
+        ws: &mut Vec<f32>,
+        out: &mut Vec<f32>,
+    ) {
+        let n = batch * t;
+        let j = self.joints;
+        ws.resize(n * j * 18 + n * self.out, 0.0);
+        let (virt, enc) = ws.split_at_mut(n * j * 18);
+        for r in 0..n {
+            let x = &sparse[r * 54..][..54];
+            for jj in 0..j {
+                for c in 0..18 {
+                    let mut s = self.b1[jj];
+                    for i in 0..3 {
+                        s += self.w1[jj * 3 + i] * x[i * 18 + c];
+                    }
+                    virt[(r * j + jj) * 18 + c] = s;
+                }
+            }
+        }
+        linear(virt, n, j * 18, &self.w2, Some(&self.b2), self.out, enc);
+        out.resize(batch * (t / 2) * self.out, 0.0);
+        time_conv(enc, batch, t, t / 2, self.out, &self.wt, &self.bt, out);
+    }
+}
+
+#[derive(Clone, Debug)]
+struct DitBlock {
+    qkv_w: Vec<f32>,
+    qkv_b: Vec<f32>,
+    proj_w: Vec<f32>,
+    proj_b: Vec<f32>,
+    fc1_w: Vec<f32>,
+    fc1_b: Vec<f32>,
+    fc2_w: Vec<f32>,
+    fc2_b: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+struct Diffusion {
+    cond: CondEncoder,
+    init: Option<(Vec<f32>, Vec<f32>)>,
+    align_w: Vec<f32>,
+    align_b: Vec<f32>,
+    down_x: Vec<f32>, // (w, lat)
+    down_c: Vec<f32>, // (w, w)
+    down_b: Vec<f32>,
+    blocks: Vec<DitBlock>,
+    last_w: Vec<f32>,
+    last_b: Vec<f32>,
+    /// `[step][block]` → 6·w modulation (shift1, scale1, gate1, shift2, scale2, gate2).
+    modulation: Vec<Vec<Vec<f32>>>,
+    coefs: Vec<(f32, f32, bool)>,
+    width: usize,
+    heads: usize,
+    mlp: usize,
+    latent: usize,
+}
+
+impl Diffusion {
+    fn new(cfg: &SageConfig, t: &HashMap<String, Tensor>, lower: bool) -> Result<Self> {
+        let d = if lower {
+            &cfg.diffusion_lower
+        } else {
+            &cfg.diffusion_upper
+        };
+        let p = if lower {
+            "diffusion_lower."
+        } else {
+            "diffusion_upper."
+        };
+        let dn = format!("{p}denoiser.");
+        let (w, lat) = (d.width, cfg.latent_dim);
+        let down = get(t, &format!("{dn}down_dim.weight"))?; // (w, lat + w)
+        let mut down_x = Vec::with_capacity(w * lat);
+        let mut down_c = Vec::with_capacity(w * w);
+        for r in 0..w {
+            down_x.extend_from_slice(&down[r * (lat + w)..r * (lat + w) + lat]);
+            down_c.extend_from_slice(&down[r * (lat + w) + lat..(r + 1) * (lat + w)]);
+        }
+        let blocks = (0..d.blocks)
+            .map(|i| {
+                let b = format!("{dn}blocks.{i}.");
+                Ok(DitBlock {
+                    qkv_w: get(t, &format!("{b}attn.qkv.weight"))?,
+                    qkv_b: get(t, &format!("{b}attn.qkv.bias"))?,
+                    proj_w: get(t, &format!("{b}attn.proj.weight"))?,
+                    proj_b: get(t, &format!("{b}attn.proj.bias"))?,
+                    fc1_w: get(t, &format!("{b}mlp.fc1.weight"))?,
+                    fc1_b: get(t, &format!("{b}mlp.fc1.bias"))?,
+                    fc2_w: get(t, &format!("{b}mlp.fc2.weight"))?,
+                    fc2_b: get(t, &format!("{b}mlp.fc2.bias"))?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        // Per-step modulations: timestep embedding → MLP → SiLU → each block's adaLN linear.
+        let sched = Schedule::new(cfg.sampler.train_steps, cfg.sampler.ddim_steps);
+        let (m0w, m0b) = (
+            get(t, &format!("{dn}embed_timestep.mlp.0.weight"))?,
+            get(t, &format!("{dn}embed_timestep.mlp.0.bias"))?,
+        );
+        let (m2w, m2b) = (
+            get(t, &format!("{dn}embed_timestep.mlp.2.weight"))?,
+            get(t, &format!("{dn}embed_timestep.mlp.2.bias"))?,
+        );
+        let ada: Vec<(Vec<f32>, Vec<f32>)> = (0..d.blocks)
+            .map(|i| {
+                Ok((
+                    get(t, &format!("{dn}blocks.{i}.adaLN_modulation.1.weight"))?,
+                    get(t, &format!("{dn}blocks.{i}.adaLN_modulation.1.bias"))?,
+                ))
+            })
+            .collect::<Result<_>>()?;
+        let mut modulation = Vec::new();
+        for &ts in &sched.timesteps {
+            let e: Vec<f32> = timestep_embedding(&[ts as f32], d.time_dim, &Device::Cpu)?
+                .flatten_all()?
+                .to_vec1()?;
+            let mut h = vec![0.0; w];
+            linear(&e, 1, d.time_dim, &m0w, Some(&m0b), w, &mut h);
+            for v in h.iter_mut() {
+                *v *= sigmoid(*v);
+            }
+            let mut c = vec![0.0; w];
+            linear(&h, 1, w, &m2w, Some(&m2b), w, &mut c);
+            for v in c.iter_mut() {
+                *v *= sigmoid(*v);
+            }
+            modulation.push(
+                ada.iter()
+                    .map(|(aw, ab)| {
+                        let mut m = vec![0.0; 6 * w];
+                        linear(&c, 1, w, aw, Some(ab), 6 * w, &mut m);
+                        m
+                    })
+                    .collect(),
+            );
+        }
+        let coefs = (0..sched.timesteps.len())
+            .map(|s| {
+                let (a, b) = sched.ddim_coefficients(s);
+                (
+                    a as f32,
+                    b as f32,
+                    a.abs() < 1e-12 && (b - 1.0).abs() < 1e-12,
+                )
+            })
+            .collect();
+        Ok(Self {
+            cond: CondEncoder::new(t, p, "denoiser.", d.cond_joints, w)?,
+            init: if lower {
+                Some((
+                    get(t, &format!("{dn}down_dim_init.weight"))?,
+                    get(t, &format!("{dn}down_dim_init.bias"))?,
+                ))
+            } else {
+                None
+            },
+            align_w: get(
+                t,
+                &format!(
+                    "{dn}{}.weight",
+                    if lower {
+                        "upper_align_net"
+                    } else {
+                        "align_net"
+                    }
+                ),
+            )?,
+            align_b: get(
+                t,
+                &format!(
+                    "{dn}{}.bias",
+                    if lower {
+                        "upper_align_net"
+                    } else {
+                        "align_net"
+                    }
+                ),
+            )?,
+            down_x,
+            down_c,
+            down_b: get(t, &format!("{dn}down_dim.bias"))?,
+            blocks,
+            last_w: get(t, &format!("{dn}last.weight"))?,
+            last_b: get(t, &format!("{dn}last.bias"))?,
+            modulation,
+            coefs,
+            width: w,
+            heads: d.heads,
+            mlp: w * d.mlp_ratio,
+            latent: lat,
+        })
+    }
+
+    /// Samples latents `x (B·L, lat)` in place from their initial noise.
+    fn sample(
+        &self,
+        sparse: &[f32],
+        batch: usize,
+        window: usize,
+        upper: Option<&[f32]>,
+        x: &mut [f32],
+        ws: &mut Workspace,
+    ) {
+        let (w, lat, l) = (self.width, self.latent, window / 2);
+        let n = batch * l;
+        self.cond
+            .forward(sparse, batch, window, &mut ws.a, &mut ws.cond);
+        ws.condp.resize(n * w, 0.0);
+        linear(
+            &ws.cond,
+            n,
+            w,
+            &self.down_c,
+            Some(&self.down_b),
+            w,
+            &mut ws.condp,
+        );
+        for (step, &(a, b, skip)) in self.coefs.iter().enumerate() {
+            if skip {
+                continue;
+            }
+            // latent input
+            ws.lat_in.resize(n * lat, 0.0);
+            match (&self.init, upper) {
+                (Some((iw, ib)), Some(u)) => {
+                    ws.cat.resize(n * 2 * lat, 0.0);
+                    for r in 0..n {
+                        ws.cat[r * 2 * lat..r * 2 * lat + lat]
+                            .copy_from_slice(&u[r * lat..(r + 1) * lat]);
+                        ws.cat[r * 2 * lat + lat..(r + 1) * 2 * lat]
+                            .copy_from_slice(&x[r * lat..(r + 1) * lat]);
+                    }
+                    linear(&ws.cat, n, 2 * lat, iw, Some(ib), lat, &mut ws.lat_in);
+                }
+                _ => ws.lat_in.copy_from_slice(&x[..n * lat]),
+            }
+            ws.aligned.resize(n * lat, 0.0);
+            time_conv(
+                &ws.lat_in,
+                batch,
+                l,
+                l,
+                lat,
+                &self.align_w,
+                &self.align_b,
+                &mut ws.aligned,
+            );
+            ws.h.resize(n * w, 0.0);
+            linear(&ws.aligned, n, lat, &self.down_x, None, w, &mut ws.h);
+            for (h, c) in ws.h.iter_mut().zip(&ws.condp) {
+                *h += c;
+            }
+            for (blk, m) in self.blocks.iter().zip(&self.modulation[step]) {
+                self.block(blk, m, batch, l, ws);
+            }
+            ws.x0.resize(n * lat, 0.0);
+            linear(
+                &ws.h,
+                n,
+                w,
+                &self.last_w,
+                Some(&self.last_b),
+                lat,
+                &mut ws.x0,
+            );
+            for (xi, x0) in x[..n * lat].iter_mut().zip(&ws.x0) {
+                *xi = a * x0 + b * *xi;
+            }
+        }
+    }
+
+    fn block(&self, blk: &DitBlock, m: &[f32], batch: usize, l: usize, ws: &mut Workspace) {
+        let (w, n) = (self.width, batch * l);
+        let (sh1, sc1, g1, sh2, sc2, g2) = (
+            &m[0..w],
+            &m[w..2 * w],
+            &m[2 * w..3 * w],
+            &m[3 * w..4 * w],
+            &m[4 * w..5 * w],
+            &m[5 * w..6 * w],
+        );
+        let modulate = |buf: &mut [f32], sh: &[f32], sc: &[f32]| {
+            for row in buf.chunks_exact_mut(w) {
+                for ((v, s), c) in row.iter_mut().zip(sh).zip(sc) {
+                    *v = *v * (1.0 + c) + s;
+                }
+            }
+        };
+        ws.n.clear();
+        ws.n.extend_from_slice(&ws.h);
+        layer_norm(&mut ws.n, w, 1e-6, None);
+        modulate(&mut ws.n, sh1, sc1);
+        ws.qkv.resize(n * 3 * w, 0.0);
+        linear(
+            &ws.n,
+            n,
+            w,
+            &blk.qkv_w,
+            Some(&blk.qkv_b),
+            3 * w,
+            &mut ws.qkv,
+        );
+        ws.att.resize(n * w, 0.0);
+        attention(
+            &ws.qkv,
+            3 * w,
+            (0, w, 2 * w),
+            batch,
+            l,
+            w,
+            self.heads,
+            &mut ws.att,
+            &mut ws.scores,
+        );
+        ws.tmp.resize(n * w, 0.0);
+        linear(
+            &ws.att,
+            n,
+            w,
+            &blk.proj_w,
+            Some(&blk.proj_b),
+            w,
+            &mut ws.tmp,
+        );
+        for (row, t) in ws.h.chunks_exact_mut(w).zip(ws.tmp.chunks_exact(w)) {
+            for ((h, v), g) in row.iter_mut().zip(t).zip(g1) {
+                *h += g * v;
+            }
+        }
+        ws.n.clear();
+        ws.n.extend_from_slice(&ws.h);
+        layer_norm(&mut ws.n, w, 1e-6, None);
+        modulate(&mut ws.n, sh2, sc2);
+        ws.mlp.resize(n * self.mlp, 0.0);
+        linear(
+            &ws.n,
+            n,
+            w,
+            &blk.fc1_w,
+            Some(&blk.fc1_b),
+            self.mlp,
+            &mut ws.mlp,
+        );
+        for v in ws.mlp.iter_mut() {
+            *v = gelu_tanh(*v);
+        }
+        linear(
+            &ws.mlp,
+            n,
+            self.mlp,
+            &blk.fc2_w,
+            Some(&blk.fc2_b),
+            w,
+            &mut ws.tmp,
+        );
+        for (row, t) in ws.h.chunks_exact_mut(w).zip(ws.tmp.chunks_exact(w)) {
+            for ((h, v), g) in row.iter_mut().zip(t).zip(g2) {
+                *h += g * v;
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct GptBlock {
+    ln1: (Vec<f32>, Vec<f32>),
+    ln2: (Vec<f32>, Vec<f32>),
+    qkv_w: Vec<f32>, // query, key, value stacked: (3w, w)
+    qkv_b: Vec<f32>,
+    proj_w: Vec<f32>,
+    proj_b: Vec<f32>,
+    mlp0_w: Vec<f32>,
+    mlp0_b: Vec<f32>,
+    mlp2_w: Vec<f32>,
+    mlp2_b: Vec<f32>,
+}
+
+#[derive(Clone, Debug)]
+struct Decoder {
+    cond: CondEncoder,
+    pq_w: Vec<f32>,
+    pq_b: Vec<f32>,
+    pos: Vec<f32>,
+    blocks: Vec<GptBlock>,
+    up_last_w: Vec<f32>, // tap 2 as (out, in)
+    up_b: Vec<f32>,
+    ln_f: (Vec<f32>, Vec<f32>),
+    head: Vec<f32>,
+    root: [(Vec<f32>, Vec<f32>); 2],
+    body: [(Vec<f32>, Vec<f32>); 2],
+    width: usize,
+    heads: usize,
+    mlp: usize,
+    cond_dim: usize,
+}
+
+impl Decoder {
+    fn new(cfg: &SageConfig, t: &HashMap<String, Tensor>) -> Result<Self> {
+        let d = &cfg.decoder;
+        let w = d.stack.width;
+        let s = "decoder.decoder_stacks.0.";
+        let pair = |n: &str| -> Result<(Vec<f32>, Vec<f32>)> {
+            Ok((
+                get(t, &format!("{n}.weight"))?,
+                get(t, &format!("{n}.bias"))?,
+            ))
+        };
+        let blocks = (0..d.stack.layers)
+            .map(|i| {
+                let b = format!("{s}blocks.{i}.");
+                let (q, k, v) = (
+                    pair(&format!("{b}attn.query"))?,
+                    pair(&format!("{b}attn.key"))?,
+                    pair(&format!("{b}attn.value"))?,
+                );
+                let (p, m0, m2) = (
+                    pair(&format!("{b}attn.proj"))?,
+                    pair(&format!("{b}mlp.0"))?,
+                    pair(&format!("{b}mlp.2"))?,
+                );
+                Ok(GptBlock {
+                    ln1: pair(&format!("{b}ln1"))?,
+                    ln2: pair(&format!("{b}ln2"))?,
+                    qkv_w: [q.0, k.0, v.0].concat(),
+                    qkv_b: [q.1, k.1, v.1].concat(),
+                    proj_w: p.0,
+                    proj_b: p.1,
+                    mlp0_w: m0.0,
+                    mlp0_b: m0.1,
+                    mlp2_w: m2.0,
+                    mlp2_b: m2.1,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let up = get(t, &format!("{s}up_conv.conv.weight"))?; // (in, out, 3)
+        let mut up_last_w = vec![0.0; w * w];
+        for i in 0..w {
+            for o in 0..w {
+                up_last_w[o * w + i] = up[(i * w + o) * 3 + 2];
+            }
+        }
+        let pos: Vec<f32> = crate::nn::sinusoidal_positions(cfg.window / 2, w, &Device::Cpu)?
+            .flatten_all()?
+            .to_vec1()?;
+        Ok(Self {
+            cond: CondEncoder::new(t, "decoder.", "", d.cond_joints, d.cond_dim)?,
+            pq_w: get(t, "decoder.post_quant_emb.weight")?,
+            pq_b: get(t, "decoder.post_quant_emb.bias")?,
+            pos,
+            blocks,
+            up_last_w,
+            up_b: get(t, &format!("{s}up_conv.conv.bias"))?,
+            ln_f: pair(&format!("{s}ln_f"))?,
+            head: get(t, &format!("{s}head.weight"))?,
+            root: [pair("decoder.reg_root.0")?, pair("decoder.reg_root.2")?],
+            body: [pair("decoder.reg_body.0")?, pair("decoder.reg_body.2")?],
+            width: w,
+            heads: d.stack.heads,
+            mlp: d.stack.mlp,
+            cond_dim: d.cond_dim,
+        })
+    }
+
+    /// Last-frame output `(B, 132)`.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_last(
+        &self,
+        sparse: &[f32],
+        up: &[f32],
+        lo: &[f32],
+        batch: usize,
+        window: usize,
+        lat: usize,
+        ws: &mut Workspace,
+        out: &mut [f32],
+    ) {
+        let (w, l) = (self.width, window / 2);
+        let n = batch * l;
+        self.cond
+            .forward(sparse, batch, window, &mut ws.a, &mut ws.cond);
+        let cin = self.cond_dim + 2 * lat;
+        ws.cat.resize(n * cin, 0.0);
+        for r in 0..n {
+            let dst = &mut ws.cat[r * cin..(r + 1) * cin];
+            dst[..self.cond_dim]
+                .copy_from_slice(&ws.cond[r * self.cond_dim..(r + 1) * self.cond_dim]);
+            dst[self.cond_dim..self.cond_dim + lat].copy_from_slice(&up[r * lat..(r + 1) * lat]);
+            dst[self.cond_dim + lat..].copy_from_slice(&lo[r * lat..(r + 1) * lat]);
+        }
+        ws.h.resize(n * w, 0.0);
+        linear(&ws.cat, n, cin, &self.pq_w, Some(&self.pq_b), w, &mut ws.h);
+        for (r, row) in ws.h.chunks_exact_mut(w).enumerate() {
+            let p = &self.pos[(r % l) * w..][..w];
+            for (v, pi) in row.iter_mut().zip(p) {
+                *v += pi;
+            }
+        }
+        for blk in &self.blocks {
+            ws.n.clear();
+            ws.n.extend_from_slice(&ws.h);
+            layer_norm(&mut ws.n, w, 1e-5, Some((&blk.ln1.0, &blk.ln1.1)));
+            ws.qkv.resize(n * 3 * w, 0.0);
+            linear(
+                &ws.n,
+                n,
+                w,
+                &blk.qkv_w,
+                Some(&blk.qkv_b),
+                3 * w,
+                &mut ws.qkv,
+            );
+            ws.att.resize(n * w, 0.0);
+            attention(
+                &ws.qkv,
+                3 * w,
+                (0, w, 2 * w),
+                batch,
+                l,
+                w,
+                self.heads,
+                &mut ws.att,
+                &mut ws.scores,
+            );
+            ws.tmp.resize(n * w, 0.0);
+            linear(
+                &ws.att,
+                n,
+                w,
+                &blk.proj_w,
+                Some(&blk.proj_b),
+                w,
+                &mut ws.tmp,
+            );
+            for (h, v) in ws.h.iter_mut().zip(&ws.tmp) {
+                *h += v;
+            }
+            ws.n.clear();
+            ws.n.extend_from_slice(&ws.h);
+            layer_norm(&mut ws.n, w, 1e-5, Some((&blk.ln2.0, &blk.ln2.1)));
+            ws.mlp.resize(n * self.mlp, 0.0);
+            linear(
+                &ws.n,
+                n,
+                w,
+                &blk.mlp0_w,
+                Some(&blk.mlp0_b),
+                self.mlp,
+                &mut ws.mlp,
+            );
+            for v in ws.mlp.iter_mut() {
+                *v = gelu_erf(*v);
+            }
+            linear(
+                &ws.mlp,
+                n,
+                self.mlp,
+                &blk.mlp2_w,
+                Some(&blk.mlp2_b),
+                w,
+                &mut ws.tmp,
+            );
+            for (h, v) in ws.h.iter_mut().zip(&ws.tmp) {
+                *h += v;
+            }
+        }
+        // the last output frame of the transposed conv = tap 2 of the last latent frame
+        ws.n.resize(batch * w, 0.0);
+        for b in 0..batch {
+            ws.n[b * w..(b + 1) * w].copy_from_slice(&ws.h[(b * l + l - 1) * w..(b * l + l) * w]);
+        }
+        ws.tmp.resize(batch * w, 0.0);
+        linear(
+            &ws.n,
+            batch,
+            w,
+            &self.up_last_w,
+            Some(&self.up_b),
+            w,
+            &mut ws.tmp,
+        );
+        layer_norm(
+            &mut ws.tmp[..batch * w],
+            w,
+            1e-5,
+            Some((&self.ln_f.0, &self.ln_f.1)),
+        );
+        ws.n.resize(batch * w, 0.0);
+        linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
+        let mut hid = vec![0.0; batch * w];
+        for (head, off, dim) in [(&self.root, 0usize, 6usize), (&self.body, 6, 126)] {
+            linear(&ws.n, batch, w, &head[0].0, Some(&head[0].1), w, &mut hid);
+            for v in hid.iter_mut() {
+                *v = v.max(0.0);
+            }
+            let mut y = vec![0.0; batch * dim];
+            linear(&hid, batch, w, &head[1].0, Some(&head[1].1), dim, &mut y);
+            for b in 0..batch {
+                out[b * 132 + off..b * 132 + off + dim].copy_from_slice(&y[b * dim..(b + 1) * dim]);
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct GruLayer {
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    b_ih: Vec<f32>,
+    b_hh: Vec<f32>,
+    input: usize,
+}
+
+/// Reusable buffers (one per thread of inference).
+#[derive(Clone, Debug, Default)]
+pub struct Workspace {
+    a: Vec<f32>,
+    cond: Vec<f32>,
+    condp: Vec<f32>,
+    cat: Vec<f32>,
+    lat_in: Vec<f32>,
+    aligned: Vec<f32>,
+    h: Vec<f32>,
+    n: Vec<f32>,
+    qkv: Vec<f32>,
+    att: Vec<f32>,
+    tmp: Vec<f32>,
+    mlp: Vec<f32>,
+    x0: Vec<f32>,
+    scores: Vec<f32>,
+    gi: Vec<f32>,
+    gh: Vec<f32>,
+}
+
+/// The inference engine for one configuration.
+#[derive(Clone, Debug)]
+pub struct FastModel {
+    /// The configuration.
+    pub config: SageConfig,
+    upper: Diffusion,
+    lower: Diffusion,
+    decoder: Decoder,
+    gru: Vec<GruLayer>,
+    out_w: Vec<f32>,
+    out_b: Vec<f32>,
+}
+
+impl FastModel {
+    /// Copies the weights (named as in [`crate::io`]) into the engine.
+    pub fn new(config: &SageConfig, tensors: &HashMap<String, Tensor>) -> Result<Self> {
+        let h = config.refiner.hidden;
+        let gru = (0..config.refiner.layers)
+            .map(|k| {
+                let p = format!("refiner.refine_net.l{k}.");
+                Ok(GruLayer {
+                    w_ih: get(tensors, &format!("{p}weight_ih_l0"))?,
+                    w_hh: get(tensors, &format!("{p}weight_hh_l0"))?,
+                    b_ih: get(tensors, &format!("{p}bias_ih_l0"))?,
+                    b_hh: get(tensors, &format!("{p}bias_hh_l0"))?,
+                    input: if k == 0 { 132 } else { h },
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            config: config.clone(),
+            upper: Diffusion::new(config, tensors, false)?,
+            lower: Diffusion::new(config, tensors, true)?,
+            decoder: Decoder::new(config, tensors)?,
+            gru,
+            out_w: get(tensors, "refiner.linear.weight")?,
+            out_b: get(tensors, "refiner.linear.bias")?,
+        })
+    }
+
+    /// Denoiser evaluations per part and frame.
+    pub fn evaluations(&self) -> usize {
+        self.upper.coefs.iter().filter(|c| !c.2).count()
+    }
+
+    /// Decoder last-frame outputs `(B, 132)` of `B` windows `(B, T, 54)` with their initial
+    /// noise `(B, T/2, latent)` for each part (already scaled).
+    pub fn infer_windows(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        noise_upper: &[f32],
+        noise_lower: &[f32],
+        ws: &mut Workspace,
+    ) -> Vec<f32> {
+        let cfg = &self.config;
+        let (t, lat) = (cfg.window, cfg.latent_dim);
+        let mut up = noise_upper.to_vec();
+        self.upper.sample(windows, batch, t, None, &mut up, ws);
+        let mut lo = noise_lower.to_vec();
+        self.lower.sample(windows, batch, t, Some(&up), &mut lo, ws);
+        let mut out = vec![0.0; batch * 132];
+        self.decoder
+            .forward_last(windows, &up, &lo, batch, t, lat, ws, &mut out);
+        out
+    }
+
+    /// One refiner step for `B` streams: `x (B, 132)` → refined, `state[layer]` `(B, hidden)`.
+    pub fn refine_step(
+        &self,
+        x: &[f32],
+        batch: usize,
+        state: &mut [Vec<f32>],
+        ws: &mut Workspace,
+    ) -> Vec<f32> {
+        let h = self.config.refiner.hidden;
+        let mut input = x.to_vec();
+        for (layer, s) in self.gru.iter().zip(state.iter_mut()) {
+            ws.gi.resize(batch * 3 * h, 0.0);
+            ws.gh.resize(batch * 3 * h, 0.0);
+            linear(
+                &input,
+                batch,
+                layer.input,
+                &layer.w_ih,
+                Some(&layer.b_ih),
+                3 * h,
+                &mut ws.gi,
+            );
+            linear(
+                s,
+                batch,
+                h,
+                &layer.w_hh,
+                Some(&layer.b_hh),
+                3 * h,
+                &mut ws.gh,
+            );
+            for b in 0..batch {
+                let gi = &ws.gi[b * 3 * h..(b + 1) * 3 * h];
+                let gh = &ws.gh[b * 3 * h..(b + 1) * 3 * h];
+                let hs = &mut s[b * h..(b + 1) * h];
+                for i in 0..h {
+                    let r = sigmoid(gi[i] + gh[i]);
+                    let z = sigmoid(gi[h + i] + gh[h + i]);
+                    let n = (gi[2 * h + i] + r * gh[2 * h + i]).tanh();
+                    hs[i] = z * hs[i] + (1.0 - z) * n;
+                }
+            }
+            input.clone_from(s);
+        }
+        let mut out = vec![0.0; batch * 132];
+        linear(
+            &input,
+            batch,
+            h,
+            &self.out_w,
+            Some(&self.out_b),
+            132,
+            &mut out,
+        );
+        for (o, xi) in out.iter_mut().zip(x) {
+            *o += xi;
+        }
+        out
+    }
+}
