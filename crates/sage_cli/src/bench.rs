@@ -206,7 +206,7 @@ fn grid(a: &BenchArgs) -> Result<()> {
     println!("|---|---|---|---|---|---|---|");
     for &w in &[64usize, 128, 256] {
         for &blocks in &[1usize, 2, 4, 6] {
-            for &steps in &[1usize, 3, 5] {
+            for &steps in &[2usize, 3, 5] {
                 let cfg = SageConfig::small(
                     &format!("w{w}-b{blocks}-s{steps}"),
                     w,

@@ -287,8 +287,10 @@ impl SageConfig {
         {
             errs.push("decoder: width not divisible by heads".into());
         }
-        if self.sampler.ddim_steps == 0 || self.sampler.ddim_steps > self.sampler.train_steps {
-            errs.push("sampler: ddim_steps must be in 1..=train_steps".into());
+        if self.sampler.ddim_steps < 2 || self.sampler.ddim_steps > self.sampler.train_steps {
+            // With "leading" spacing one step is t = 0 alone, whose x0-prediction update returns
+            // its input: the model would never be used.
+            errs.push("sampler: ddim_steps must be in 2..=train_steps (a single leading-spaced step is t = 0, which ignores the model)".into());
         }
         if errs.is_empty() {
             Ok(())
