@@ -195,10 +195,28 @@ impl LatentDiffusion {
 
     /// Encodes the sparse input `(B, T, 3, 18)` once per window.
     pub fn condition(&self, sparse: &Tensor) -> Result<Condition> {
+        self.condition_masked(sparse, None)
+    }
+
+    /// [`Self::condition`] with training's augmentation: where `mask (B, J)` is 1, that
+    /// virtual joint's channel is replaced by 0.01 for the whole window.
+    pub fn condition_masked(&self, sparse: &Tensor, mask: Option<&Tensor>) -> Result<Condition> {
         let (b, t, _, _) = sparse.dims4()?;
         let c = self
             .cond_encoder
             .forward(&sparse.reshape((b * t, 3, 18))?)?;
+        let c = match mask {
+            Some(m) => {
+                let j = c.dim(1)?;
+                let m = m
+                    .reshape((b, 1, j, 1))?
+                    .broadcast_as((b, t, j, 1))?
+                    .reshape((b * t, j, 1))?;
+                let keep = (1.0 - &m)?;
+                (c.broadcast_mul(&keep)? + (m * 0.01)?.broadcast_as(c.shape())?)?
+            }
+            None => c,
+        };
         let c = self.cond_encoder2.forward(&c.reshape((b, t, ()))?)?; // (B, T, W)
         let c = self.sparse_up_conv.forward(&c)?; // (B, T/2, W)
         let projected = c
@@ -273,6 +291,28 @@ impl LatentDiffusion {
                 }
             };
             x = ((x0 * a)? + (x * b)?)?;
+        }
+        Ok(x)
+    }
+
+    /// DDIM sampling that recomputes every modulation from the current weights, so gradients
+    /// reach the denoiser through the whole chain (the decoder stage's joint fine-tuning).
+    pub fn sample_with_grad(
+        &self,
+        noise: &Tensor,
+        upper: Option<&Tensor>,
+        cond: &Condition,
+    ) -> Result<Tensor> {
+        let mut x = noise.clone();
+        let b = x.dim(0)?;
+        for step in 0..self.schedule.timesteps.len() {
+            let (a, bb) = self.schedule.ddim_coefficients(step);
+            if a.abs() < 1e-12 && (bb - 1.0).abs() < 1e-12 {
+                continue;
+            }
+            let t = self.schedule.timesteps[step] as f32;
+            let x0 = self.predict_x0(&x, &vec![t; b], upper, cond, true)?;
+            x = ((x0 * a)? + (x * bb)?)?;
         }
         Ok(x)
     }

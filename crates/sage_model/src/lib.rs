@@ -25,6 +25,7 @@ pub mod nn;
 pub mod quantizer;
 pub mod refiner;
 pub mod schedule;
+pub mod train;
 pub mod vqvae;
 
 pub use config::{Canonicalization, SageConfig};

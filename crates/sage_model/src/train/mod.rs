@@ -1,0 +1,304 @@
+//! Training: every stage of SAGE on the CPU, resumable bit for bit.
+//!
+//! Stage order (official README): both VQ-VAEs; upper diffusion; lower diffusion (conditioned on
+//! the frozen upper model's samples); decoder with frozen diffusion, then joint fine-tuning of
+//! decoder and both diffusion models through the DDIM chains; refiner. Each step `k` of a stage
+//! draws its batch and every random choice from an RNG seeded by `(seed, stage, k)`, and the
+//! optimiser state is checkpointed, so a resumed run continues exactly where it stopped.
+
+pub mod data;
+pub mod fk;
+pub mod loss;
+pub mod optim;
+pub mod stages;
+
+use crate::config::SageConfig;
+use crate::model::SageModel;
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use data::WindowSampler;
+use optim::{AdamW, AdamWConfig};
+use serde::{Deserialize, Serialize};
+pub use stages::{Stage, Terms};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Schedule and optimiser settings of one stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StageSchedule {
+    /// Epochs.
+    pub epochs: usize,
+    /// Optimiser steps per epoch.
+    pub steps_per_epoch: usize,
+    /// Windows per step (for the refiner: frames per sequence).
+    pub batch: usize,
+    /// Initial learning rate.
+    pub lr: f64,
+    /// Epochs after which the learning rate is multiplied by `gamma`.
+    pub milestones: Vec<usize>,
+    /// Learning-rate factor at each milestone.
+    pub gamma: f64,
+    /// AdamW β2 (β1 = 0.9).
+    pub beta2: f64,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+}
+
+impl StageSchedule {
+    /// The official optimiser settings of each stage with `epochs × steps_per_epoch` steps of
+    /// `batch` windows; milestones are placed at the same fractions of the run as the official
+    /// ones.
+    pub fn official(stage: Stage, epochs: usize, steps_per_epoch: usize, batch: usize) -> Self {
+        let frac = |fs: &[f64]| {
+            fs.iter()
+                .map(|f| ((f * epochs as f64).round() as usize).max(1))
+                .collect::<Vec<_>>()
+        };
+        let (lr, milestones, gamma, beta2) = match stage {
+            Stage::VqVaeUpper | Stage::VqVaeLower => {
+                (1e-4, frac(&[30.0 / 40.0, 50.0 / 40.0]), 0.25, 0.99)
+            }
+            Stage::DiffusionUpper => (2e-4, frac(&[20.0 / 51.0, 30.0 / 51.0]), 0.25, 0.999),
+            Stage::DiffusionLower => (2e-4, frac(&[15.0 / 41.0, 20.0 / 41.0]), 0.2, 0.999),
+            Stage::Decoder => (1e-4, vec![], 1.0, 0.999),
+            Stage::Finetune => (8e-5, vec![], 1.0, 0.999),
+            Stage::Refiner => (8e-5, frac(&[15.0 / 18.0]), 0.2, 0.999),
+        };
+        Self {
+            epochs,
+            steps_per_epoch,
+            batch,
+            lr,
+            milestones,
+            gamma,
+            beta2,
+            weight_decay: 1e-4,
+        }
+    }
+
+    /// Learning rate during `epoch`.
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        self.lr
+            * self
+                .gamma
+                .powi(self.milestones.iter().filter(|&&m| epoch >= m).count() as i32)
+    }
+
+    /// Total steps.
+    pub fn total_steps(&self) -> usize {
+        self.epochs * self.steps_per_epoch
+    }
+}
+
+/// One stage being trained.
+pub struct Trainer {
+    /// Every network's variables.
+    pub varmap: VarMap,
+    /// The networks (sharing the variables).
+    pub model: SageModel,
+    opt: AdamW,
+    /// The stage.
+    pub stage: Stage,
+    /// Its schedule.
+    pub schedule: StageSchedule,
+    /// Base seed.
+    pub seed: u64,
+    /// Steps done.
+    pub step: usize,
+    engine: Option<crate::fast::FastModel>,
+}
+
+fn step_seed(seed: u64, stage: Stage, step: usize) -> u64 {
+    let s = Stage::ALL.iter().position(|x| *x == stage).unwrap_or(0) as u64;
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (s << 56)
+        ^ (step as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)
+}
+
+impl Trainer {
+    /// A trainer for `stage`, starting from `weights` (earlier stages' results) or seeded random
+    /// weights for whatever `weights` lacks.
+    pub fn new(
+        config: &SageConfig,
+        weights: Option<&HashMap<String, Tensor>>,
+        stage: Stage,
+        schedule: StageSchedule,
+        seed: u64,
+    ) -> Result<Self> {
+        let dev = Device::Cpu;
+        let (_, varmap) = SageModel::random(config, seed, &dev)?;
+        if let Some(w) = weights {
+            let data = varmap.data().lock().expect("varmap lock");
+            for (k, v) in data.iter() {
+                if let Some(t) = w.get(k) {
+                    v.set(t)?;
+                }
+            }
+        }
+        let model = SageModel::new(config, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+        let vars: Vec<(String, candle_core::Var)> = varmap
+            .data()
+            .lock()
+            .expect("varmap lock")
+            .iter()
+            .filter(|(k, _)| {
+                stage.trains().iter().any(|p| k.starts_with(p)) && !k.ends_with("embed_prob")
+            })
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        let opt = AdamW::new(
+            vars,
+            AdamWConfig {
+                lr: schedule.lr,
+                beta1: 0.9,
+                beta2: schedule.beta2,
+                eps: 1e-8,
+                weight_decay: schedule.weight_decay,
+            },
+        )?;
+        let engine = if stage == Stage::Refiner {
+            Some(crate::fast::FastModel::new(
+                config,
+                &crate::io::varmap_tensors(&varmap),
+            )?)
+        } else {
+            None
+        };
+        Ok(Self {
+            varmap,
+            model,
+            opt,
+            stage,
+            schedule,
+            seed,
+            step: 0,
+            engine,
+        })
+    }
+
+    /// Names of the variables this stage optimises.
+    pub fn trained_names(&self) -> Vec<String> {
+        self.opt.names().map(String::from).collect()
+    }
+
+    /// One optimiser step. Returns the loss terms and how many trained variables received no
+    /// gradient (should be 0).
+    pub fn step(&mut self, sampler: &WindowSampler) -> Result<(Terms, usize)> {
+        let epoch = self.step / self.schedule.steps_per_epoch.max(1);
+        self.opt.config.lr = self.schedule.lr_at(epoch);
+        let seed = step_seed(self.seed, self.stage, self.step);
+        let (loss, terms) = if self.stage == Stage::Refiner {
+            let engine = self.engine.as_ref().expect("refiner stage has an engine");
+            let (windows, target) = sampler.sequence(self.schedule.batch, seed);
+            let n = target.len() / 132;
+            let mut ws = crate::fast::Workspace::default();
+            let mut x = Vec::with_capacity(n * 132);
+            let cfg = &self.model.config;
+            let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+            for chunk in 0..n.div_ceil(64) {
+                let a = chunk * 64;
+                let b = (a + 64).min(n);
+                let mut nu = Vec::new();
+                let mut nl = Vec::new();
+                for i in a..b {
+                    let (u, l) = crate::estimator::window_noise(
+                        seed,
+                        i as u64,
+                        half,
+                        lat,
+                        cfg.sampler.init_noise,
+                    );
+                    nu.extend(u);
+                    nl.extend(l);
+                }
+                let w = &windows[a * cfg.window * 54..b * cfg.window * 54];
+                x.extend(engine.infer_windows(w, b - a, &nu, &nl, &mut ws));
+            }
+            let dev = &self.model.device;
+            let xin = Tensor::from_vec(x, (1, n, 132), dev)?;
+            let pred = self.model.refiner.forward_seq(&xin)?.squeeze(0)?;
+            let tgt = Tensor::from_vec(target, (n, 132), dev)?;
+            stages::refiner_loss(&pred, &tgt)?
+        } else {
+            let batch = sampler.batch(self.schedule.batch, seed, &self.model.device)?;
+            stages::stage_loss(&self.model, self.stage, &batch, seed)?
+        };
+        let missing = self.opt.backward_step(&loss)?;
+        self.step += 1;
+        Ok((terms, missing))
+    }
+
+    /// Every variable's value (for saving weights).
+    pub fn tensors(&self) -> HashMap<String, Tensor> {
+        crate::io::varmap_tensors(&self.varmap)
+    }
+
+    /// Writes a checkpoint: weights, optimiser moments, step.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        let mut t: HashMap<String, Tensor> = self
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| (format!("w.{k}"), v))
+            .collect();
+        t.extend(self.opt.state());
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "sage-checkpoint/1".to_string());
+        meta.insert(
+            "sage_config".to_string(),
+            serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?,
+        );
+        meta.insert("stage".to_string(), self.stage.name().to_string());
+        meta.insert("step".to_string(), self.step.to_string());
+        meta.insert("seed".to_string(), self.seed.to_string());
+        meta.insert(
+            "schedule".to_string(),
+            serde_json::to_string(&self.schedule).map_err(candle_core::Error::msg)?,
+        );
+        let tmp = path.with_extension("tmp");
+        let mut sorted: Vec<(&String, &Tensor)> = t.iter().collect();
+        sorted.sort_by(|a, b| a.0.cmp(b.0));
+        safetensors::serialize_to_file(sorted, Some(meta), &tmp)
+            .map_err(candle_core::Error::wrap)?;
+        std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
+    }
+
+    /// Resumes from a checkpoint written by [`Trainer::save_checkpoint`] for the same stage.
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+        let bytes = std::fs::read(path).map_err(candle_core::Error::wrap)?;
+        let (_, meta) =
+            safetensors::SafeTensors::read_metadata(&bytes).map_err(candle_core::Error::wrap)?;
+        let m = meta.metadata().clone().unwrap_or_default();
+        if m.get("stage").map(String::as_str) != Some(self.stage.name()) {
+            candle_core::bail!(
+                "{}: checkpoint of stage {:?}, not {}",
+                path.display(),
+                m.get("stage"),
+                self.stage.name()
+            );
+        }
+        let step: usize = m
+            .get("step")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| candle_core::Error::msg("checkpoint has no step"))?;
+        let t = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+        {
+            let data = self.varmap.data().lock().expect("varmap lock");
+            for (k, v) in data.iter() {
+                let w = t
+                    .get(&format!("w.{k}"))
+                    .ok_or_else(|| candle_core::Error::msg(format!("checkpoint has no w.{k}")))?;
+                v.set(w)?;
+            }
+        }
+        self.opt.load_state(&t, step as u64)?;
+        self.step = step;
+        self.model.prepare()?;
+        if self.stage == Stage::Refiner {
+            self.engine = Some(crate::fast::FastModel::new(
+                &self.model.config,
+                &self.tensors(),
+            )?);
+        }
+        Ok(())
+    }
+}
