@@ -8,9 +8,11 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod data;
+mod eval;
 mod infer;
 mod plot;
 mod record;
+mod train;
 
 /// sage_avatar: full-body avatars from three VR trackers (SAGE).
 #[derive(Parser)]
@@ -33,6 +35,10 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Run the model on a features file.
     Infer(infer::InferArgs),
+    /// Train a stage (or `all`).
+    Train(train::TrainArgs),
+    /// Evaluate weights on a dataset split: the paper's table.
+    Eval(eval::EvalArgs),
 }
 
 fn main() -> Result<()> {
@@ -42,5 +48,7 @@ fn main() -> Result<()> {
         Command::Record(c) => record::run(c),
         Command::Bench(a) => bench::run(a),
         Command::Infer(a) => infer::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Eval(a) => eval::run(a),
     }
 }

@@ -306,3 +306,80 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
     println!("{md}");
     Ok(())
 }
+
+/// A loss-curve PNG from a training CSV (`step, epoch, lr, windows_per_s, total, terms…`): every
+/// term as a thin line and its moving average as a thick one, log-scaled.
+pub fn loss_curve(csv: &Path, png: &Path, title: &str) -> Result<()> {
+    init_font();
+    let text = std::fs::read_to_string(csv)?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect())
+        .filter(|r: &Vec<f64>| r.len() == header.len())
+        .collect();
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let terms: Vec<usize> = (4..header.len()).collect();
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for r in &rows {
+        for &k in &terms {
+            if r[k] > 0.0 {
+                lo = lo.min(r[k]);
+                hi = hi.max(r[k]);
+            }
+        }
+    }
+    let steps = rows.last().map(|r| r[0]).unwrap_or(1.0);
+    let root = BitMapBackend::new(png, (900, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{title}: training loss"), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(60)
+        .build_cartesian_2d(
+            0f64..steps.max(1.0),
+            (lo.max(1e-8)..hi.max(lo * 1.01)).log_scale(),
+        )?;
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("loss (log)")
+        .y_label_formatter(&|v| format!("{v:.1e}"))
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    for (ci, &k) in terms.iter().enumerate() {
+        let color = Palette99::pick(ci).to_rgba();
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r[k] > 0.0)
+            .map(|r| (r[0], r[k]))
+            .collect();
+        chart.draw_series(LineSeries::new(pts.clone(), color.mix(0.25)))?;
+        let mut ema = pts.first().map(|p| p.1).unwrap_or(0.0);
+        let smooth: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|&(x, y)| {
+                ema = 0.95 * ema + 0.05 * y;
+                (x, ema)
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(smooth, color.stroke_width(2)))?
+            .label(header[k].to_string())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}

@@ -1,0 +1,104 @@
+//! `sage eval`: the paper's table for a weight file on a dataset split.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use sage_body::Skeleton;
+use sage_model::estimator::estimate_clip;
+use sage_motion::dataset::{Dataset, Split, SplitManifest};
+use sage_motion::features::{SparseFeatures, tracker_frames};
+use sage_motion::headset::HeadsetModel;
+use sage_motion::metrics::{Metrics, evaluate_sequence, format_table, mean_over_sequences};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Weight file.
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Dataset (.sagedata).
+    #[arg(long, default_value = "data/cmu.sagedata")]
+    pub data: PathBuf,
+    /// Split manifest.
+    #[arg(long, default_value = "data/split.toml")]
+    pub split: PathBuf,
+    /// test, train or all.
+    #[arg(long, default_value = "test")]
+    pub on: String,
+    /// Apply the headset model (noise, latency, drops) to the trackers.
+    #[arg(long)]
+    pub noise: bool,
+    /// Disable the refiner.
+    #[arg(long)]
+    pub no_refiner: bool,
+    /// Sampling seed.
+    #[arg(long, default_value_t = 10)]
+    pub seed: u64,
+    /// Write the per-sequence and mean metrics here as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// Metrics of every clip of a split, and their mean.
+pub fn evaluate(
+    model: &sage_model::FastModel,
+    clips: &[&sage_motion::Clip],
+    noise: bool,
+    refiner: bool,
+    seed: u64,
+) -> Result<(Vec<(String, Metrics)>, Metrics)> {
+    let s = Skeleton::smpl_mean();
+    let mut per = Vec::new();
+    for c in clips {
+        if c.num_frames() < 2 {
+            continue;
+        }
+        let mut tf = tracker_frames(c, &s);
+        if noise {
+            tf = HeadsetModel::default().apply(&tf).0;
+        }
+        let f = SparseFeatures::from_trackers(&tf);
+        let poses = estimate_clip(model, &f, seed, 256, refiner)?;
+        let pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
+        let m = evaluate_sequence(
+            &s,
+            &pred,
+            &c.local_rotations[1..],
+            &c.root_translation[1..],
+            c.fps as f64,
+        );
+        per.push((c.name.clone(), m));
+    }
+    let mean = mean_over_sequences(&per.iter().map(|p| p.1).collect::<Vec<_>>());
+    Ok((per, mean))
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    let model = sage_model::io::load_engine(&a.weights)?;
+    let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
+    let m = SplitManifest::from_path(&a.split).map_err(anyhow::Error::msg)?;
+    let side = match a.on.as_str() {
+        "test" => Some(Split::Test),
+        "train" => Some(Split::Train),
+        "all" => None,
+        o => anyhow::bail!("--on takes test, train or all, not `{o}`"),
+    };
+    let clips = m.select(&d, side);
+    let (per, mean) = evaluate(&model, &clips, a.noise, !a.no_refiner, a.seed)?;
+    let label = format!(
+        "{} ({}, {} clips{})",
+        model.config.name,
+        a.on,
+        per.len(),
+        if a.noise { ", headset noise" } else { "" }
+    );
+    println!("{}", format_table(&[(&label, mean)]));
+    if let Some(j) = &a.json {
+        std::fs::write(
+            j,
+            serde_json::to_string_pretty(
+                &serde_json::json!({"label": label, "mean": mean, "per_sequence": per}),
+            )?,
+        )?;
+    }
+    Ok(())
+}
