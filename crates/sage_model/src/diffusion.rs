@@ -277,22 +277,7 @@ impl LatentDiffusion {
         upper: Option<&Tensor>,
         cond: &Condition,
     ) -> Result<Tensor> {
-        let mut x = noise.clone();
-        for step in 0..self.schedule.timesteps.len() {
-            let (a, b) = self.schedule.ddim_coefficients(step);
-            if a.abs() < 1e-12 && (b - 1.0).abs() < 1e-12 {
-                continue;
-            }
-            let x0 = match self.step_modulations.get(step) {
-                Some(m) => self.denoise(&x, upper, cond, m, false)?,
-                None => {
-                    let t = self.schedule.timesteps[step] as f32;
-                    self.predict_x0(&x, &vec![t; x.dim(0)?], upper, cond, false)?
-                }
-            };
-            x = ((x0 * a)? + (x * b)?)?;
-        }
-        Ok(x)
+        self.ddim(noise, upper, cond, false)
     }
 
     /// DDIM sampling that recomputes every modulation from the current weights, so gradients
@@ -303,6 +288,16 @@ impl LatentDiffusion {
         upper: Option<&Tensor>,
         cond: &Condition,
     ) -> Result<Tensor> {
+        self.ddim(noise, upper, cond, true)
+    }
+
+    fn ddim(
+        &self,
+        noise: &Tensor,
+        upper: Option<&Tensor>,
+        cond: &Condition,
+        train: bool,
+    ) -> Result<Tensor> {
         let mut x = noise.clone();
         let b = x.dim(0)?;
         for step in 0..self.schedule.timesteps.len() {
@@ -310,8 +305,13 @@ impl LatentDiffusion {
             if a.abs() < 1e-12 && (bb - 1.0).abs() < 1e-12 {
                 continue;
             }
-            let t = self.schedule.timesteps[step] as f32;
-            let x0 = self.predict_x0(&x, &vec![t; b], upper, cond, true)?;
+            let x0 = match self.step_modulations.get(step).filter(|_| !train) {
+                Some(m) => self.denoise(&x, upper, cond, m, false)?,
+                None => {
+                    let t = self.schedule.timesteps[step] as f32;
+                    self.predict_x0(&x, &vec![t; b], upper, cond, train)?
+                }
+            };
             x = ((x0 * a)? + (x * bb)?)?;
         }
         Ok(x)

@@ -321,6 +321,43 @@ fn clip_windows(
     (windows, nu, nl, yaws)
 }
 
+/// Decoder outputs `(N × 132)` and yaws of every window of a sequence, `batch` windows at a time.
+fn clip_outputs(
+    cfg: &crate::SageConfig,
+    features: &SparseFeatures,
+    seed: u64,
+    batch: usize,
+    mut infer: impl FnMut(&[f32], usize, &[f32], &[f32]) -> Result<Vec<f32>>,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    if features.data.iter().any(|v| !v.is_finite()) {
+        candle_core::bail!("non-finite features");
+    }
+    let n = features.num_frames();
+    let mut unrefined = Vec::with_capacity(n * 132);
+    let mut yaws = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let b = batch.max(1).min(n - start);
+        let (windows, nu, nl, y) = clip_windows(cfg, features, seed, start..start + b);
+        unrefined.extend(infer(&windows, b, &nu, &nl)?);
+        yaws.extend(y);
+        start += b;
+    }
+    Ok((unrefined, yaws))
+}
+
+fn poses(refined: &[f32], unrefined: &[f32], yaws: &[f32]) -> Vec<PoseEstimate> {
+    (0..yaws.len())
+        .map(|i| {
+            to_pose(
+                &refined[i * 132..(i + 1) * 132],
+                &unrefined[i * 132..(i + 1) * 132],
+                yaws[i],
+            )
+        })
+        .collect()
+}
+
 /// Offline inference of a whole feature sequence: every window batched (`batch` at a time), then
 /// the refiner over the sequence. Equal to pushing the frames one by one with the same seed.
 pub fn estimate_clip(
@@ -331,38 +368,19 @@ pub fn estimate_clip(
     use_refiner: bool,
 ) -> Result<Vec<PoseEstimate>> {
     let cfg = &model.config;
-    if features.data.iter().any(|v| !v.is_finite()) {
-        candle_core::bail!("non-finite features");
-    }
-    let n = features.num_frames();
     let mut ws = Workspace::default();
-    let mut unrefined = Vec::with_capacity(n * 132);
-    let mut yaws = Vec::with_capacity(n);
-    let mut start = 0;
-    while start < n {
-        let b = batch.max(1).min(n - start);
-        let (windows, nu, nl, y) = clip_windows(cfg, features, seed, start..start + b);
-        unrefined.extend(model.infer_windows(&windows, b, &nu, &nl, &mut ws));
-        yaws.extend(y);
-        start += b;
-    }
+    let (unrefined, yaws) = clip_outputs(cfg, features, seed, batch, |w, b, nu, nl| {
+        Ok(model.infer_windows(w, b, nu, nl, &mut ws))
+    })?;
     let mut refined = unrefined.clone();
     if use_refiner {
         let mut st: Vec<Vec<f32>> = vec![vec![0.0; cfg.refiner.hidden]; cfg.refiner.layers];
-        for i in 0..n {
+        for i in 0..yaws.len() {
             let y = model.refine_step(&unrefined[i * 132..(i + 1) * 132], 1, &mut st, &mut ws);
             refined[i * 132..(i + 1) * 132].copy_from_slice(&y);
         }
     }
-    Ok((0..n)
-        .map(|i| {
-            to_pose(
-                &refined[i * 132..(i + 1) * 132],
-                &unrefined[i * 132..(i + 1) * 132],
-                yaws[i],
-            )
-        })
-        .collect())
+    Ok(poses(&refined, &unrefined, &yaws))
 }
 
 /// [`estimate_clip`] on the candle modules (the reference path): for tests and for evaluating
@@ -374,31 +392,15 @@ pub fn estimate_clip_reference(
     batch: usize,
     use_refiner: bool,
 ) -> Result<Vec<PoseEstimate>> {
-    let cfg = &model.config;
-    let n = features.num_frames();
-    let mut unrefined = Vec::with_capacity(n * 132);
-    let mut yaws = Vec::with_capacity(n);
-    let mut start = 0;
-    while start < n {
-        let b = batch.max(1).min(n - start);
-        let (windows, nu, nl, y) = clip_windows(cfg, features, seed, start..start + b);
-        unrefined.extend(reference_windows(model, &windows, b, &nu, &nl)?);
-        yaws.extend(y);
-        start += b;
-    }
+    let (unrefined, yaws) = clip_outputs(&model.config, features, seed, batch, |w, b, nu, nl| {
+        reference_windows(model, w, b, nu, nl)
+    })?;
+    let n = yaws.len();
     let refined: Vec<f32> = if use_refiner && n > 0 {
         let x = Tensor::from_vec(unrefined.clone(), (1, n, 132), &model.device)?;
         model.refiner.forward_seq(&x)?.flatten_all()?.to_vec1()?
     } else {
         unrefined.clone()
     };
-    Ok((0..n)
-        .map(|i| {
-            to_pose(
-                &refined[i * 132..(i + 1) * 132],
-                &unrefined[i * 132..(i + 1) * 132],
-                yaws[i],
-            )
-        })
-        .collect())
+    Ok(poses(&refined, &unrefined, &yaws))
 }

@@ -230,8 +230,9 @@ impl CondEncoder {
     }
 }
 
+/// Weights of one transformer block: fused `q | k | v` projection, output projection, MLP.
 #[derive(Clone, Debug)]
-struct DitBlock {
+struct BlockWeights {
     qkv_w: Vec<f32>,
     qkv_b: Vec<f32>,
     proj_w: Vec<f32>,
@@ -240,6 +241,76 @@ struct DitBlock {
     fc1_b: Vec<f32>,
     fc2_w: Vec<f32>,
     fc2_b: Vec<f32>,
+}
+
+type DitBlock = BlockWeights;
+
+/// Sizes of a transformer stack.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    batch: usize,
+    len: usize,
+    width: usize,
+    heads: usize,
+    mlp: usize,
+}
+
+/// One pre-norm block on `ws.h` (`B·L × W`): `h += g1 ⊙ proj(attn(norm(h, 0)))`, then
+/// `h += g2 ⊙ fc2(act(fc1(norm(h, 1))))`. `norm(buf, k)` normalises (and for DiT modulates) a
+/// copy of `h` for sub-block `k`; `gates` are the DiT gates (none for minGPT blocks).
+fn transformer_block(
+    b: &BlockWeights,
+    d: Dims,
+    norm: &dyn Fn(&mut [f32], usize),
+    gates: Option<(&[f32], &[f32])>,
+    act: fn(f32) -> f32,
+    ws: &mut Workspace,
+) {
+    let (w, n) = (d.width, d.batch * d.len);
+    let residual = |h: &mut [f32], y: &[f32], g: Option<&[f32]>| match g {
+        Some(g) => {
+            for (row, t) in h.chunks_exact_mut(w).zip(y.chunks_exact(w)) {
+                for ((hv, v), gv) in row.iter_mut().zip(t).zip(g) {
+                    *hv += gv * v;
+                }
+            }
+        }
+        None => {
+            for (hv, v) in h.iter_mut().zip(y) {
+                *hv += v;
+            }
+        }
+    };
+    ws.n.clear();
+    ws.n.extend_from_slice(&ws.h);
+    norm(&mut ws.n, 0);
+    ws.qkv.resize(n * 3 * w, 0.0);
+    linear(&ws.n, n, w, &b.qkv_w, Some(&b.qkv_b), 3 * w, &mut ws.qkv);
+    ws.att.resize(n * w, 0.0);
+    attention(
+        &ws.qkv,
+        3 * w,
+        (0, w, 2 * w),
+        d.batch,
+        d.len,
+        w,
+        d.heads,
+        &mut ws.att,
+        &mut ws.scores,
+    );
+    ws.tmp.resize(n * w, 0.0);
+    linear(&ws.att, n, w, &b.proj_w, Some(&b.proj_b), w, &mut ws.tmp);
+    residual(&mut ws.h, &ws.tmp, gates.map(|g| g.0));
+    ws.n.clear();
+    ws.n.extend_from_slice(&ws.h);
+    norm(&mut ws.n, 1);
+    ws.mlp.resize(n * d.mlp, 0.0);
+    linear(&ws.n, n, w, &b.fc1_w, Some(&b.fc1_b), d.mlp, &mut ws.mlp);
+    for v in ws.mlp.iter_mut() {
+        *v = act(*v);
+    }
+    linear(&ws.mlp, n, d.mlp, &b.fc2_w, Some(&b.fc2_b), w, &mut ws.tmp);
+    residual(&mut ws.h, &ws.tmp, gates.map(|g| g.1));
 }
 
 #[derive(Clone, Debug)]
@@ -478,94 +549,25 @@ impl Diffusion {
     }
 
     fn block(&self, blk: &DitBlock, m: &[f32], batch: usize, l: usize, ws: &mut Workspace) {
-        let (w, n) = (self.width, batch * l);
-        let (sh1, sc1, g1, sh2, sc2, g2) = (
-            &m[0..w],
-            &m[w..2 * w],
-            &m[2 * w..3 * w],
-            &m[3 * w..4 * w],
-            &m[4 * w..5 * w],
-            &m[5 * w..6 * w],
-        );
-        let modulate = |buf: &mut [f32], sh: &[f32], sc: &[f32]| {
+        let w = self.width;
+        let part = |k: usize| &m[k * w..(k + 1) * w];
+        let norm = |buf: &mut [f32], sub: usize| {
+            layer_norm(buf, w, 1e-6, None);
+            let (sh, sc) = (part(3 * sub), part(3 * sub + 1));
             for row in buf.chunks_exact_mut(w) {
                 for ((v, s), c) in row.iter_mut().zip(sh).zip(sc) {
                     *v = *v * (1.0 + c) + s;
                 }
             }
         };
-        ws.n.clear();
-        ws.n.extend_from_slice(&ws.h);
-        layer_norm(&mut ws.n, w, 1e-6, None);
-        modulate(&mut ws.n, sh1, sc1);
-        ws.qkv.resize(n * 3 * w, 0.0);
-        linear(
-            &ws.n,
-            n,
-            w,
-            &blk.qkv_w,
-            Some(&blk.qkv_b),
-            3 * w,
-            &mut ws.qkv,
-        );
-        ws.att.resize(n * w, 0.0);
-        attention(
-            &ws.qkv,
-            3 * w,
-            (0, w, 2 * w),
+        let d = Dims {
             batch,
-            l,
-            w,
-            self.heads,
-            &mut ws.att,
-            &mut ws.scores,
-        );
-        ws.tmp.resize(n * w, 0.0);
-        linear(
-            &ws.att,
-            n,
-            w,
-            &blk.proj_w,
-            Some(&blk.proj_b),
-            w,
-            &mut ws.tmp,
-        );
-        for (row, t) in ws.h.chunks_exact_mut(w).zip(ws.tmp.chunks_exact(w)) {
-            for ((h, v), g) in row.iter_mut().zip(t).zip(g1) {
-                *h += g * v;
-            }
-        }
-        ws.n.clear();
-        ws.n.extend_from_slice(&ws.h);
-        layer_norm(&mut ws.n, w, 1e-6, None);
-        modulate(&mut ws.n, sh2, sc2);
-        ws.mlp.resize(n * self.mlp, 0.0);
-        linear(
-            &ws.n,
-            n,
-            w,
-            &blk.fc1_w,
-            Some(&blk.fc1_b),
-            self.mlp,
-            &mut ws.mlp,
-        );
-        for v in ws.mlp.iter_mut() {
-            *v = gelu_tanh(*v);
-        }
-        linear(
-            &ws.mlp,
-            n,
-            self.mlp,
-            &blk.fc2_w,
-            Some(&blk.fc2_b),
-            w,
-            &mut ws.tmp,
-        );
-        for (row, t) in ws.h.chunks_exact_mut(w).zip(ws.tmp.chunks_exact(w)) {
-            for ((h, v), g) in row.iter_mut().zip(t).zip(g2) {
-                *h += g * v;
-            }
-        }
+            len: l,
+            width: w,
+            heads: self.heads,
+            mlp: self.mlp,
+        };
+        transformer_block(blk, d, &norm, Some((part(2), part(5))), gelu_tanh, ws);
     }
 }
 
@@ -573,14 +575,8 @@ impl Diffusion {
 struct GptBlock {
     ln1: (Vec<f32>, Vec<f32>),
     ln2: (Vec<f32>, Vec<f32>),
-    qkv_w: Vec<f32>, // query, key, value stacked: (3w, w)
-    qkv_b: Vec<f32>,
-    proj_w: Vec<f32>,
-    proj_b: Vec<f32>,
-    mlp0_w: Vec<f32>,
-    mlp0_b: Vec<f32>,
-    mlp2_w: Vec<f32>,
-    mlp2_b: Vec<f32>,
+    /// query, key, value stacked as one `(3w, w)` projection; `mlp.0` / `mlp.2` as fc1 / fc2.
+    w: BlockWeights,
 }
 
 #[derive(Clone, Debug)]
@@ -629,14 +625,16 @@ impl Decoder {
                 Ok(GptBlock {
                     ln1: pair(&format!("{b}ln1"))?,
                     ln2: pair(&format!("{b}ln2"))?,
-                    qkv_w: [q.0, k.0, v.0].concat(),
-                    qkv_b: [q.1, k.1, v.1].concat(),
-                    proj_w: p.0,
-                    proj_b: p.1,
-                    mlp0_w: m0.0,
-                    mlp0_b: m0.1,
-                    mlp2_w: m2.0,
-                    mlp2_b: m2.1,
+                    w: BlockWeights {
+                        qkv_w: [q.0, k.0, v.0].concat(),
+                        qkv_b: [q.1, k.1, v.1].concat(),
+                        proj_w: p.0,
+                        proj_b: p.1,
+                        fc1_w: m0.0,
+                        fc1_b: m0.1,
+                        fc2_w: m2.0,
+                        fc2_b: m2.1,
+                    },
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -703,73 +701,19 @@ impl Decoder {
                 *v += pi;
             }
         }
+        let d = Dims {
+            batch,
+            len: l,
+            width: w,
+            heads: self.heads,
+            mlp: self.mlp,
+        };
         for blk in &self.blocks {
-            ws.n.clear();
-            ws.n.extend_from_slice(&ws.h);
-            layer_norm(&mut ws.n, w, 1e-5, Some((&blk.ln1.0, &blk.ln1.1)));
-            ws.qkv.resize(n * 3 * w, 0.0);
-            linear(
-                &ws.n,
-                n,
-                w,
-                &blk.qkv_w,
-                Some(&blk.qkv_b),
-                3 * w,
-                &mut ws.qkv,
-            );
-            ws.att.resize(n * w, 0.0);
-            attention(
-                &ws.qkv,
-                3 * w,
-                (0, w, 2 * w),
-                batch,
-                l,
-                w,
-                self.heads,
-                &mut ws.att,
-                &mut ws.scores,
-            );
-            ws.tmp.resize(n * w, 0.0);
-            linear(
-                &ws.att,
-                n,
-                w,
-                &blk.proj_w,
-                Some(&blk.proj_b),
-                w,
-                &mut ws.tmp,
-            );
-            for (h, v) in ws.h.iter_mut().zip(&ws.tmp) {
-                *h += v;
-            }
-            ws.n.clear();
-            ws.n.extend_from_slice(&ws.h);
-            layer_norm(&mut ws.n, w, 1e-5, Some((&blk.ln2.0, &blk.ln2.1)));
-            ws.mlp.resize(n * self.mlp, 0.0);
-            linear(
-                &ws.n,
-                n,
-                w,
-                &blk.mlp0_w,
-                Some(&blk.mlp0_b),
-                self.mlp,
-                &mut ws.mlp,
-            );
-            for v in ws.mlp.iter_mut() {
-                *v = gelu_erf(*v);
-            }
-            linear(
-                &ws.mlp,
-                n,
-                self.mlp,
-                &blk.mlp2_w,
-                Some(&blk.mlp2_b),
-                w,
-                &mut ws.tmp,
-            );
-            for (h, v) in ws.h.iter_mut().zip(&ws.tmp) {
-                *h += v;
-            }
+            let norm = |buf: &mut [f32], sub: usize| {
+                let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
+                layer_norm(buf, w, 1e-5, Some((lw, lb)));
+            };
+            transformer_block(&blk.w, d, &norm, None, gelu_erf, ws);
         }
         // the last output frame of the transposed conv = tap 2 of the last latent frame
         ws.n.resize(batch * w, 0.0);
