@@ -55,6 +55,10 @@ pub struct TrainArgs {
     /// Scale of the default schedule (1.0 ≈ the budget in `docs/training.md`).
     #[arg(long, default_value_t = 1.0)]
     pub budget: f64,
+    /// Before the diffusion stages, set `latent_scale` to the VQ latents' RMS (a deviation from
+    /// the official code, which uses the latents as they are).
+    #[arg(long)]
+    pub scale_latents: bool,
     /// Seconds between checkpoints.
     #[arg(long, default_value_t = 120)]
     pub checkpoint_every: u64,
@@ -185,6 +189,25 @@ pub fn run(a: TrainArgs) -> Result<()> {
             schedule.clone(),
             a.seed,
         )?;
+        if a.scale_latents
+            && stage == Stage::DiffusionUpper
+            && cfg.latent_scale == [1.0, 1.0]
+            && t.step == 0
+        {
+            let mut rms = [0f32; 2];
+            for k in 0..8u64 {
+                let b = sampler.batch(128, 0xC0FFEE + k, &candle_core::Device::Cpu)?;
+                for (i, lower) in [false, true].into_iter().enumerate() {
+                    rms[i] += sage_model::train::stages::latent_rms(&t.model, lower, &b)? / 8.0;
+                }
+            }
+            cfg.latent_scale = rms;
+            t.model.config.latent_scale = rms;
+            println!(
+                "latent scale set to the VQ latents' RMS: upper {:.4}, lower {:.4}",
+                rms[0], rms[1]
+            );
+        }
         let ck = a.out.join(format!("{}.ckpt", stage.name()));
         let csv_path = a.out.join(format!("{}.csv", stage.name()));
         if a.resume && ck.exists() {

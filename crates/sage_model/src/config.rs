@@ -115,6 +115,16 @@ pub struct SageConfig {
     /// Input canonicalisation.
     #[serde(default)]
     pub canonicalization: Canonicalization,
+    /// Diffusion works on `VQ latent / scale` (upper, lower); the decoder receives the sampled
+    /// latents times the scale. `[1, 1]` = the official code. Training can set it to the latents'
+    /// RMS after the VQ-VAE stages (`sage train --scale-latents`), so the x0 loss is not stuck in
+    /// smooth-L1's quadratic regime on small latents.
+    #[serde(default = "unit_scale")]
+    pub latent_scale: [f32; 2],
+}
+
+fn unit_scale() -> [f32; 2] {
+    [1.0, 1.0]
 }
 
 /// Names of the presets, smallest last.
@@ -170,6 +180,7 @@ impl SageConfig {
                 init_noise: 0.01,
             },
             canonicalization: Canonicalization::World,
+            latent_scale: unit_scale(),
         }
     }
 
@@ -219,6 +230,7 @@ impl SageConfig {
                 init_noise: 0.01,
             },
             canonicalization: Canonicalization::World,
+            latent_scale: unit_scale(),
         }
     }
 

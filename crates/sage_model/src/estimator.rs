@@ -131,9 +131,10 @@ pub fn reference_windows(
     let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
     let cl = model.diffusion_lower.condition(&sparse)?;
     let lower = model.diffusion_lower.sample(&nl, Some(&upper), &cl)?;
+    let [su, sl] = cfg.latent_scale;
     model
         .decoder
-        .forward_last(&upper, &lower, &sparse)?
+        .forward_last(&(upper * su as f64)?, &(lower * sl as f64)?, &sparse)?
         .flatten_all()?
         .to_vec1()
 }

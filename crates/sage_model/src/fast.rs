@@ -844,6 +844,14 @@ impl FastModel {
         self.upper.sample(windows, batch, t, None, &mut up, ws);
         let mut lo = noise_lower.to_vec();
         self.lower.sample(windows, batch, t, Some(&up), &mut lo, ws);
+        // the decoder takes VQ-space latents
+        let [su, sl] = cfg.latent_scale;
+        if su != 1.0 {
+            up.iter_mut().for_each(|v| *v *= su);
+        }
+        if sl != 1.0 {
+            lo.iter_mut().for_each(|v| *v *= sl);
+        }
         let mut out = vec![0.0; batch * 132];
         self.decoder
             .forward_last(windows, &up, &lo, batch, t, lat, ws, &mut out);

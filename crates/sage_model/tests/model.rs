@@ -226,13 +226,14 @@ fn save_load_round_trip_and_bad_files() {
 
 #[test]
 fn engine_equals_the_candle_modules() {
-    for (name, canon) in [
-        ("tiny", Canonicalization::World),
-        ("cpu-64", Canonicalization::World),
-        ("tiny", Canonicalization::HeadRelativeYaw),
+    for (name, canon, scale) in [
+        ("tiny", Canonicalization::World, [1.0, 1.0]),
+        ("cpu-64", Canonicalization::World, [1.0, 1.0]),
+        ("tiny", Canonicalization::HeadRelativeYaw, [0.1, 0.3]),
     ] {
         let mut cfg = SageConfig::preset(name).unwrap();
         cfg.canonicalization = canon;
+        cfg.latent_scale = scale;
         let (m, vm) = SageModel::random(&cfg, 3, &Device::Cpu).unwrap();
         let e = engine(&m, &vm);
         let f = features(24);

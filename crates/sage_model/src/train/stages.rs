@@ -207,7 +207,23 @@ fn target_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor
         .rot6d
         .index_select(&joint_index(part.joints(), batch.sparse.device())?, 2)?;
     let z = vq.encode(&rot, &batch.sparse, false)?;
-    Ok(vq.quantize(&z)?.z_q.detach())
+    let scale = model.config.latent_scale[usize::from(lower)] as f64;
+    vq.quantize(&z)?.z_q.detach() / scale
+}
+
+/// Root mean square of the quantised latents of one part over a batch (to set
+/// `SageConfig::latent_scale`).
+pub fn latent_rms(model: &SageModel, lower: bool, batch: &Batch) -> Result<f32> {
+    let (vq, part) = if lower {
+        (&model.vqvae_lower, Part::Lower)
+    } else {
+        (&model.vqvae_upper, Part::Upper)
+    };
+    let rot = batch
+        .rot6d
+        .index_select(&joint_index(part.joints(), batch.sparse.device())?, 2)?;
+    let z = vq.quantize(&vq.encode(&rot, &batch.sparse, false)?)?.z_q;
+    z.sqr()?.mean_all()?.sqrt()?.to_scalar::<f32>()
 }
 
 /// Two of the 22 virtual joints of every sample set to 0.01 (official `mask_num: 2`).
@@ -335,7 +351,10 @@ fn decoder_loss(
         let lo = model.diffusion_lower.sample(&nl, Some(&up), &cl)?.detach();
         (up, lo)
     };
-    let y = model.decoder.forward(&up, &lo, &batch.sparse, true)?;
+    let [su, sl] = cfg.latent_scale;
+    let y = model
+        .decoder
+        .forward(&(up * su as f64)?, &(lo * sl as f64)?, &batch.sparse, true)?;
     let t = y.dim(1)?;
     let pred = y.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, 132)
     let target = last_frame(&batch.rot6d)?.reshape((b, 132))?;
