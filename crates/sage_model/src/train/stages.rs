@@ -196,8 +196,8 @@ fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result
     Ok((total, terms))
 }
 
-/// Quantised latent of the frozen VQ-VAE (the diffusion target).
-fn target_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
+/// Quantised VQ latent `(B, T/2, latent)` of one part of the batch (frozen VQ-VAE, no masking).
+fn quantized_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
     let (vq, part) = if lower {
         (&model.vqvae_lower, Part::Lower)
     } else {
@@ -206,24 +206,25 @@ fn target_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor
     let rot = batch
         .rot6d
         .index_select(&joint_index(part.joints(), batch.sparse.device())?, 2)?;
-    let z = vq.encode(&rot, &batch.sparse, false)?;
-    let scale = model.config.latent_scale[usize::from(lower)] as f64;
-    vq.quantize(&z)?.z_q.detach() / scale
+    Ok(vq
+        .quantize(&vq.encode(&rot, &batch.sparse, false)?)?
+        .z_q
+        .detach())
+}
+
+/// The diffusion target: the quantised latent divided by `SageConfig::latent_scale`.
+fn target_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
+    quantized_latent(model, lower, batch)? / model.config.latent_scale[usize::from(lower)] as f64
 }
 
 /// Root mean square of the quantised latents of one part over a batch (to set
 /// `SageConfig::latent_scale`).
 pub fn latent_rms(model: &SageModel, lower: bool, batch: &Batch) -> Result<f32> {
-    let (vq, part) = if lower {
-        (&model.vqvae_lower, Part::Lower)
-    } else {
-        (&model.vqvae_upper, Part::Upper)
-    };
-    let rot = batch
-        .rot6d
-        .index_select(&joint_index(part.joints(), batch.sparse.device())?, 2)?;
-    let z = vq.quantize(&vq.encode(&rot, &batch.sparse, false)?)?.z_q;
-    z.sqr()?.mean_all()?.sqrt()?.to_scalar::<f32>()
+    quantized_latent(model, lower, batch)?
+        .sqr()?
+        .mean_all()?
+        .sqrt()?
+        .to_scalar::<f32>()
 }
 
 /// Two of the 22 virtual joints of every sample set to 0.01 (official `mask_num: 2`).
