@@ -10,6 +10,7 @@
 //! feature frame `i`) is drawn from its own RNG seeded by `(seed, i)`, so streaming and batched
 //! inference see the same noise. (candle's CPU RNG cannot be seeded.)
 
+use crate::SageConfig;
 use crate::fast::{FastModel, Workspace};
 use crate::input::canonicalize;
 use crate::model::SageModel;
@@ -155,8 +156,107 @@ fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
     }
 }
 
-/// Advances many streams by one frame each, in one batched pass (one avatar per stream).
-/// Non-finite input is refused with an error and leaves every stream unchanged.
+/// One model step of one stream, prepared by [`StreamState::prepare`]: the canonicalised window,
+/// the yaw taken out by the canonicalisation, and this step's initial noise. The plugin runs the
+/// stages on many prepared steps at once (upper diffusion → lower diffusion → decoder → refiner).
+#[derive(Clone, Debug)]
+pub struct PreparedStep {
+    /// The canonicalised window `(T, 54)`.
+    pub window: Vec<f32>,
+    /// The heading removed by the canonicalisation (radians about model Z; 0 unless yaw-aligned).
+    pub yaw: f32,
+    /// Initial noise of the upper latent `(T/2, latent)`.
+    pub noise_upper: Vec<f32>,
+    /// Initial noise of the lower latent `(T/2, latent)`.
+    pub noise_lower: Vec<f32>,
+}
+
+impl StreamState {
+    /// First stage of a model step: slides the window by one feature frame, canonicalises it and
+    /// draws the step's noise. Non-finite features are refused and leave the state unchanged.
+    pub fn prepare(&mut self, cfg: &SageConfig, f: &[f32; FEATURE_DIM]) -> Result<PreparedStep> {
+        if f.iter().any(|v| !v.is_finite()) {
+            candle_core::bail!("non-finite tracker features (state unchanged)");
+        }
+        let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+        let mut window = self.push(f, cfg.window);
+        let yaw = canonicalize(&mut window, cfg.canonicalization);
+        let (noise_upper, noise_lower) =
+            window_noise(self.seed, self.frames, half, lat, cfg.sampler.init_noise);
+        self.frames += 1;
+        Ok(PreparedStep {
+            window,
+            yaw,
+            noise_upper,
+            noise_lower,
+        })
+    }
+
+    /// The feature frame of a tracker frame (model frame, SMPL joint frames), with velocities
+    /// from the previous tracker frame of this stream (zero on the first); remembers the frame.
+    /// Non-finite poses are refused and leave the state unchanged.
+    pub fn features(&mut self, trackers: &TrackerFrame) -> Result<[f32; FEATURE_DIM]> {
+        if !trackers.is_finite() {
+            candle_core::bail!("non-finite tracker pose (state unchanged)");
+        }
+        let prev = self.last_trackers.unwrap_or(*trackers);
+        self.last_trackers = Some(*trackers);
+        Ok(feature_frame(&prev, trackers))
+    }
+}
+
+/// The refiner stage for many streams at once: `unrefined (B, 132)` → refined `(B, 132)`, each
+/// stream carrying its own GRU state; streams with the refiner off pass through unchanged.
+pub fn refine_batch(
+    model: &FastModel,
+    ws: &mut Workspace,
+    states: &mut [&mut StreamState],
+    unrefined: &[f32],
+) -> Vec<f32> {
+    let cfg = &model.config;
+    let (b, hid, layers) = (states.len(), cfg.refiner.hidden, cfg.refiner.layers);
+    assert_eq!(unrefined.len(), b * 132, "one decoder output per stream");
+    let mut refined = unrefined.to_vec();
+    let idx: Vec<usize> = (0..b).filter(|&i| states[i].use_refiner).collect();
+    if idx.is_empty() {
+        return refined;
+    }
+    let x: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
+        .collect();
+    let mut st: Vec<Vec<f32>> = (0..layers)
+        .map(|l| {
+            idx.iter()
+                .flat_map(|&i| match &states[i].refiner {
+                    Some(s) => s[l].clone(),
+                    None => vec![0.0; hid],
+                })
+                .collect()
+        })
+        .collect();
+    let y = model.refine_step(&x, idx.len(), &mut st, ws);
+    for (k, &i) in idx.iter().enumerate() {
+        refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
+        states[i].refiner = Some(
+            (0..layers)
+                .map(|l| st[l][k * hid..(k + 1) * hid].to_vec())
+                .collect(),
+        );
+    }
+    refined
+}
+
+/// The pose of one model output: refined and unrefined 6D `(132)` of the canonical frame and the
+/// yaw to put back.
+pub fn pose_from_output(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
+    to_pose(refined, unrefined, yaw)
+}
+
+/// Advances many streams by one frame each, in one batched pass (one avatar per stream): the
+/// stages [`StreamState::prepare`], [`FastModel::sample_upper`], [`FastModel::sample_lower`],
+/// [`FastModel::decode_last`], [`refine_batch`]. Non-finite input is refused with an error and
+/// leaves every stream unchanged.
 pub fn step_batch(
     model: &FastModel,
     ws: &mut Workspace,
@@ -181,50 +281,21 @@ pub fn step_batch(
     if b == 0 {
         return Ok(Vec::new());
     }
-    let (half, lat, hid) = (cfg.window / 2, cfg.latent_dim, cfg.refiner.hidden);
     let mut windows = Vec::with_capacity(b * cfg.window * FEATURE_DIM);
     let mut yaws = Vec::with_capacity(b);
-    let mut nu = Vec::with_capacity(b * half * lat);
-    let mut nl = Vec::with_capacity(b * half * lat);
+    let mut up = Vec::new();
+    let mut lo = Vec::new();
     for (s, f) in states.iter_mut().zip(features) {
-        let mut w = s.push(f, cfg.window);
-        yaws.push(canonicalize(&mut w, cfg.canonicalization));
-        windows.extend(w);
-        let (u, l) = window_noise(s.seed, s.frames, half, lat, cfg.sampler.init_noise);
-        nu.extend(u);
-        nl.extend(l);
-        s.frames += 1;
+        let p = s.prepare(cfg, f)?;
+        windows.extend(p.window);
+        yaws.push(p.yaw);
+        up.extend(p.noise_upper);
+        lo.extend(p.noise_lower);
     }
-    let unrefined = model.infer_windows(&windows, b, &nu, &nl, ws);
-    let mut refined = unrefined.clone();
-    // The refiner state is per stream; batch the streams that use it.
-    let idx: Vec<usize> = (0..b).filter(|&i| states[i].use_refiner).collect();
-    if !idx.is_empty() {
-        let layers = cfg.refiner.layers;
-        let x: Vec<f32> = idx
-            .iter()
-            .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
-            .collect();
-        let mut st: Vec<Vec<f32>> = (0..layers)
-            .map(|l| {
-                idx.iter()
-                    .flat_map(|&i| match &states[i].refiner {
-                        Some(s) => s[l].clone(),
-                        None => vec![0.0; hid],
-                    })
-                    .collect()
-            })
-            .collect();
-        let y = model.refine_step(&x, idx.len(), &mut st, ws);
-        for (k, &i) in idx.iter().enumerate() {
-            refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
-            states[i].refiner = Some(
-                (0..layers)
-                    .map(|l| st[l][k * hid..(k + 1) * hid].to_vec())
-                    .collect(),
-            );
-        }
-    }
+    model.sample_upper(&windows, b, &mut up, ws);
+    model.sample_lower(&windows, b, &up, &mut lo, ws);
+    let unrefined = model.decode_last(&windows, b, &up, &lo, ws);
+    let refined = refine_batch(model, ws, states, &unrefined);
     Ok((0..b)
         .map(|i| {
             to_pose(
@@ -274,14 +345,10 @@ impl Estimator {
     /// One tracker frame (model frame, SMPL joint frames) in, one pose out. The first frame of a
     /// stream has zero velocities.
     pub fn push(&mut self, trackers: &TrackerFrame) -> Result<PoseEstimate> {
-        if !trackers.is_finite() {
-            candle_core::bail!("non-finite tracker pose (state unchanged)");
-        }
-        let prev = self.state.last_trackers.unwrap_or(*trackers);
-        let f = feature_frame(&prev, trackers);
-        let pose = self.push_features(&f)?;
-        self.state.last_trackers = Some(*trackers);
-        Ok(pose)
+        let saved = self.state.last_trackers;
+        let f = self.state.features(trackers)?;
+        self.push_features(&f)
+            .inspect_err(|_| self.state.last_trackers = saved)
     }
 
     /// Forgets the history.

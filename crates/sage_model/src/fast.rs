@@ -838,20 +838,54 @@ impl FastModel {
         noise_lower: &[f32],
         ws: &mut Workspace,
     ) -> Vec<f32> {
+        let mut up = noise_upper.to_vec();
+        self.sample_upper(windows, batch, &mut up, ws);
+        let mut lo = noise_lower.to_vec();
+        self.sample_lower(windows, batch, &up, &mut lo, ws);
+        self.decode_last(windows, batch, &up, &lo, ws)
+    }
+
+    /// Stage 1: samples the upper-body latents `(B, T/2, latent)` of `B` windows, in place from
+    /// their initial noise.
+    pub fn sample_upper(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        latent: &mut [f32],
+        ws: &mut Workspace,
+    ) {
+        self.upper
+            .sample(windows, batch, self.config.window, None, latent, ws);
+    }
+
+    /// Stage 2: samples the lower-body latents in place from their initial noise, conditioned on
+    /// the windows and on the sampled upper latents.
+    pub fn sample_lower(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        upper: &[f32],
+        latent: &mut [f32],
+        ws: &mut Workspace,
+    ) {
+        self.lower
+            .sample(windows, batch, self.config.window, Some(upper), latent, ws);
+    }
+
+    /// Stage 3: the full-body decoder's last frame `(B, 132)` from both sampled latents
+    /// (diffusion space; the configured latent scales are applied here) and the windows.
+    pub fn decode_last(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        upper: &[f32],
+        lower: &[f32],
+        ws: &mut Workspace,
+    ) -> Vec<f32> {
         let cfg = &self.config;
         let (t, lat) = (cfg.window, cfg.latent_dim);
-        let mut up = noise_upper.to_vec();
-        self.upper.sample(windows, batch, t, None, &mut up, ws);
-        let mut lo = noise_lower.to_vec();
-        self.lower.sample(windows, batch, t, Some(&up), &mut lo, ws);
-        // the decoder takes VQ-space latents
         let [su, sl] = cfg.latent_scale;
-        if su != 1.0 {
-            up.iter_mut().for_each(|v| *v *= su);
-        }
-        if sl != 1.0 {
-            lo.iter_mut().for_each(|v| *v *= sl);
-        }
+        let (up, lo) = (scaled(upper, su), scaled(lower, sl));
         let mut out = vec![0.0; batch * 132];
         self.decoder
             .forward_last(windows, &up, &lo, batch, t, lat, ws, &mut out);
@@ -916,5 +950,14 @@ impl FastModel {
             *o += xi;
         }
         out
+    }
+}
+
+/// `x` times `s`, borrowed when `s` is 1.
+fn scaled(x: &[f32], s: f32) -> std::borrow::Cow<'_, [f32]> {
+    if s == 1.0 {
+        std::borrow::Cow::Borrowed(x)
+    } else {
+        std::borrow::Cow::Owned(x.iter().map(|v| v * s).collect())
     }
 }

@@ -246,6 +246,15 @@ pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<SageModel, LoadEr
     SageModel::new(&cfg, vb).map_err(|e| LoadError::Candle(path.display().to_string(), e))
 }
 
+/// Loads weights from bytes into the inference engine; `file` names the source in errors.
+pub fn load_engine_from_bytes(
+    bytes: &[u8],
+    file: &str,
+) -> Result<crate::fast::FastModel, LoadError> {
+    let (cfg, t) = tensors_from_bytes(bytes, file, &Device::Cpu)?;
+    crate::fast::FastModel::new(&cfg, &t).map_err(|e| LoadError::Candle(file.into(), e))
+}
+
 /// Loads a weight file into the inference engine.
 pub fn load_engine(path: impl AsRef<Path>) -> Result<crate::fast::FastModel, LoadError> {
     let path = path.as_ref();

@@ -1,0 +1,349 @@
+//! # bevy_sage
+//!
+//! A Bevy plugin that gives a VR player a full body from the three poses a headset tracks (head,
+//! left hand, right hand), with SAGE ("Stratified Avatar Generation from Sparse Observations",
+//! CVPR 2024) running on the CPU.
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use bevy_sage::prelude::*;
+//!
+//! fn setup(mut commands: Commands) {
+//!     let avatar = commands.spawn_sage_avatar(SageAvatar::default()).root;
+//!     // any entities whose transforms are the tracked poses (XR spaces, simulated controllers)
+//!     commands.spawn((Transform::default(), Tracker::new(TrackerRole::Head, avatar)));
+//!     commands.spawn((Transform::default(), Tracker::new(TrackerRole::LeftHand, avatar)));
+//!     commands.spawn((Transform::default(), Tracker::new(TrackerRole::RightHand, avatar)));
+//! }
+//!
+//! App::new()
+//!     .add_plugins((MinimalPlugins, TransformPlugin, SagePlugin::default()))
+//!     .add_systems(Startup, setup)
+//!     .run();
+//! ```
+//!
+//! ## Data flow
+//!
+//! Every frame, in the plugin's schedule (`Update` by default), the chained [`SageSystems`] run:
+//!
+//! 1. [`SageSystems::Gather`] samples every [`Tracker`] (its fresh `GlobalTransform`, or the
+//!    timestamped samples pushed into its [`TrackerSamples`]), checks tracking, calibrates, and
+//!    prepares one model step per avatar for every model tick (60 Hz by default) that has come
+//!    due since the last frame, resampling the trackers at the tick's time: 0 steps on some
+//!    frames at 144 Hz, 2 on some at 30 Hz, more after a hitch (capped, see
+//!    [`SagePlugin::with_max_catch_up`]).
+//! 2. [`SageSystems::Upper`] samples the upper-body latents of all prepared steps (all avatars,
+//!    one batch).
+//! 3. [`SageSystems::Lower`] samples the lower-body latents conditioned on them.
+//! 4. [`SageSystems::Decode`] decodes both latents to 22 joint rotations.
+//! 5. [`SageSystems::Refine`] runs the GRU refiner, carrying each avatar's state.
+//! 6. [`SageSystems::Apply`] updates [`BodyPose`], places the pelvis so the estimated head meets
+//!    the tracked head, keeps the feet above the floor, interpolates between model steps for the
+//!    frame's time, and writes the joints' `Transform`s (propagated in `PostUpdate`).
+//!
+//! Order your systems that move trackers `.before(SageSystems::Gather)` and systems that read
+//! [`BodyPose`] `.after(SageSystems::Apply)`.
+//!
+//! ## Frames
+//!
+//! Trackers are in the Bevy world frame (Y up, metres). The model works in its own Z-up frame at
+//! the SMPL mean skeleton's size; the conversion is `sage_body::frames` and tracker heights are
+//! scaled by the calibration (see [`HeadHeight`]).
+
+#![warn(missing_docs)]
+
+pub mod avatar;
+#[cfg(feature = "gizmos")]
+pub mod debug;
+pub mod mannequin;
+#[cfg(feature = "mannequin")]
+mod mannequin_mesh;
+pub mod playback;
+mod systems;
+pub mod tracker;
+#[cfg(feature = "gizmos")]
+pub use debug::{SageDebugPlugin, SageGizmos};
+
+pub use avatar::{
+    AvatarEntities, AvatarJoint, AvatarRuntime, AvatarSkeleton, BodyPose, HeadHeight, PoseSource,
+    SageAvatar, SpawnSageAvatar, TrackingStatus, neutral_pose,
+};
+#[cfg(feature = "mannequin")]
+pub use mannequin_mesh::{MannequinMesh, SageMannequin};
+pub use playback::{RecordingPlayer, spawn_playback_trackers};
+pub use systems::StepBatch;
+pub use tracker::{
+    PoseKind, SampleRejected, Tracker, TrackerOffset, TrackerRole, TrackerSample, TrackerSamples,
+    TrackerSource,
+};
+
+use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
+use bevy::prelude::*;
+use sage_model::FastModel;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// The names most users need.
+pub mod prelude {
+    pub use crate::{
+        BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseKind, Recalibrate,
+        RecordingPlayer, SageAvatar, SageModel, SagePlugin, SageSystems, SpawnSageAvatar, Tracker,
+        TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
+    };
+}
+
+/// The shipped weights (cpu-64, trained on the CMU train split), compiled in.
+#[cfg(feature = "bundled-weights")]
+pub const BUNDLED_WEIGHTS: &[u8] =
+    include_bytes!("../../../assets/models/sage-cpu64-v0.safetensors");
+
+/// Where the plugin gets its weights.
+#[derive(Clone)]
+pub enum ModelSource {
+    /// [`BUNDLED_WEIGHTS`] (feature `bundled-weights`, on by default).
+    #[cfg(feature = "bundled-weights")]
+    Bundled,
+    /// A `.safetensors` weight file.
+    File(PathBuf),
+    /// Weight-file bytes, with a name for messages.
+    Bytes(String, Arc<[u8]>),
+    /// An engine already loaded.
+    Loaded(Arc<FastModel>),
+}
+
+impl std::fmt::Debug for ModelSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            #[cfg(feature = "bundled-weights")]
+            Self::Bundled => write!(f, "Bundled"),
+            Self::File(p) => write!(f, "File({})", p.display()),
+            Self::Bytes(n, b) => write!(f, "Bytes({n}, {} bytes)", b.len()),
+            Self::Loaded(m) => write!(f, "Loaded({})", m.config.name),
+        }
+    }
+}
+
+impl ModelSource {
+    /// A name for messages.
+    pub fn name(&self) -> String {
+        match self {
+            #[cfg(feature = "bundled-weights")]
+            Self::Bundled => "bundled sage-cpu64-v0".into(),
+            Self::File(p) => p.display().to_string(),
+            Self::Bytes(n, _) => n.clone(),
+            Self::Loaded(m) => format!("loaded {}", m.config.name),
+        }
+    }
+
+    /// Loads the engine.
+    pub fn load(&self) -> Result<Arc<FastModel>, String> {
+        let r = match self {
+            #[cfg(feature = "bundled-weights")]
+            Self::Bundled => sage_model::io::load_engine_from_bytes(BUNDLED_WEIGHTS, "bundled"),
+            Self::File(p) => sage_model::io::load_engine(p),
+            Self::Bytes(n, b) => sage_model::io::load_engine_from_bytes(b, n),
+            Self::Loaded(m) => return Ok(m.clone()),
+        };
+        r.map(Arc::new).map_err(|e| e.to_string())
+    }
+}
+
+/// The loaded model (absent while none loaded: avatars then hold their rest or neutral pose).
+#[derive(Resource, Clone)]
+pub struct SageModel(pub Arc<FastModel>);
+
+/// Plugin settings, as built.
+#[derive(Resource, Clone, Debug)]
+pub struct SageSettings {
+    /// Model steps per second (the training data's 60 fps).
+    pub rate: f64,
+    /// At most this many model steps are run per avatar in one frame; steps beyond (after a
+    /// hitch) only slide the input window.
+    pub max_catch_up: usize,
+}
+
+/// The plugin. `SagePlugin::default()` loads the bundled weights and runs in `Update` at 60 Hz.
+#[derive(Clone, Debug)]
+pub struct SagePlugin {
+    /// Weights.
+    pub model: ModelSource,
+    /// Model rate (Hz).
+    pub rate: f64,
+    /// Catch-up cap per frame.
+    pub max_catch_up: usize,
+    /// Schedule the systems run in.
+    pub schedule: InternedScheduleLabel,
+}
+
+impl Default for SagePlugin {
+    fn default() -> Self {
+        Self {
+            #[cfg(feature = "bundled-weights")]
+            model: ModelSource::Bundled,
+            #[cfg(not(feature = "bundled-weights"))]
+            model: ModelSource::File("assets/models/sage-cpu64-v0.safetensors".into()),
+            rate: 60.0,
+            max_catch_up: 8,
+            schedule: Update.intern(),
+        }
+    }
+}
+
+impl SagePlugin {
+    /// Weights from a file.
+    pub fn with_model(mut self, path: impl Into<PathBuf>) -> Self {
+        self.model = ModelSource::File(path.into());
+        self
+    }
+    /// Weights from any source.
+    pub fn with_model_source(mut self, source: ModelSource) -> Self {
+        self.model = source;
+        self
+    }
+    /// Model rate in Hz (the shipped weights are trained at 60).
+    pub fn with_rate(mut self, hz: f64) -> Self {
+        self.rate = hz;
+        self
+    }
+    /// Catch-up cap per frame.
+    pub fn with_max_catch_up(mut self, steps: usize) -> Self {
+        self.max_catch_up = steps.max(1);
+        self
+    }
+    /// Runs the systems in another schedule.
+    pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
+        self.schedule = schedule.intern();
+        self
+    }
+}
+
+/// The plugin's systems, chained in this order in the plugin's schedule.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SageSystems {
+    /// Sample trackers, check tracking, calibrate, prepare due model steps.
+    Gather,
+    /// Upper-body latent diffusion.
+    Upper,
+    /// Lower-body latent diffusion, conditioned on the upper latent.
+    Lower,
+    /// Full-body decoder.
+    Decode,
+    /// GRU refiner.
+    Refine,
+    /// Write [`BodyPose`] and the joints' transforms.
+    Apply,
+}
+
+/// Tracking of an avatar was lost (a tracker missing, stale, non-finite or frozen).
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct TrackingLost {
+    /// The avatar.
+    pub avatar: Entity,
+    /// The trackers at fault.
+    pub trackers: Vec<TrackerRole>,
+}
+
+/// Tracking of an avatar is back (all three trackers valid again).
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct TrackingRestored {
+    /// The avatar.
+    pub avatar: Entity,
+}
+
+/// Calibration finished.
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct CalibrationDone {
+    /// The avatar.
+    pub avatar: Entity,
+    /// The user's head-joint height above the floor (metres).
+    pub head_height: f32,
+    /// The avatar's scale relative to its rig's rest size.
+    pub avatar_scale: f32,
+}
+
+/// Ask for a new standing calibration of an avatar (send it while the user stands upright).
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct Recalibrate {
+    /// The avatar.
+    pub avatar: Entity,
+}
+
+/// The weights could not be loaded; the app keeps running without a model.
+#[derive(Message, Clone, Debug, PartialEq)]
+pub struct ModelLoadFailed {
+    /// Which weights.
+    pub source: String,
+    /// Why.
+    pub reason: String,
+}
+
+/// The model's standing head-joint height above the floor, metres: the SMPL mean skeleton's
+/// rest head height above its toe joints (1.575 m). The training data's floor lies at about the
+/// toe joints' height (walking clips keep the head at 1.54–1.58 m), so that is the model's size.
+pub fn model_head_height() -> f32 {
+    sage_body::Skeleton::smpl_mean().head_height()
+}
+
+/// The rest head-joint height above the soles of a rig (toe joints taken at the mannequin's toe
+/// clearance above the floor).
+pub fn rig_head_height(rig: &sage_body::Skeleton) -> f32 {
+    rig.head_height() + mannequin::TOE_CLEARANCE
+}
+
+impl Plugin for SagePlugin {
+    fn build(&self, app: &mut App) {
+        app.insert_resource(SageSettings {
+            rate: self.rate,
+            max_catch_up: self.max_catch_up,
+        })
+        .init_resource::<StepBatch>()
+        .add_message::<TrackingLost>()
+        .add_message::<TrackingRestored>()
+        .add_message::<CalibrationDone>()
+        .add_message::<Recalibrate>()
+        .add_message::<ModelLoadFailed>();
+        let source = self.model.clone();
+        app.add_systems(
+            PreStartup,
+            move |mut commands: Commands, mut failed: MessageWriter<ModelLoadFailed>| match source
+                .load()
+            {
+                Ok(m) => commands.insert_resource(SageModel(m)),
+                Err(reason) => {
+                    warn!("sage: could not load the model {}: {reason}", source.name());
+                    failed.write(ModelLoadFailed {
+                        source: source.name(),
+                        reason,
+                    });
+                }
+            },
+        );
+        let s = self.schedule;
+        app.configure_sets(
+            s,
+            (
+                SageSystems::Gather,
+                SageSystems::Upper,
+                SageSystems::Lower,
+                SageSystems::Decode,
+                SageSystems::Refine,
+                SageSystems::Apply,
+            )
+                .chain(),
+        );
+        app.add_systems(
+            s,
+            (
+                playback::drive_players.before(SageSystems::Gather),
+                systems::gather.in_set(SageSystems::Gather),
+                systems::upper.in_set(SageSystems::Upper),
+                systems::lower.in_set(SageSystems::Lower),
+                systems::decode.in_set(SageSystems::Decode),
+                systems::refine.in_set(SageSystems::Refine),
+                systems::apply.in_set(SageSystems::Apply),
+            ),
+        );
+        #[cfg(feature = "mannequin")]
+        app.add_plugins(mannequin_mesh::MannequinPlugin);
+    }
+}

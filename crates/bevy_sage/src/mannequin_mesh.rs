@@ -1,0 +1,82 @@
+//! With the `mannequin` feature: the skinned wooden mannequin bound to an avatar's joints.
+
+use crate::avatar::AvatarSkeleton;
+use crate::mannequin::MANNEQUIN_PATH;
+use bevy::gltf::GltfAssetLabel;
+use bevy::mesh::skinning::SkinnedMesh;
+use bevy::prelude::*;
+
+/// Gives an avatar the mannequin's skinned mesh (added by
+/// [`crate::SpawnSageAvatar::spawn_sage_avatar`] for the mannequin rig). The mesh and its
+/// inverse bind matrices load from `mannequin/wooden_mannequin.glb` in the app's asset folder.
+#[derive(Component, Clone, Debug)]
+pub struct SageMannequin {
+    /// Base colour of the wood material (with the `render` feature).
+    pub color: Color,
+}
+
+impl Default for SageMannequin {
+    fn default() -> Self {
+        Self {
+            color: Color::srgb(0.76, 0.6, 0.42),
+        }
+    }
+}
+
+/// The mesh entity made for an avatar's [`SageMannequin`].
+#[derive(Component, Clone, Copy, Debug)]
+pub struct MannequinMesh(pub Entity);
+
+pub(crate) struct MannequinPlugin;
+
+impl Plugin for MannequinPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(Update, attach_mannequins);
+    }
+}
+
+#[allow(clippy::type_complexity)]
+fn attach_mannequins(
+    mut commands: Commands,
+    assets: Option<Res<AssetServer>>,
+    avatars: Query<(Entity, &AvatarSkeleton, &SageMannequin), Without<MannequinMesh>>,
+    #[cfg(feature = "render")] mut materials: ResMut<Assets<StandardMaterial>>,
+) {
+    let Some(assets) = assets else {
+        return; // no AssetPlugin: nothing to draw with
+    };
+    for (avatar, skeleton, m) in &avatars {
+        let mesh: Handle<Mesh> = assets.load(
+            GltfAssetLabel::Primitive {
+                mesh: 0,
+                primitive: 0,
+            }
+            .from_asset(MANNEQUIN_PATH),
+        );
+        let inverse_bindposes =
+            assets.load(GltfAssetLabel::InverseBindMatrices(0).from_asset(MANNEQUIN_PATH));
+        let mut e = commands.spawn((
+            Name::new("mannequin mesh"),
+            Mesh3d(mesh),
+            SkinnedMesh {
+                inverse_bindposes,
+                joints: skeleton.joints.clone(),
+            },
+            ChildOf(avatar),
+        ));
+        #[cfg(feature = "render")]
+        e.insert((
+            MeshMaterial3d(materials.add(StandardMaterial {
+                base_color: m.color,
+                perceptual_roughness: 0.7,
+                ..default()
+            })),
+            // the bind-pose bounds do not follow the animated joints
+            bevy::camera::visibility::NoFrustumCulling,
+        ));
+        #[cfg(not(feature = "render"))]
+        let _ = m;
+        let id = e.id();
+        commands.entity(avatar).insert(MannequinMesh(id));
+    }
+}

@@ -1,0 +1,556 @@
+//! The staged systems of [`crate::SageSystems`].
+
+use crate::avatar::{
+    AvatarJoint, AvatarRuntime, BodyPose, HeadHeight, PoseSource, SageAvatar, TimedPose,
+    TrackingStatus, neutral_pose,
+};
+use crate::mannequin::{ANKLE_CLEARANCE, TOE_CLEARANCE};
+use crate::tracker::{Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource};
+use crate::{
+    CalibrationDone, Recalibrate, SageModel, SageSettings, TrackingLost, TrackingRestored,
+    model_head_height, rig_head_height,
+};
+use bevy::math::Affine3A;
+use bevy::platform::collections::HashMap;
+use bevy::prelude::*;
+use bevy::transform::helper::TransformHelper;
+use sage_body::{
+    NUM_JOINTS, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics, model_to_bevy_rot,
+};
+use sage_model::estimator::{PreparedStep, StreamState, pose_from_output, refine_batch};
+use sage_model::fast::Workspace;
+use sage_motion::features::TrackerFrame;
+use std::time::Instant;
+
+/// One prepared model step.
+#[derive(Clone, Debug)]
+pub(crate) struct Job {
+    avatar: Entity,
+    tick: u64,
+    time: f64,
+    yaw: f32,
+    /// Tracked head joint at the step's time (Bevy world).
+    head: Vec3,
+    /// The avatar's n-th step this frame (the refiner runs round by round).
+    round: usize,
+}
+
+/// The model steps of this frame, passed from stage to stage, and timing counters.
+#[derive(Resource, Default)]
+pub struct StepBatch {
+    pub(crate) jobs: Vec<Job>,
+    windows: Vec<f32>,
+    upper: Vec<f32>,
+    lower: Vec<f32>,
+    unrefined: Vec<f32>,
+    refined: Vec<f32>,
+    ws: Workspace,
+    /// Model steps run this frame (all avatars).
+    pub steps: usize,
+    /// Seconds spent in the model stages (upper, lower, decode, refine) this frame.
+    pub model_seconds: f64,
+    /// Seconds spent in the plugin's own work (gather, apply) this frame.
+    pub plugin_seconds: f64,
+    /// Model steps since start.
+    pub total_steps: u64,
+    /// Seconds in the model stages since start.
+    pub total_model_seconds: f64,
+    /// Seconds in gather + apply since start.
+    pub total_plugin_seconds: f64,
+}
+
+impl StepBatch {
+    fn clear(&mut self) {
+        self.jobs.clear();
+        self.windows.clear();
+        self.upper.clear();
+        self.lower.clear();
+        self.unrefined.clear();
+        self.refined.clear();
+        self.steps = 0;
+        self.model_seconds = 0.0;
+        self.plugin_seconds = 0.0;
+    }
+    fn add(&mut self, job: Job, p: PreparedStep) {
+        self.windows.extend(p.window);
+        self.upper.extend(p.noise_upper);
+        self.lower.extend(p.noise_lower);
+        self.jobs.push(job);
+    }
+    fn model_time(&mut self, t: Instant) {
+        let s = t.elapsed().as_secs_f64();
+        self.model_seconds += s;
+        self.total_model_seconds += s;
+    }
+    fn plugin_time(&mut self, t: Instant) {
+        let s = t.elapsed().as_secs_f64();
+        self.plugin_seconds += s;
+        self.total_plugin_seconds += s;
+    }
+}
+
+impl AvatarRuntime {
+    /// Starts a new stream at the next valid input (after a loss, a calibration, a seek).
+    pub fn restart(&mut self) {
+        self.t0 = None;
+        self.next_tick = 0;
+        if let Some(s) = self.stream.as_mut() {
+            s.reset();
+        }
+    }
+}
+
+fn median(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Stage 1: sample trackers, check tracking, calibrate, prepare the due model steps.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gather(
+    time: Res<Time>,
+    settings: Res<SageSettings>,
+    model: Option<Res<SageModel>>,
+    mut batch: ResMut<StepBatch>,
+    helper: TransformHelper,
+    mut trackers: Query<(Entity, &Tracker, &mut TrackerSamples)>,
+    mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
+    mut recalibrate: MessageReader<Recalibrate>,
+    mut lost_w: MessageWriter<TrackingLost>,
+    mut restored_w: MessageWriter<TrackingRestored>,
+    mut calib_w: MessageWriter<CalibrationDone>,
+) {
+    let start = Instant::now();
+    batch.clear();
+    let now = time.elapsed_secs_f64();
+    let dt = 1.0 / settings.rate;
+    // sample the transform-driven trackers at this frame's time
+    for (e, t, mut s) in &mut trackers {
+        if t.source == TrackerSource::Transform
+            && let Ok(g) = helper.compute_global_transform(e)
+        {
+            let (_, rotation, position) = g.to_scale_rotation_translation();
+            // a refused sample (non-finite, same time) is counted and dropped
+            let _ = s.push(TrackerSample {
+                time: now,
+                position,
+                rotation,
+            });
+        }
+    }
+    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
+    for (e, t, _) in &trackers {
+        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+    }
+    let recal: Vec<Entity> = recalibrate.read().map(|m| m.avatar).collect();
+    for (avatar, settings_a, mut rt) in &mut avatars {
+        let slots = roles.get(&avatar).copied().unwrap_or_default();
+        // tracking check
+        let mut bad = Vec::new();
+        for role in TrackerRole::ALL {
+            let ok = slots[role.index()]
+                .and_then(|e| trackers.get(e).ok())
+                .is_some_and(|(_, _, s)| {
+                    s.latest()
+                        .is_some_and(|l| l.time >= now - settings_a.lost_after as f64)
+                        && s.frozen_for(now) < settings_a.frozen_after as f64
+                });
+            if !ok {
+                bad.push(role);
+            }
+        }
+        if !bad.is_empty() {
+            if rt.status == TrackingStatus::Tracking {
+                rt.status = TrackingStatus::Lost { since: now };
+                rt.held = rt.history.back().copied();
+                rt.restart();
+                lost_w.write(TrackingLost {
+                    avatar,
+                    trackers: bad,
+                });
+            }
+            continue;
+        }
+        match rt.status {
+            TrackingStatus::Lost { .. } => {
+                restored_w.write(TrackingRestored { avatar });
+                // blend from what is shown now into the new estimates
+                rt.held = None;
+                let shown = rt.last_shown;
+                rt.history.clear();
+                if let Some(mut p) = shown {
+                    p.time = now - dt;
+                    rt.history.push_back(p);
+                }
+                rt.status = TrackingStatus::Tracking;
+            }
+            TrackingStatus::Waiting => rt.status = TrackingStatus::Tracking,
+            TrackingStatus::Tracking => {}
+        }
+        let samples = |role: TrackerRole| {
+            let e = slots[role.index()].expect("checked above");
+            trackers.get(e).expect("checked above")
+        };
+        let joint_pose = |role: TrackerRole, t: f64| -> (Vec3, Quat) {
+            let (_, tr, s) = samples(role);
+            let (p, q) = s.sample_at(t).expect("has samples");
+            tr.offset.apply(p, q)
+        };
+        // calibration
+        match settings_a.head_height {
+            HeadHeight::Given(h) => rt.user_head_height = Some(h),
+            HeadHeight::Model => rt.user_head_height = None,
+            HeadHeight::Calibrate { .. } => {}
+        }
+        if let HeadHeight::Calibrate { seconds } = settings_a.head_height {
+            if recal.contains(&avatar)
+                || (rt.user_head_height.is_none() && rt.calibrating.is_none())
+            {
+                rt.calibrating = Some((now, Vec::new()));
+            }
+            let head_y = joint_pose(TrackerRole::Head, now).0.y - settings_a.floor_height;
+            if let Some((since, mut heights)) = rt.calibrating.take() {
+                heights.push(head_y);
+                if now - since >= seconds as f64 && heights.len() >= 3 {
+                    let h = median(&mut heights);
+                    if h > 0.3 {
+                        rt.user_head_height = Some(h);
+                        rt.restart();
+                        calib_w.write(CalibrationDone {
+                            avatar,
+                            head_height: h,
+                            avatar_scale: h / rig_head_height(&settings_a.rig),
+                        });
+                    } else {
+                        warn!(
+                            "sage: calibration of {avatar} gave a head height of {h:.2} m (floor set right?); retrying"
+                        );
+                        rt.calibrating = Some((now, Vec::new()));
+                    }
+                } else {
+                    rt.calibrating = Some((since, heights));
+                }
+            }
+        }
+        let Some(model) = model.as_ref() else {
+            continue;
+        };
+        let cfg = &model.0.config;
+        let latest = TrackerRole::ALL
+            .iter()
+            .map(|&r| samples(r).2.latest().expect("has samples").time)
+            .fold(f64::INFINITY, f64::min);
+        let t0 = *rt.t0.get_or_insert(latest);
+        let scale = rt.input_scale();
+        let floor = settings_a.floor_height;
+        let seed = settings_a.seed;
+        let stream = rt.stream.get_or_insert_with(|| StreamState::new(seed));
+        stream.use_refiner = settings_a.use_refiner;
+        let mut due = Vec::new();
+        let mut k = rt.next_tick;
+        while t0 + k as f64 * dt <= latest + 1e-9 {
+            due.push(k);
+            k += 1;
+        }
+        rt.next_tick = k;
+        let skip = due.len().saturating_sub(settings.max_catch_up);
+        rt.skipped += skip as u64;
+        let mut round = 0;
+        for (n, &tick) in due.iter().enumerate() {
+            let t = t0 + tick as f64 * dt;
+            let poses = TrackerRole::ALL.map(|r| joint_pose(r, t));
+            let frame = TrackerFrame {
+                rotations: poses.map(|(_, q)| bevy_to_model_rot(q)),
+                positions: poses.map(|(p, _)| bevy_to_model_pos(p - Vec3::Y * floor) * scale),
+            };
+            let stream = rt.stream.as_mut().expect("set above");
+            let prepared = stream
+                .features(&frame)
+                .and_then(|f| stream.prepare(cfg, &f));
+            let prepared = match prepared {
+                Ok(p) => p,
+                Err(e) => {
+                    warn!("sage: {avatar}: {e}");
+                    continue;
+                }
+            };
+            if n < skip {
+                continue; // a hitch: the window slides, the model does not run
+            }
+            batch.add(
+                Job {
+                    avatar,
+                    tick,
+                    time: t,
+                    yaw: prepared.yaw,
+                    head: poses[0].0,
+                    round,
+                },
+                prepared,
+            );
+            round += 1;
+        }
+    }
+    batch.steps = batch.jobs.len();
+    batch.total_steps += batch.steps as u64;
+    batch.plugin_time(start);
+}
+
+/// Runs a model stage on this frame's steps (if there are any and a model), timing it.
+fn model_stage(
+    model: Option<Res<SageModel>>,
+    mut batch: ResMut<StepBatch>,
+    f: impl FnOnce(&sage_model::FastModel, &mut StepBatch, usize),
+) {
+    let (Some(model), n) = (model, batch.jobs.len()) else {
+        return;
+    };
+    if n == 0 {
+        return;
+    }
+    let start = Instant::now();
+    f(&model.0, &mut batch, n);
+    batch.model_time(start);
+}
+
+/// Stage 2: upper-body latent diffusion of every prepared step.
+pub(crate) fn upper(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
+    model_stage(model, batch, |m, b, n| {
+        m.sample_upper(&b.windows, n, &mut b.upper, &mut b.ws)
+    });
+}
+
+/// Stage 3: lower-body latent diffusion, conditioned on the upper latents.
+pub(crate) fn lower(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
+    model_stage(model, batch, |m, b, n| {
+        m.sample_lower(&b.windows, n, &b.upper, &mut b.lower, &mut b.ws)
+    });
+}
+
+/// Stage 4: the full-body decoder.
+pub(crate) fn decode(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
+    model_stage(model, batch, |m, b, n| {
+        b.unrefined = m.decode_last(&b.windows, n, &b.upper, &b.lower, &mut b.ws);
+    });
+}
+
+/// Stage 5: the refiner, round by round (an avatar's steps of this frame in order), each round
+/// batching every avatar.
+pub(crate) fn refine(
+    model: Option<Res<SageModel>>,
+    batch: ResMut<StepBatch>,
+    mut avatars: Query<(Entity, &mut AvatarRuntime)>,
+) {
+    model_stage(model, batch, |m, b, n| {
+        b.refined = b.unrefined.clone();
+        let rounds = b.jobs.iter().map(|j| j.round).max().unwrap_or(0) + 1;
+        let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
+        for r in 0..rounds {
+            let idx: Vec<usize> = (0..n).filter(|&i| b.jobs[i].round == r).collect();
+            let mut order: Vec<(usize, &mut StreamState)> = rts
+                .iter_mut()
+                .filter_map(|(e, rt)| {
+                    let k = idx.iter().position(|&i| b.jobs[i].avatar == *e)?;
+                    Some((k, rt.stream.as_mut()?))
+                })
+                .collect();
+            order.sort_by_key(|(k, _)| *k);
+            if order.len() != idx.len() {
+                continue; // an avatar vanished mid-frame
+            }
+            let mut states: Vec<&mut StreamState> = order.into_iter().map(|(_, s)| s).collect();
+            let x: Vec<f32> = idx
+                .iter()
+                .flat_map(|&i| b.unrefined[i * 132..(i + 1) * 132].iter().copied())
+                .collect();
+            let y = refine_batch(m, &mut b.ws, &mut states, &x);
+            for (k, &i) in idx.iter().enumerate() {
+                b.refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
+            }
+        }
+    });
+}
+
+fn smoothstep(u: f32) -> f32 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
+/// The avatar's scale relative to its rig.
+fn avatar_scale(a: &SageAvatar, rt: &AvatarRuntime) -> f32 {
+    rt.user_head_height.unwrap_or_else(model_head_height) / rig_head_height(&a.rig)
+}
+
+/// FK of a display pose on the avatar's scaled rig: global rotations and positions (world).
+fn pose_fk(
+    a: &SageAvatar,
+    scale: f32,
+    local: &[Quat; NUM_JOINTS],
+    pelvis: Vec3,
+) -> ([Quat; NUM_JOINTS], [Vec3; NUM_JOINTS]) {
+    let fk = forward_kinematics(&a.rig.scaled(scale), local, pelvis);
+    (fk.global_rotations, fk.positions)
+}
+
+/// Raises the pelvis so the lowest foot (sole under the toe and ankle joints) is on the floor.
+fn keep_above_floor(a: &SageAvatar, scale: f32, local: &[Quat; NUM_JOINTS], pelvis: Vec3) -> Vec3 {
+    let (_, p) = pose_fk(a, scale, local, pelvis);
+    let lowest = (p[10].y.min(p[11].y) - TOE_CLEARANCE * scale)
+        .min(p[7].y.min(p[8].y) - ANKLE_CLEARANCE * scale);
+    if lowest < a.floor_height {
+        pelvis + Vec3::Y * (a.floor_height - lowest)
+    } else {
+        pelvis
+    }
+}
+
+/// Stage 6: update [`BodyPose`], then write every avatar's joints for this frame's time.
+#[allow(clippy::type_complexity)]
+pub(crate) fn apply(
+    time: Res<Time>,
+    settings: Res<SageSettings>,
+    mut batch: ResMut<StepBatch>,
+    mut avatars: Query<(
+        Entity,
+        &SageAvatar,
+        &mut AvatarRuntime,
+        &mut BodyPose,
+        Option<&GlobalTransform>,
+    )>,
+    mut joints: Query<(&AvatarJoint, &mut Transform)>,
+) {
+    let start = Instant::now();
+    let now = time.elapsed_secs_f64();
+    let dt = 1.0 / settings.rate;
+    let b = &*batch;
+    for (i, job) in b.jobs.iter().enumerate() {
+        let Ok((_, a, mut rt, mut body, _)) = avatars.get_mut(job.avatar) else {
+            continue;
+        };
+        let est = pose_from_output(
+            &b.refined[i * 132..(i + 1) * 132],
+            &b.unrefined[i * 132..(i + 1) * 132],
+            job.yaw,
+        );
+        let mut local = est.local_rotations;
+        local[0] = model_to_bevy_rot(local[0]);
+        let scale = avatar_scale(a, &rt);
+        // the estimated head meets the tracked head
+        let (_, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
+        let pelvis = keep_above_floor(a, scale, &local, job.head - rel[15]);
+        let (global, positions) = pose_fk(a, scale, &local, pelvis);
+        *body = BodyPose {
+            tick: job.tick,
+            time: job.time,
+            source: PoseSource::Estimated,
+            local_rotations: local,
+            global_rotations: global,
+            positions,
+            estimate: Some(est),
+        };
+        rt.history.push_back(TimedPose {
+            time: job.time,
+            pelvis,
+            local,
+        });
+        while rt.history.len() > 3 {
+            rt.history.pop_front();
+        }
+        rt.steps += 1;
+    }
+    // the pose to show this frame, per avatar
+    let mut shown: HashMap<Entity, (TimedPose, f32, Affine3A)> = HashMap::default();
+    for (e, a, mut rt, mut body, g) in &mut avatars {
+        let scale = avatar_scale(a, &rt);
+        let pose = match rt.status {
+            TrackingStatus::Lost { since } => {
+                let Some(held) = rt.held else { continue };
+                let el = (now - since) as f32;
+                if el <= a.hold_for {
+                    body.source = PoseSource::Holding;
+                    held
+                } else {
+                    let u = smoothstep((el - a.hold_for) / a.ease_for.max(1e-3));
+                    let fwd = held.local[0] * Vec3::Z;
+                    let yaw = Quat::from_rotation_y(fwd.x.atan2(fwd.z));
+                    let n = neutral_pose(yaw);
+                    let mut local = held.local;
+                    for j in 0..NUM_JOINTS {
+                        local[j] = held.local[j].slerp(n[j], u).normalize();
+                    }
+                    let stand = a.floor_height + rest_pelvis_height(a) * scale;
+                    let mut pelvis = held.pelvis;
+                    pelvis.y += (stand - pelvis.y) * u;
+                    let pelvis = keep_above_floor(a, scale, &local, pelvis);
+                    let (global, positions) = pose_fk(a, scale, &local, pelvis);
+                    body.source = PoseSource::Neutral(u);
+                    body.local_rotations = local;
+                    body.global_rotations = global;
+                    body.positions = positions;
+                    TimedPose {
+                        time: now,
+                        pelvis,
+                        local,
+                    }
+                }
+            }
+            _ => {
+                let Some(last) = rt.history.back().copied() else {
+                    continue;
+                };
+                if a.interpolate {
+                    interpolate(&rt.history, now - dt).unwrap_or(last)
+                } else {
+                    last
+                }
+            }
+        };
+        rt.last_shown = Some(pose);
+        let affine = g.map_or(Affine3A::IDENTITY, |g| g.affine());
+        shown.insert(e, (pose, scale, affine));
+    }
+    for (j, mut tf) in &mut joints {
+        let Some((pose, scale, affine)) = shown.get(&j.avatar) else {
+            continue;
+        };
+        if j.joint == 0 {
+            let inv = affine.inverse();
+            let (_, parent_rot, _) = affine.to_scale_rotation_translation();
+            tf.translation = inv.transform_point3(pose.pelvis);
+            tf.rotation = (parent_rot.inverse() * pose.local[0]).normalize();
+            tf.scale = Vec3::splat(*scale);
+        } else if j.joint < NUM_JOINTS {
+            tf.rotation = pose.local[j.joint];
+        }
+    }
+    batch.plugin_time(start);
+}
+
+/// The rig's rest pelvis height above its soles (unscaled).
+fn rest_pelvis_height(a: &SageAvatar) -> f32 {
+    let rest = a.rig.rest_positions();
+    -(rest[10].y.min(rest[11].y)) + TOE_CLEARANCE
+}
+
+/// The pose at `t` between the model steps around it.
+fn interpolate(history: &std::collections::VecDeque<TimedPose>, t: f64) -> Option<TimedPose> {
+    let first = history.front()?;
+    if t <= first.time {
+        return Some(*first);
+    }
+    let i = history.iter().position(|p| p.time > t)?;
+    let (a, b) = (history[i - 1], history[i]);
+    let u = ((t - a.time) / (b.time - a.time)) as f32;
+    let mut local = a.local;
+    for (j, q) in local.iter_mut().enumerate() {
+        *q = a.local[j].slerp(b.local[j], u).normalize();
+    }
+    Some(TimedPose {
+        time: t,
+        pelvis: a.pelvis.lerp(b.pelvis, u),
+        local,
+    })
+}

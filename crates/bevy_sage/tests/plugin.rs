@@ -1,0 +1,596 @@
+//! Headless ECS tests of the plugin: MinimalPlugins + TransformPlugin, manual time steps.
+
+use bevy::ecs::system::RunSystemOnce;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_sage::prelude::*;
+use bevy_sage::{
+    AvatarJoint, PoseSource, SpawnSageAvatar, StepBatch, mannequin::mannequin_skeleton,
+    spawn_playback_trackers,
+};
+use sage_body::{
+    NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
+    model_to_bevy_pos, model_to_bevy_rot,
+};
+use sage_model::{Estimator, FastModel};
+use sage_motion::features::TrackerFrame;
+use sage_motion::metrics::evaluate_sequence;
+use sage_motion::recording::Recording;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+fn asset(p: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets")
+        .join(p)
+}
+
+fn model() -> Arc<FastModel> {
+    static M: OnceLock<Arc<FastModel>> = OnceLock::new();
+    M.get_or_init(|| {
+        Arc::new(sage_model::io::load_engine(asset("models/sage-cpu64-v0.safetensors")).unwrap())
+    })
+    .clone()
+}
+
+fn recording(name: &str, frames: usize) -> Arc<Recording> {
+    let mut r = Recording::from_path(asset(&format!("recordings/{name}.sagerec"))).unwrap();
+    r.frames.truncate(frames);
+    Arc::new(r)
+}
+
+fn app(hz: f64) -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        TransformPlugin,
+        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(model())),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        1.0 / hz,
+    )));
+    app.finish();
+    app.cleanup();
+    app
+}
+
+fn avatar_settings(seed: u64) -> SageAvatar {
+    SageAvatar::default()
+        .with_seed(seed)
+        .with_head_height(HeadHeight::Model)
+        .with_interpolation(false)
+}
+
+/// Spawns an avatar fed by a recording player (not looping); returns (avatar, player).
+fn spawn_played(app: &mut App, rec: Arc<Recording>, seed: u64) -> (Entity, Entity) {
+    let (a, p) = app
+        .world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands.spawn_sage_avatar(avatar_settings(seed)).root;
+            let p = spawn_playback_trackers(&mut commands, a, rec.clone());
+            (a, p)
+        })
+        .unwrap();
+    app.world_mut()
+        .get_mut::<bevy_sage::RecordingPlayer>(p)
+        .unwrap()
+        .looping = false;
+    (a, p)
+}
+
+/// Model-rate poses of an avatar: the BodyPose after every update, one per new tick.
+fn run_collect(app: &mut App, avatar: Entity, updates: usize) -> Vec<BodyPose> {
+    let mut out: Vec<BodyPose> = Vec::new();
+    for _ in 0..updates {
+        app.update();
+        let b = app.world().get::<BodyPose>(avatar).unwrap();
+        if b.source == PoseSource::Estimated && out.last().is_none_or(|l| l.tick != b.tick) {
+            out.push(b.clone());
+        }
+    }
+    out
+}
+
+fn reference(rec: &Recording, seed: u64) -> Vec<sage_model::PoseEstimate> {
+    let mut est = Estimator::new(model(), seed);
+    rec.frames
+        .iter()
+        .map(|f| {
+            let tf = TrackerFrame {
+                rotations: f.poses.map(|p| bevy_to_model_rot(p.rotation.normalize())),
+                positions: f.poses.map(|p| bevy_to_model_pos(p.position)),
+            };
+            est.push(&tf).unwrap()
+        })
+        .collect()
+}
+
+fn max_quat_diff(a: &[Quat], b: &[Quat]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            // the angle of x⁻¹y, stable near zero (acos of a dot product is not)
+            let r = x.conjugate() * *y;
+            2.0 * r.xyz().length().atan2(r.w.abs())
+        })
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn recording_through_trackers_equals_the_estimator_and_fk() {
+    let rec = recording("12_01", 150);
+    let mut app = app(60.0);
+    let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+    let reference = reference(&rec, 10);
+    let rig = mannequin_skeleton();
+    let scale = bevy_sage::model_head_height() / bevy_sage::rig_head_height(&rig);
+    let mut checked = 0;
+    for _ in 0..150 {
+        app.update();
+        let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        if body.source != PoseSource::Estimated {
+            continue;
+        }
+        let r = &reference[body.tick as usize];
+        // the estimate itself
+        let mut want = r.local_rotations;
+        want[0] = model_to_bevy_rot(want[0]);
+        let d = max_quat_diff(&body.local_rotations, &want);
+        assert!(d < 1e-4, "tick {}: {d}", body.tick);
+        // joint entities: global rotations and positions = sage_body FK on the mannequin rig
+        let fk = forward_kinematics(
+            &rig.scaled(scale),
+            &r.local_rotations,
+            bevy_to_model_pos(body.positions[0]),
+        );
+        let mut q = app.world_mut().query::<(&AvatarJoint, &GlobalTransform)>();
+        let mut seen = 0;
+        for (j, g) in q.iter(app.world()) {
+            let (_, rot, pos) = g.to_scale_rotation_translation();
+            let want_rot = model_to_bevy_rot(fk.global_rotations[j.joint]);
+            let want_pos = model_to_bevy_pos(fk.positions[j.joint]);
+            assert!(
+                max_quat_diff(&[rot], &[want_rot]) < 1e-4,
+                "joint {}",
+                j.joint
+            );
+            assert!(
+                pos.distance(want_pos) < 1e-4,
+                "joint {} {pos} {want_pos}",
+                j.joint
+            );
+            seen += 1;
+        }
+        assert_eq!(seen, NUM_JOINTS);
+        // the estimated head meets the tracked head (12_01 walks: the floor clamp stays off)
+        let head = rec.frames[body.tick as usize].poses[0].position;
+        assert!(body.positions[15].distance(head) < 1e-4);
+        checked += 1;
+    }
+    assert!(checked >= 145, "{checked} ticks checked");
+}
+
+fn mpjpe(poses: &[[Quat; NUM_JOINTS]], rec: &Recording, from: usize) -> f64 {
+    let gt = rec.ground_truth_clip(60.0).unwrap();
+    let n = poses.len().min(gt.local_rotations.len() - from);
+    evaluate_sequence(
+        &Skeleton::smpl_mean(),
+        &poses[..n],
+        &gt.local_rotations[from..from + n],
+        &gt.root_translation[from..from + n],
+        60.0,
+    )
+    .mpjpe
+}
+
+#[test]
+fn shipped_weights_track_as_well_as_offline_eval() {
+    let rec = recording("12_01", usize::MAX);
+    let n = rec.frames.len();
+    let mut app = app(60.0);
+    let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+    let poses = run_collect(&mut app, avatar, n);
+    assert_eq!(poses.len(), n);
+    // BodyPose's root is in the Bevy frame; metrics want the model frame
+    let plugin: Vec<[Quat; NUM_JOINTS]> = poses[1..]
+        .iter()
+        .map(|b| {
+            let mut l = b.local_rotations;
+            l[0] = bevy_to_model_rot(l[0]);
+            l
+        })
+        .collect();
+    // what `sage eval` computes for this clip: estimate_clip on the ground-truth features
+    let gt = rec.ground_truth_clip(60.0).unwrap();
+    let f = sage_motion::features::SparseFeatures::from_clip(&gt, &Skeleton::smpl_mean());
+    let offline: Vec<_> = sage_model::estimate_clip(&model(), &f, 10, 64, true)
+        .unwrap()
+        .iter()
+        .map(|p| p.local_rotations)
+        .collect();
+    let (m_plugin, m_eval) = (mpjpe(&plugin, &rec, 1), mpjpe(&offline, &rec, 1));
+    println!("12_01 MPJPE: plugin {m_plugin:.3} cm, offline eval {m_eval:.3} cm");
+    assert!(m_plugin <= 1.1 * m_eval, "{m_plugin} vs {m_eval}");
+}
+
+#[test]
+fn several_avatars_each_equal_their_single_runs() {
+    let recs = [
+        (recording("12_01", 90), 1),
+        (recording("02_04", 90), 2),
+        (recording("135_09", 90), 3),
+    ];
+    let single: Vec<Vec<BodyPose>> = recs
+        .iter()
+        .map(|(r, seed)| {
+            let mut app = app(60.0);
+            let (a, _) = spawn_played(&mut app, r.clone(), *seed);
+            run_collect(&mut app, a, 90)
+        })
+        .collect();
+    let mut app = app(60.0);
+    let avatars: Vec<Entity> = recs
+        .iter()
+        .map(|(r, seed)| spawn_played(&mut app, r.clone(), *seed).0)
+        .collect();
+    let mut together: Vec<Vec<BodyPose>> = vec![Vec::new(); 3];
+    for _ in 0..90 {
+        app.update();
+        assert_eq!(app.world().resource::<StepBatch>().steps % 3, 0);
+        for (k, a) in avatars.iter().enumerate() {
+            let b = app.world().get::<BodyPose>(*a).unwrap();
+            if b.source == PoseSource::Estimated
+                && together[k].last().is_none_or(|l| l.tick != b.tick)
+            {
+                together[k].push(b.clone());
+            }
+        }
+    }
+    for k in 0..3 {
+        assert_eq!(single[k].len(), together[k].len());
+        assert!(single[k].len() >= 85);
+        for (s, t) in single[k].iter().zip(&together[k]) {
+            assert_eq!(s.tick, t.tick);
+            assert!(max_quat_diff(&s.local_rotations, &t.local_rotations) < 1e-4);
+            for j in 0..NUM_JOINTS {
+                assert!(s.positions[j].distance(t.positions[j]) < 1e-4);
+            }
+        }
+    }
+}
+
+/// Every message of type `M` written since the cursor last read.
+fn drain<M: Message + Clone>(
+    app: &App,
+    cursor: &mut bevy::ecs::message::MessageCursor<M>,
+) -> Vec<M> {
+    let m = app.world().resource::<Messages<M>>();
+    cursor.read(m).cloned().collect()
+}
+
+fn ticks_by_index(poses: &[BodyPose]) -> std::collections::BTreeMap<u64, BodyPose> {
+    poses.iter().map(|p| (p.tick, p.clone())).collect()
+}
+
+#[test]
+fn render_rate_does_not_change_model_rate_poses() {
+    let rec = recording("05_09", 120);
+    let run = |hz: f64| {
+        let mut app = app(hz);
+        let (a, _) = spawn_played(&mut app, rec.clone(), 10);
+        let updates = (120.0 / 60.0 * hz) as usize + 2;
+        ticks_by_index(&run_collect(&mut app, a, updates))
+    };
+    let (r60, r144, r30) = (run(60.0), run(144.0), run(30.0));
+    assert!(r60.len() >= 118);
+    // 144 Hz: every tick is seen (at most one per frame) and equal
+    assert_eq!(r144.len(), r60.len());
+    // 30 Hz: two ticks run per frame, the later one is what BodyPose shows
+    assert!(r30.len() >= r60.len() / 2 - 1);
+    for (name, other) in [("144", &r144), ("30", &r30)] {
+        for (tick, p) in other {
+            let q = &r60[tick];
+            let d = max_quat_diff(&p.local_rotations, &q.local_rotations);
+            assert!(d < 1e-4, "{name} Hz tick {tick}: {d}");
+            for j in 0..NUM_JOINTS {
+                assert!(p.positions[j].distance(q.positions[j]) < 1e-4);
+            }
+        }
+    }
+}
+
+/// Trackers driven by their transforms (not by timestamped samples), moved along a recording at
+/// the frame's time, as a game or XR runtime would.
+#[derive(Component)]
+struct Follow {
+    rec: Arc<Recording>,
+    k: usize,
+}
+
+fn follow(time: Res<Time>, mut q: Query<(&Follow, &mut Transform)>) {
+    let t = time.elapsed_secs_f64();
+    for (f, mut tf) in &mut q {
+        let fr = &f.rec.frames;
+        let i = fr.partition_point(|x| x.time <= t).clamp(1, fr.len() - 1);
+        let (a, b) = (&fr[i - 1], &fr[i]);
+        let u = ((t - a.time) / (b.time - a.time)).clamp(0.0, 1.0) as f32;
+        tf.translation = a.poses[f.k].position.lerp(b.poses[f.k].position, u);
+        tf.rotation = a.poses[f.k].rotation.slerp(b.poses[f.k].rotation, u);
+    }
+}
+
+fn spawn_followed(app: &mut App, rec: Arc<Recording>) -> (Entity, [Entity; 3]) {
+    app.add_systems(Update, follow.before(SageSystems::Gather));
+    app.world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands.spawn_sage_avatar(avatar_settings(10)).root;
+            let t = TrackerRole::ALL.map(|role| {
+                commands
+                    .spawn((
+                        Transform::default(),
+                        Tracker::new(role, a),
+                        Follow {
+                            rec: rec.clone(),
+                            k: role.index(),
+                        },
+                    ))
+                    .id()
+            });
+            (a, t)
+        })
+        .unwrap()
+}
+
+#[test]
+fn transform_sampled_trackers_at_30_hz_stay_close_to_60_hz() {
+    let rec = recording("12_01", 180);
+    let run = |hz: f64| {
+        let mut app = app(hz);
+        let (a, _) = spawn_followed(&mut app, rec.clone());
+        ticks_by_index(&run_collect(&mut app, a, (3.0 * hz) as usize - 2))
+    };
+    let (r60, r30) = (run(60.0), run(30.0));
+    // 30 Hz transforms resampled at 60 Hz: in-between ticks come from linear interpolation of
+    // the 30 Hz samples, so poses differ a little (stated tolerance: mean joint position
+    // difference under 5 mm, worst tick under 2 cm; measured on 12_01: 1.6 mm and 9 mm)
+    let mut diffs = Vec::new();
+    for (tick, p) in &r30 {
+        if let Some(q) = r60.get(tick) {
+            let d: f32 = (0..NUM_JOINTS)
+                .map(|j| p.positions[j].distance(q.positions[j]))
+                .sum::<f32>()
+                / NUM_JOINTS as f32;
+            diffs.push(d);
+        }
+    }
+    assert!(diffs.len() > 60);
+    let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+    let worst = diffs.iter().copied().fold(0.0, f32::max);
+    println!("30 vs 60 Hz transform sampling: mean {mean:.4} m, worst {worst:.4} m");
+    assert!(mean < 0.005 && worst < 0.02, "mean {mean} worst {worst}");
+}
+
+#[test]
+fn tracker_loss_holds_eases_to_neutral_and_recovers() {
+    let rec = recording("12_01", 400);
+    let mut app = app(60.0);
+    let (avatar, trackers) = spawn_followed(&mut app, rec.clone());
+    for _ in 0..60 {
+        app.update();
+    }
+    assert_eq!(
+        app.world().get::<BodyPose>(avatar).unwrap().source,
+        PoseSource::Estimated
+    );
+    // the left hand sends NaN from now on
+    app.world_mut().entity_mut(trackers[1]).remove::<Follow>();
+    app.world_mut()
+        .get_mut::<Transform>(trackers[1])
+        .unwrap()
+        .translation = Vec3::NAN;
+    let mut lost = Vec::new();
+    let mut sources = Vec::new();
+    let mut cursor = Default::default();
+    for _ in 0..120 {
+        app.update();
+        lost.extend(drain::<TrackingLost>(&app, &mut cursor));
+        sources.push(app.world().get::<BodyPose>(avatar).unwrap().source);
+    }
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert_eq!(lost[0].avatar, avatar);
+    assert_eq!(lost[0].trackers, vec![TrackerRole::LeftHand]);
+    assert!(sources.contains(&PoseSource::Holding));
+    // after hold (0.5 s) + ease (1 s) the pose is the neutral one
+    let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
+    assert_eq!(body.source, PoseSource::Neutral(1.0));
+    let neutral = bevy_sage::neutral_pose(body.local_rotations[0]);
+    assert!(max_quat_diff(&body.local_rotations[1..], &neutral[1..]) < 1e-3);
+    assert!(body.positions.iter().all(|p| p.is_finite()));
+    // the hand comes back
+    app.world_mut().entity_mut(trackers[1]).insert(Follow {
+        rec: rec.clone(),
+        k: 1,
+    });
+    let mut restored = 0;
+    let mut cursor = Default::default();
+    for _ in 0..30 {
+        app.update();
+        restored += drain::<TrackingRestored>(&app, &mut cursor).len();
+    }
+    assert_eq!(restored, 1);
+    assert_eq!(
+        app.world().get::<BodyPose>(avatar).unwrap().source,
+        PoseSource::Estimated
+    );
+}
+
+#[test]
+fn a_frozen_tracker_counts_as_lost() {
+    let rec = recording("12_01", 300);
+    let mut app = app(60.0);
+    let (avatar, trackers) = spawn_followed(&mut app, rec);
+    for _ in 0..30 {
+        app.update();
+    }
+    // the head stops updating but keeps reporting its last pose
+    app.world_mut().entity_mut(trackers[0]).remove::<Follow>();
+    let mut lost = Vec::new();
+    let mut cursor = Default::default();
+    for _ in 0..90 {
+        app.update();
+        lost.extend(drain::<TrackingLost>(&app, &mut cursor));
+    }
+    assert_eq!(lost.len(), 1);
+    assert_eq!(lost[0].trackers, vec![TrackerRole::Head]);
+    assert_ne!(
+        app.world().get::<BodyPose>(avatar).unwrap().source,
+        PoseSource::Estimated
+    );
+}
+
+#[test]
+fn standing_calibration_scales_input_and_avatar() {
+    // a user 1.2 × the model's size: every tracker position scaled about the floor
+    let mut r = (*recording("12_01", 200)).clone();
+    for f in &mut r.frames {
+        for p in &mut f.poses {
+            p.position *= 1.2;
+        }
+    }
+    let rec = Arc::new(r);
+    let mut app = app(60.0);
+    let rec2 = rec.clone();
+    let (avatar, player) = app
+        .world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands
+                .spawn_sage_avatar(
+                    avatar_settings(10).with_head_height(HeadHeight::Calibrate { seconds: 0.5 }),
+                )
+                .root;
+            let p = spawn_playback_trackers(&mut commands, a, rec2.clone());
+            (a, p)
+        })
+        .unwrap();
+    let mut done = Vec::new();
+    let mut cursor = Default::default();
+    for _ in 0..150 {
+        app.update();
+        done.extend(drain::<CalibrationDone>(&app, &mut cursor));
+    }
+    assert_eq!(done.len(), 1);
+    let heads: Vec<f32> = rec.frames[..31]
+        .iter()
+        .map(|f| f.poses[0].position.y)
+        .collect();
+    let (lo, hi) = heads
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &h| (a.min(h), b.max(h)));
+    assert!(done[0].head_height >= lo && done[0].head_height <= hi);
+    let rt = app.world().get::<bevy_sage::AvatarRuntime>(avatar).unwrap();
+    assert!((rt.input_scale() - bevy_sage::model_head_height() / done[0].head_height).abs() < 1e-6);
+    // the scaled avatar's head still meets the tracked head
+    let body = app.world().get::<BodyPose>(avatar).unwrap();
+    let head_tracker = app
+        .world()
+        .get::<bevy_sage::RecordingPlayer>(player)
+        .unwrap()
+        .trackers[0];
+    let samples = app
+        .world()
+        .get::<bevy_sage::TrackerSamples>(head_tracker)
+        .unwrap();
+    let head = samples.sample_at(body.time).unwrap().0;
+    assert!(
+        body.positions[15].distance(head) < 1e-3,
+        "{} {head}",
+        body.positions[15]
+    );
+    // and its feet are not under the floor
+    assert!(body.positions.iter().all(|p| p.y > -1e-4));
+}
+
+#[test]
+fn a_bad_weight_file_does_not_panic() {
+    let dir = std::env::temp_dir().join(format!("bevy_sage_bad_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let truncated = dir.join("truncated.safetensors");
+    let bytes = std::fs::read(asset("models/sage-cpu64-v0.safetensors")).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    for (path, expect) in [
+        (dir.join("missing.safetensors"), "missing.safetensors"),
+        (truncated, "truncated"),
+    ] {
+        let mut app = App::new();
+        app.add_plugins((
+            MinimalPlugins,
+            TransformPlugin,
+            SagePlugin::default().with_model(&path),
+        ));
+        app.finish();
+        app.cleanup();
+        let rec = recording("12_01", 30);
+        let avatar = app
+            .world_mut()
+            .run_system_once(move |mut commands: Commands| {
+                let a = commands.spawn_sage_avatar(avatar_settings(1)).root;
+                spawn_playback_trackers(&mut commands, a, rec.clone());
+                a
+            })
+            .unwrap();
+        let mut failed = Vec::new();
+        let mut cursor = Default::default();
+        for _ in 0..20 {
+            app.update();
+            failed.extend(drain::<ModelLoadFailed>(&app, &mut cursor));
+        }
+        assert_eq!(failed.len(), 1, "{path:?}");
+        assert!(
+            failed[0].reason.contains(expect) || failed[0].source.contains(expect),
+            "{failed:?}"
+        );
+        assert!(!app.world().contains_resource::<SageModel>());
+        assert_eq!(
+            app.world().get::<BodyPose>(avatar).unwrap().source,
+            PoseSource::Rest
+        );
+    }
+}
+
+#[test]
+fn mannequin_table_matches_the_gltf() {
+    let bytes = std::fs::read(asset("mannequin/wooden_mannequin.glb")).unwrap();
+    let len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let json: serde_json::Value = serde_json::from_slice(&bytes[20..20 + len]).unwrap();
+    let nodes = json["nodes"].as_array().unwrap();
+    let skin: Vec<usize> = json["skins"][0]["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    assert_eq!(skin.len(), 54);
+    let mut parent = vec![None; nodes.len()];
+    for (i, n) in nodes.iter().enumerate() {
+        for c in n["children"].as_array().into_iter().flatten() {
+            parent[c.as_u64().unwrap() as usize] = Some(i);
+        }
+    }
+    for (k, (name, par, t)) in bevy_sage::mannequin::MANNEQUIN_JOINTS.iter().enumerate() {
+        let n = &nodes[skin[k]];
+        assert_eq!(n["name"].as_str().unwrap(), *name);
+        let p = parent[skin[k]].map(|p| skin.iter().position(|&s| s == p).unwrap());
+        assert_eq!(p, *par, "{name}");
+        for a in 0..3 {
+            let v = n["translation"][a].as_f64().unwrap() as f32;
+            assert!((v - t[a]).abs() < 1e-6, "{name}");
+        }
+    }
+    // joints 0-21 follow the SMPL tree
+    for j in 1..NUM_JOINTS {
+        assert_eq!(
+            bevy_sage::mannequin::MANNEQUIN_JOINTS[j].1,
+            sage_body::skeleton::PARENTS[j]
+        );
+    }
+}
