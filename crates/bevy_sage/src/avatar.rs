@@ -204,6 +204,8 @@ pub struct AvatarRuntime {
     pub(crate) held: Option<TimedPose>,
     /// The pose shown last frame.
     pub(crate) last_shown: Option<TimedPose>,
+    /// Incremented at every stream restart (results of an older stream are dropped).
+    pub(crate) generation: u64,
     /// Model steps run for this avatar.
     pub steps: u64,
     /// Model steps skipped to catch up after a hitch.

@@ -3,7 +3,6 @@
 use crate::avatar::{BodyPose, PoseSource};
 use crate::tracker::{Tracker, TrackerRole};
 use bevy::prelude::*;
-use sage_body::NUM_JOINTS;
 use sage_body::skeleton::PARENTS;
 
 /// Draws every avatar's estimated skeleton (from [`BodyPose`]) and every tracker's pose.
@@ -48,8 +47,8 @@ fn draw(
                 PoseSource::Rest => continue,
                 _ => Color::srgb(0.95, 0.5, 0.1),
             };
-            for j in 1..NUM_JOINTS {
-                let p = PARENTS[j].expect("non-root");
+            for (j, p) in PARENTS.iter().enumerate().skip(1) {
+                let p = p.expect("non-root");
                 gizmos.line(b.positions[p], b.positions[j], color);
             }
         }

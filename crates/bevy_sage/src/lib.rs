@@ -59,6 +59,7 @@ pub mod mannequin;
 #[cfg(feature = "mannequin")]
 mod mannequin_mesh;
 pub mod playback;
+pub mod record;
 mod systems;
 pub mod tracker;
 #[cfg(feature = "gizmos")]
@@ -71,10 +72,11 @@ pub use avatar::{
 #[cfg(feature = "mannequin")]
 pub use mannequin_mesh::{MannequinMesh, SageMannequin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
+pub use record::{RecordingSaved, StartRecording, StopRecording, TrackerRecorder};
 pub use systems::StepBatch;
 pub use tracker::{
     PoseKind, SampleRejected, Tracker, TrackerOffset, TrackerRole, TrackerSample, TrackerSamples,
-    TrackerSource,
+    TrackerSource, head_from_eyes,
 };
 
 use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
@@ -86,9 +88,10 @@ use std::sync::Arc;
 /// The names most users need.
 pub mod prelude {
     pub use crate::{
-        BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseKind, Recalibrate,
-        RecordingPlayer, SageAvatar, SageModel, SagePlugin, SageSystems, SpawnSageAvatar, Tracker,
-        TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
+        BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated, PoseKind,
+        Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageModel, SagePlugin,
+        SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker, TrackerOffset,
+        TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
     };
 }
 
@@ -160,6 +163,9 @@ pub struct SageSettings {
     /// At most this many model steps are run per avatar in one frame; steps beyond (after a
     /// hitch) only slide the input window.
     pub max_catch_up: usize,
+    /// Run the model stages on Bevy's `AsyncComputeTaskPool` (needs Bevy's `multi_threaded`
+    /// feature to leave the main thread), applying each frame's steps one frame later.
+    pub async_inference: bool,
 }
 
 /// The plugin. `SagePlugin::default()` loads the bundled weights and runs in `Update` at 60 Hz.
@@ -171,6 +177,8 @@ pub struct SagePlugin {
     pub rate: f64,
     /// Catch-up cap per frame.
     pub max_catch_up: usize,
+    /// Inference off the main thread (see [`SageSettings::async_inference`]).
+    pub async_inference: bool,
     /// Schedule the systems run in.
     pub schedule: InternedScheduleLabel,
 }
@@ -184,6 +192,7 @@ impl Default for SagePlugin {
             model: ModelSource::File("assets/models/sage-cpu64-v0.safetensors".into()),
             rate: 60.0,
             max_catch_up: 8,
+            async_inference: false,
             schedule: Update.intern(),
         }
     }
@@ -210,6 +219,12 @@ impl SagePlugin {
         self.max_catch_up = steps.max(1);
         self
     }
+    /// Runs the model stages on the `AsyncComputeTaskPool`, one frame behind (off by default:
+    /// see `docs/plugin.md` for the measurements).
+    pub fn with_async_inference(mut self, on: bool) -> Self {
+        self.async_inference = on;
+        self
+    }
     /// Runs the systems in another schedule.
     pub fn in_schedule(mut self, schedule: impl ScheduleLabel) -> Self {
         self.schedule = schedule.intern();
@@ -232,6 +247,16 @@ pub enum SageSystems {
     Refine,
     /// Write [`BodyPose`] and the joints' transforms.
     Apply,
+}
+
+/// One model step's pose of an avatar (written by [`SageSystems::Apply`] for every step, also
+/// when a frame runs several: [`BodyPose`] only holds the newest).
+#[derive(Message, Clone, Debug)]
+pub struct PoseEstimated {
+    /// The avatar.
+    pub avatar: Entity,
+    /// The pose of that step.
+    pub pose: BodyPose,
 }
 
 /// Tracking of an avatar was lost (a tracker missing, stale, non-finite or frozen).
@@ -295,13 +320,19 @@ impl Plugin for SagePlugin {
         app.insert_resource(SageSettings {
             rate: self.rate,
             max_catch_up: self.max_catch_up,
+            async_inference: self.async_inference,
         })
         .init_resource::<StepBatch>()
+        .init_resource::<systems::InFlight>()
+        .add_message::<PoseEstimated>()
         .add_message::<TrackingLost>()
         .add_message::<TrackingRestored>()
         .add_message::<CalibrationDone>()
         .add_message::<Recalibrate>()
-        .add_message::<ModelLoadFailed>();
+        .add_message::<ModelLoadFailed>()
+        .add_message::<StartRecording>()
+        .add_message::<StopRecording>()
+        .add_message::<RecordingSaved>();
         let source = self.model.clone();
         app.add_systems(
             PreStartup,
@@ -336,7 +367,10 @@ impl Plugin for SagePlugin {
             (
                 playback::drive_players.before(SageSystems::Gather),
                 systems::gather.in_set(SageSystems::Gather),
-                systems::upper.in_set(SageSystems::Upper),
+                record::record_trackers
+                    .in_set(SageSystems::Gather)
+                    .after(systems::gather),
+                (systems::run_async, systems::upper).in_set(SageSystems::Upper),
                 systems::lower.in_set(SageSystems::Lower),
                 systems::decode.in_set(SageSystems::Decode),
                 systems::refine.in_set(SageSystems::Refine),

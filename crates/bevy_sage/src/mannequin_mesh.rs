@@ -11,7 +11,8 @@ use bevy::prelude::*;
 /// inverse bind matrices load from `mannequin/wooden_mannequin.glb` in the app's asset folder.
 #[derive(Component, Clone, Debug)]
 pub struct SageMannequin {
-    /// Base colour of the wood material (with the `render` feature).
+    /// Base colour of the wood material (with the `render` feature); an alpha below 1 makes it
+    /// translucent (a ghost).
     pub color: Color,
 }
 
@@ -69,6 +70,11 @@ fn attach_mannequins(
             MeshMaterial3d(materials.add(StandardMaterial {
                 base_color: m.color,
                 perceptual_roughness: 0.7,
+                alpha_mode: if m.color.alpha() < 1.0 {
+                    AlphaMode::Blend
+                } else {
+                    AlphaMode::Opaque
+                },
                 ..default()
             })),
             // the bind-pose bounds do not follow the animated joints

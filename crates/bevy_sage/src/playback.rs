@@ -72,6 +72,12 @@ impl RecordingPlayer {
         f.get(i.saturating_sub(1))
     }
 
+    /// The recording time that plays at app time `t` on the current pass (`None` before the
+    /// player first ran).
+    pub fn recording_time_at(&self, t: f64) -> Option<f64> {
+        self.origin.map(|o| (t - o) * self.anchor_speed)
+    }
+
     /// Whether the end was reached (and not looping).
     pub fn finished(&self) -> bool {
         !self.looping && self.next >= self.recording.frames.len()

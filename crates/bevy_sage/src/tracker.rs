@@ -76,20 +76,22 @@ impl TrackerOffset {
 
     /// Default OpenXR grip → SMPL wrist joint for `role`'s hand (identity for the head).
     ///
-    /// The grip pose's −Z runs along the controller's handle, its ±X is the palm normal (for a
-    /// hand holding the controller, the left palm faces +X and the right palm −X), +Y points up
-    /// the handle, its origin is the centre of the closed fist. The SMPL wrist at rest (T-pose)
-    /// has the left forearm along +X, the right along −X, palms down (−Y) and thumbs forward
-    /// (+Z). So the left wrist's axes in the grip frame are X = −Z, Y = −X, Z = +Y; the right
-    /// wrist's X = +Z, Y = +X, Z = +Y. The wrist sits about 8 cm behind the fist's centre.
+    /// The grip space (OpenXR `…/input/grip/pose`, same as WebXR's `gripSpace`): origin at the
+    /// centre of the fist; ±X is the palm normal, +X pointing out of the back of the right hand
+    /// and out of the palm of the left; −Z runs along the held handle towards the thumb;
+    /// Y = Z × X, so the fingers (wrist → knuckles) point along −Y. The SMPL wrist at rest
+    /// (T-pose) has the fingers along +X (left) or −X (right), the palm down (−Y), the thumb
+    /// forward (+Z). Hence the wrist's axes in grip coordinates: left X = −Y, Y = −X, Z = −Z;
+    /// right X = +Y, Y = +X, Z = −Z. The wrist joint sits about 8 cm behind the fist's centre
+    /// (towards the elbow, +Y).
     pub fn openxr_grip(role: TrackerRole) -> Self {
         let (x, y, z) = match role {
             TrackerRole::Head => return Self::IDENTITY,
-            TrackerRole::LeftHand => (Vec3::NEG_Z, Vec3::NEG_X, Vec3::Y),
-            TrackerRole::RightHand => (Vec3::Z, Vec3::X, Vec3::Y),
+            TrackerRole::LeftHand => (Vec3::NEG_Y, Vec3::NEG_X, Vec3::NEG_Z),
+            TrackerRole::RightHand => (Vec3::Y, Vec3::X, Vec3::NEG_Z),
         };
         Self {
-            translation: Vec3::new(0.0, 0.0, 0.08),
+            translation: Vec3::new(0.0, 0.08, 0.0),
             rotation: Quat::from_mat3(&Mat3::from_cols(x, y, z)),
         }
     }
@@ -110,6 +112,16 @@ impl TrackerOffset {
             position + rotation * self.translation,
             (rotation * self.rotation).normalize(),
         )
+    }
+}
+
+/// The OpenXR view pose from the two eye views (as bevy_mod_openxr's eye cameras give them): the
+/// midpoint of the eyes, oriented halfway between them.
+pub fn head_from_eyes(left: &Transform, right: &Transform) -> Transform {
+    Transform {
+        translation: left.translation.lerp(right.translation, 0.5),
+        rotation: left.rotation.slerp(right.rotation, 0.5).normalize(),
+        scale: Vec3::ONE,
     }
 }
 
@@ -286,5 +298,104 @@ impl TrackerSamples {
             a.position.lerp(b.position, u),
             a.rotation.slerp(b.rotation, u).normalize(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: Vec3, b: Vec3) -> bool {
+        a.distance(b) < 1e-5
+    }
+
+    #[test]
+    fn view_offset_faces_the_head_joint_where_the_user_looks() {
+        // a user looking along −Z (OpenXR's forward), upright
+        let (p, q) = TrackerOffset::openxr_view().apply(Vec3::new(0.0, 1.7, 0.0), Quat::IDENTITY);
+        // the SMPL head joint faces its own +Z, which must be the view direction, up stays up
+        assert!(close(q * Vec3::Z, Vec3::NEG_Z));
+        assert!(close(q * Vec3::Y, Vec3::Y));
+        // and sits below and behind the eyes
+        assert!(p.y < 1.7 && p.z > 0.0);
+    }
+
+    /// A hand held forward in front of the body, thumb up, palm facing the body's midline:
+    /// the grip space has −Z up (thumb), the palm normal towards the midline.
+    fn forward_grip() -> Quat {
+        // columns: grip X, Y, Z in world coordinates (world forward is −Z). +X is out of the
+        // left palm and out of the back of the right hand: both face world +X here.
+        let x = Vec3::X;
+        let z = Vec3::NEG_Y; // −Z up along the handle
+        let y = z.cross(x);
+        Quat::from_mat3(&Mat3::from_cols(x, y, z))
+    }
+
+    #[test]
+    fn grip_offsets_give_wrists_with_fingers_forward_and_thumbs_up() {
+        for role in [TrackerRole::LeftHand, TrackerRole::RightHand] {
+            let g = forward_grip();
+            let (p, q) = TrackerOffset::openxr_grip(role).apply(Vec3::ZERO, g);
+            // SMPL wrist: fingers along +X (left) / −X (right), thumb +Z, palm normal −Y
+            let fingers = if role == TrackerRole::LeftHand {
+                q * Vec3::X
+            } else {
+                q * Vec3::NEG_X
+            };
+            assert!(close(fingers, Vec3::NEG_Z), "{role:?} fingers {fingers}");
+            assert!(close(q * Vec3::Z, Vec3::Y), "{role:?} thumb");
+            let palm = q * Vec3::NEG_Y;
+            let midline = if role == TrackerRole::LeftHand {
+                Vec3::X
+            } else {
+                Vec3::NEG_X
+            };
+            assert!(close(palm, midline), "{role:?} palm {palm}");
+            // the wrist is behind the fist, towards the elbow
+            assert!(close(p, Vec3::new(0.0, 0.0, 0.08)), "{role:?} wrist at {p}");
+        }
+    }
+
+    #[test]
+    fn the_view_is_between_the_eyes() {
+        let toe_in = 0.02;
+        let l = Transform::from_xyz(-0.032, 1.7, 0.0).with_rotation(Quat::from_rotation_y(-toe_in));
+        let r = Transform::from_xyz(0.032, 1.7, 0.0).with_rotation(Quat::from_rotation_y(toe_in));
+        let v = head_from_eyes(&l, &r);
+        assert!(close(v.translation, Vec3::new(0.0, 1.7, 0.0)));
+        assert!(v.rotation.angle_between(Quat::IDENTITY) < 1e-6);
+    }
+
+    #[test]
+    fn joint_poses_need_no_offset() {
+        for role in TrackerRole::ALL {
+            assert_eq!(
+                TrackerOffset::default_for(PoseKind::Joint, role),
+                TrackerOffset::IDENTITY
+            );
+        }
+    }
+
+    #[test]
+    fn samples_refuse_bad_input_and_keep_the_rest() {
+        let mut s = TrackerSamples::default();
+        let ok = |t| TrackerSample {
+            time: t,
+            position: Vec3::new(t as f32, 0.0, 0.0),
+            rotation: Quat::IDENTITY,
+        };
+        s.push(ok(0.0)).unwrap();
+        s.push(ok(0.1)).unwrap();
+        assert_eq!(s.push(ok(0.1)), Err(SampleRejected::NotIncreasing));
+        let mut bad = ok(0.2);
+        bad.position.y = f32::NAN;
+        assert_eq!(s.push(bad), Err(SampleRejected::NonFinite));
+        bad = ok(0.2);
+        bad.rotation = Quat::from_xyzw(0.0, 0.0, 0.0, 0.0);
+        assert_eq!(s.push(bad), Err(SampleRejected::NonFinite));
+        assert_eq!(s.rejected, 3);
+        assert_eq!(s.latest().unwrap().time, 0.1);
+        let (p, _) = s.sample_at(0.05).unwrap();
+        assert!((p.x - 0.05).abs() < 1e-6);
     }
 }

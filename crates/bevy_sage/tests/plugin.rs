@@ -40,11 +40,17 @@ fn recording(name: &str, frames: usize) -> Arc<Recording> {
 }
 
 fn app(hz: f64) -> App {
+    app_with(hz, false)
+}
+
+fn app_with(hz: f64, async_inference: bool) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
         TransformPlugin,
-        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(model())),
+        SagePlugin::default()
+            .with_model_source(bevy_sage::ModelSource::Loaded(model()))
+            .with_async_inference(async_inference),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / hz,
@@ -296,6 +302,39 @@ fn render_rate_does_not_change_model_rate_poses() {
                 assert!(p.positions[j].distance(q.positions[j]) < 1e-4);
             }
         }
+    }
+}
+
+#[test]
+fn async_inference_gives_the_same_poses_one_frame_later() {
+    let rec = recording("02_04", 120);
+    let run = |asyn: bool| {
+        let mut app = app_with(60.0, asyn);
+        let (a, _) = spawn_played(&mut app, rec.clone(), 10);
+        let mut shown = Vec::new();
+        let mut poses = Vec::new();
+        for _ in 0..120 {
+            app.update();
+            let b = app.world().get::<BodyPose>(a).unwrap();
+            shown.push((b.source == PoseSource::Estimated).then_some(b.tick));
+            if b.source == PoseSource::Estimated
+                && poses.last().is_none_or(|l: &BodyPose| l.tick != b.tick)
+            {
+                poses.push(b.clone());
+            }
+        }
+        (shown, ticks_by_index(&poses))
+    };
+    let ((shown_inline, inline), (shown_async, asyn)) = (run(false), run(true));
+    // the same step appears one frame later
+    assert_eq!(shown_async[1..], shown_inline[..119]);
+    assert!(asyn.len() >= 115);
+    for (tick, p) in &asyn {
+        let q = &inline[tick];
+        assert!(
+            max_quat_diff(&p.local_rotations, &q.local_rotations) < 1e-6,
+            "tick {tick}"
+        );
     }
 }
 
@@ -593,4 +632,44 @@ fn mannequin_table_matches_the_gltf() {
             sage_body::skeleton::PARENTS[j]
         );
     }
+}
+
+#[test]
+fn recording_the_trackers_writes_what_they_were_fed() {
+    let rec = recording("12_01", 200);
+    let mut app = app(60.0);
+    let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+    let path = std::env::temp_dir().join(format!("bevy_sage_rec_{}.sagerec", std::process::id()));
+    app.world_mut().write_message(StartRecording {
+        avatar,
+        path: path.clone(),
+        description: "test".into(),
+    });
+    for _ in 0..60 {
+        app.update();
+    }
+    app.world_mut().write_message(StopRecording { avatar });
+    let mut cursor = Default::default();
+    app.update();
+    let saved = drain::<RecordingSaved>(&app, &mut cursor);
+    assert_eq!(saved.len(), 1, "{saved:?}");
+    assert_eq!(saved[0].error, None);
+    let back = Recording::from_path(&path).unwrap();
+    assert_eq!(back.frames.len(), saved[0].frames);
+    assert!(back.frames.len() >= 59);
+    // the recorded poses are the fed ones, at the same spacing
+    let k0 = rec
+        .frames
+        .iter()
+        .position(|f| f.poses[0].position == back.frames[0].poses[0].position)
+        .unwrap();
+    for (i, f) in back.frames.iter().enumerate() {
+        let want = &rec.frames[k0 + i];
+        assert!(f.valid.iter().all(|v| *v));
+        assert!((f.time - (want.time - rec.frames[k0].time)).abs() < 1e-4);
+        for k in 0..3 {
+            assert!(f.poses[k].position.distance(want.poses[k].position) < 1e-6);
+        }
+    }
+    let _ = std::fs::remove_file(&path);
 }

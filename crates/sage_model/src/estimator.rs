@@ -99,6 +99,16 @@ impl StreamState {
         self.frames
     }
 
+    /// The refiner's GRU state per layer (`None` before the first step).
+    pub fn refiner_state(&self) -> Option<&[Vec<f32>]> {
+        self.refiner.as_deref()
+    }
+
+    /// Replaces the refiner's GRU state (for running the refiner elsewhere, e.g. on a worker).
+    pub fn set_refiner_state(&mut self, state: Option<Vec<Vec<f32>>>) {
+        self.refiner = state;
+    }
+
     fn push(&mut self, f: &[f32; FEATURE_DIM], window: usize) -> Vec<f32> {
         if self.window.is_empty() {
             for _ in 0..window - 1 {

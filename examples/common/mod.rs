@@ -1,0 +1,187 @@
+//! Scene pieces shared by the windowed examples: floor, grid, lights, an orbit camera that
+//! follows the avatar, and scripted screenshots for the docs.
+
+use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll};
+use bevy::prelude::*;
+use bevy::render::view::screenshot::{Screenshot, save_to_disk};
+use std::path::PathBuf;
+
+/// The project's `assets/` folder, wherever the example binary is started from.
+pub fn asset_plugin() -> AssetPlugin {
+    AssetPlugin {
+        file_path: concat!(env!("CARGO_MANIFEST_DIR"), "/assets").into(),
+        ..default()
+    }
+}
+
+/// An orbit camera around a target that follows an entity's position (smoothed).
+#[derive(Resource)]
+pub struct Orbit {
+    pub yaw: f32,
+    pub pitch: f32,
+    pub distance: f32,
+    pub target: Vec3,
+    pub follow: Option<Entity>,
+    /// Set by the UI when the pointer is over a panel.
+    pub blocked: bool,
+}
+
+impl Default for Orbit {
+    fn default() -> Self {
+        Self {
+            yaw: 0.6,
+            pitch: 0.25,
+            distance: 4.0,
+            target: Vec3::new(0.0, 1.0, 0.0),
+            follow: None,
+            blocked: false,
+        }
+    }
+}
+
+/// Floor with a grid, sun and fill light, a camera.
+pub fn spawn_scene(
+    commands: &mut Commands,
+    meshes: &mut Assets<Mesh>,
+    materials: &mut Assets<StandardMaterial>,
+) {
+    commands.spawn((
+        Mesh3d(meshes.add(Plane3d::default().mesh().size(40.0, 40.0))),
+        MeshMaterial3d(materials.add(StandardMaterial {
+            base_color: Color::srgb(0.32, 0.34, 0.37),
+            perceptual_roughness: 0.95,
+            ..default()
+        })),
+    ));
+    commands.spawn((
+        DirectionalLight {
+            illuminance: 9000.0,
+            shadow_maps_enabled: true,
+            ..default()
+        },
+        Transform::from_xyz(3.0, 8.0, 5.0).looking_at(Vec3::ZERO, Vec3::Y),
+    ));
+    commands.spawn((
+        PointLight {
+            intensity: 400_000.0,
+            range: 30.0,
+            ..default()
+        },
+        Transform::from_xyz(-4.0, 3.0, -3.0),
+    ));
+    commands.spawn((
+        Camera3d::default(),
+        Transform::from_xyz(3.0, 2.0, 4.0).looking_at(Vec3::new(0.0, 1.0, 0.0), Vec3::Y),
+        AmbientLight {
+            color: Color::srgb(0.8, 0.85, 1.0),
+            brightness: 400.0,
+            ..default()
+        },
+    ));
+}
+
+/// Grid lines on the floor (0.5 m cells).
+pub fn draw_grid(mut gizmos: Gizmos) {
+    gizmos.grid(
+        Isometry3d::from_rotation(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2)),
+        UVec2::splat(40),
+        Vec2::splat(0.5),
+        Color::srgba(0.8, 0.8, 0.8, 0.25),
+    );
+}
+
+/// Left-drag orbits, the wheel zooms, the camera target follows `Orbit::follow`.
+pub fn orbit_camera(
+    mut orbit: ResMut<Orbit>,
+    buttons: Res<ButtonInput<MouseButton>>,
+    motion: Res<AccumulatedMouseMotion>,
+    scroll: Res<AccumulatedMouseScroll>,
+    targets: Query<&GlobalTransform>,
+    mut camera: Query<&mut Transform, With<Camera3d>>,
+    time: Res<Time<Real>>,
+) {
+    if !orbit.blocked {
+        if buttons.pressed(MouseButton::Left) {
+            orbit.yaw -= motion.delta.x * 0.005;
+            orbit.pitch = (orbit.pitch + motion.delta.y * 0.005).clamp(-0.2, 1.4);
+        }
+        orbit.distance = (orbit.distance * (1.0 - scroll.delta.y * 0.1)).clamp(1.0, 20.0);
+    }
+    if let Some(t) = orbit.follow.and_then(|e| targets.get(e).ok()) {
+        let p = t.translation();
+        let want = Vec3::new(p.x, 1.0, p.z);
+        let k = 1.0 - (-6.0 * time.delta_secs()).exp();
+        orbit.target = orbit.target.lerp(want, k);
+    }
+    let dir = Vec3::new(
+        orbit.yaw.sin() * orbit.pitch.cos(),
+        orbit.pitch.sin(),
+        orbit.yaw.cos() * orbit.pitch.cos(),
+    );
+    for mut tf in &mut camera {
+        *tf = Transform::from_translation(orbit.target + dir * orbit.distance)
+            .looking_at(orbit.target, Vec3::Y);
+    }
+}
+
+/// Bevy's default plugins with a 1280×720 window titled `title` and the project's assets.
+pub fn default_plugins(title: &str) -> bevy::app::PluginGroupBuilder {
+    DefaultPlugins
+        .set(WindowPlugin {
+            primary_window: Some(Window {
+                title: title.into(),
+                resolution: bevy::window::WindowResolution::new(1280, 720),
+                ..default()
+            }),
+            ..default()
+        })
+        .set(asset_plugin())
+}
+
+/// Screenshot mode: the app clock advances `1/step_hz` s per frame (so the picture does not
+/// depend on the machine's speed), the screenshot is saved at app time `at`, then the app exits.
+pub fn plan_screenshot(app: &mut App, path: PathBuf, at: f64, step_hz: f64) {
+    app.insert_resource(bevy::time::TimeUpdateStrategy::ManualDuration(
+        std::time::Duration::from_secs_f64(1.0 / step_hz),
+    ))
+    .insert_resource(ScreenshotPlan {
+        shots: vec![(at, path)],
+        exit_after: None,
+    })
+    .add_systems(Last, take_screenshots);
+}
+
+/// Screenshots to take at given app times (seconds), then exit.
+#[derive(Resource, Default)]
+pub struct ScreenshotPlan {
+    pub shots: Vec<(f64, PathBuf)>,
+    pub exit_after: Option<u32>,
+}
+
+/// Takes the planned screenshots when their time has come, then quits a few frames later.
+pub fn take_screenshots(
+    mut commands: Commands,
+    mut plan: ResMut<ScreenshotPlan>,
+    time: Res<Time>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    if let Some(n) = plan.exit_after.as_mut() {
+        if *n == 0 {
+            exit.write(AppExit::Success);
+        } else {
+            *n -= 1;
+        }
+        return;
+    }
+    let now = time.elapsed_secs_f64();
+    if let Some(i) = plan.shots.iter().position(|(t, _)| now >= *t) {
+        let (_, path) = plan.shots.remove(i);
+        info!("screenshot {} at {now:.2} s", path.display());
+        commands
+            .spawn(Screenshot::primary_window())
+            .observe(save_to_disk(path));
+        if plan.shots.is_empty() {
+            plan.exit_after = Some(30);
+        }
+    }
+}

@@ -1,0 +1,216 @@
+//! No window: replays tracker recordings through the plugin, prints accuracy against their
+//! ground truth, model steps per wall-clock second and the cost per step.
+//!
+//! ```sh
+//! cargo run --release --example headless                      # real time, one avatar
+//! cargo run --release --example headless -- --fast            # as fast as possible
+//! cargo run --release --example headless -- --fast --avatars 16
+//! ```
+
+use bevy::app::ScheduleRunnerPlugin;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use clap::Parser;
+use sage_avatar::body::{Skeleton, bevy_to_model_rot};
+use sage_avatar::motion::metrics::{Metrics, evaluate_sequence};
+use sage_avatar::motion::recording::Recording;
+use sage_avatar::plugin::{
+    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SpawnSageAvatar,
+    StepBatch, spawn_playback_trackers,
+};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+struct Args {
+    /// Recordings to replay (avatar i plays recording i mod n).
+    #[arg(long, num_args = 1.., default_values = [
+        "assets/recordings/12_01.sagerec",
+        "assets/recordings/02_04.sagerec",
+        "assets/recordings/05_09.sagerec",
+        "assets/recordings/60_09.sagerec",
+        "assets/recordings/135_09.sagerec",
+    ])]
+    recordings: Vec<PathBuf>,
+    /// Number of avatars.
+    #[arg(long, default_value_t = 1)]
+    avatars: usize,
+    /// Step the clock by 1/60 s per update as fast as the machine goes, instead of real time.
+    #[arg(long)]
+    fast: bool,
+    /// Seconds to run (default: the first recording's length).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Run the model on the AsyncComputeTaskPool (one frame behind) instead of inline.
+    #[arg(long)]
+    async_inference: bool,
+    /// Weight file (default: the bundled weights).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+}
+
+/// Every model-rate pose of every avatar.
+#[derive(Resource, Default)]
+struct Log(Vec<(Entity, Vec<BodyPose>)>);
+
+fn log(mut log: ResMut<Log>, q: Query<&BodyPose>) {
+    for (e, poses) in &mut log.0 {
+        if let Ok(b) = q.get(*e)
+            && b.source == PoseSource::Estimated
+            && poses.last().is_none_or(|l| l.tick != b.tick)
+        {
+            poses.push(b.clone());
+        }
+    }
+}
+
+fn metrics(rec: &Recording, poses: &[BodyPose]) -> Option<Metrics> {
+    let gt = rec.ground_truth_clip(60.0)?;
+    // tick k of an unlooped stream is recording frame k; skip tick 0 (no velocity), as eval does
+    let pred: Vec<_> = poses
+        .iter()
+        .filter(|p| p.tick >= 1 && (p.tick as usize) < gt.local_rotations.len())
+        .map(|p| {
+            let mut l = p.local_rotations;
+            l[0] = bevy_to_model_rot(l[0]);
+            l
+        })
+        .collect();
+    let n = pred.len();
+    (n > 3).then(|| {
+        evaluate_sequence(
+            &Skeleton::smpl_mean(),
+            &pred,
+            &gt.local_rotations[1..1 + n],
+            &gt.root_translation[1..1 + n],
+            60.0,
+        )
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let recordings: Vec<Arc<Recording>> = args
+        .recordings
+        .iter()
+        .map(|p| Recording::from_path(p).map(Arc::new))
+        .collect::<Result<_, _>>()?;
+    let seconds = args
+        .seconds
+        .unwrap_or_else(|| recordings[0].duration())
+        .max(0.1);
+    let mut plugin = SagePlugin::default().with_async_inference(args.async_inference);
+    if let Some(w) = &args.weights {
+        plugin = plugin.with_model(w);
+    }
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::from_secs_f64(
+            1.0 / 240.0,
+        ))),
+        TransformPlugin,
+        plugin,
+    ))
+    .init_resource::<Log>()
+    .add_systems(PostUpdate, log);
+    if args.fast {
+        app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+            1.0 / 60.0,
+        )));
+    }
+    app.finish();
+    app.cleanup();
+    let mut avatars = Vec::new();
+    {
+        let world = app.world_mut();
+        let mut commands = world.commands();
+        for i in 0..args.avatars {
+            let rec = recordings[i % recordings.len()].clone();
+            let a = commands
+                .spawn_sage_avatar(
+                    SageAvatar::default()
+                        .with_seed(10 + i as u64)
+                        .with_head_height(HeadHeight::Model),
+                )
+                .root;
+            let p = spawn_playback_trackers(&mut commands, a, rec.clone());
+            avatars.push((a, p, rec));
+        }
+        world.flush();
+        for (a, p, _) in &avatars {
+            world.get_mut::<RecordingPlayer>(*p).unwrap().looping = false;
+            world.resource_mut::<Log>().0.push((*a, Vec::new()));
+        }
+    }
+    let start = Instant::now();
+    let mut frames = 0u64;
+    let mut update_time = 0.0;
+    loop {
+        let t = Instant::now();
+        app.update();
+        update_time += t.elapsed().as_secs_f64();
+        frames += 1;
+        let elapsed = app.world().resource::<Time>().elapsed_secs_f64();
+        if elapsed >= seconds {
+            break;
+        }
+        if !args.fast {
+            // real time: wait for the next frame (240 Hz loop)
+            std::thread::sleep(Duration::from_secs_f64(1.0 / 240.0).saturating_sub(t.elapsed()));
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let batch = app.world().resource::<StepBatch>();
+    let steps = batch.total_steps;
+    println!(
+        "{} avatar(s), {:.2} s of app time in {:.2} s wall ({frames} updates, {}, inference {})",
+        args.avatars,
+        seconds,
+        wall,
+        if args.fast { "fast" } else { "real time" },
+        if args.async_inference {
+            "async"
+        } else {
+            "inline"
+        }
+    );
+    println!(
+        "model steps: {steps} = {:.1} per wall-clock second ({:.1} per avatar)",
+        steps as f64 / wall,
+        steps as f64 / wall / args.avatars as f64
+    );
+    println!(
+        "per model step: model {:.3} ms, plugin gather+apply {:.3} ms, whole update {:.3} ms",
+        1e3 * batch.total_model_seconds / steps.max(1) as f64,
+        1e3 * batch.total_plugin_seconds / steps.max(1) as f64,
+        1e3 * update_time / steps.max(1) as f64,
+    );
+    println!(
+        "per frame: whole update (main thread) {:.3} ms",
+        1e3 * update_time / frames as f64
+    );
+    let log = &app.world().resource::<Log>().0;
+    println!("| avatar | recording | ticks | MPJRE | MPJPE | Lower PE | Jitter | GT Jitter |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for (k, ((_, poses), (_, _, rec))) in log.iter().zip(&avatars).enumerate() {
+        match metrics(rec, poses) {
+            Some(m) => println!(
+                "| {k} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                rec.header.source,
+                poses.len(),
+                m.mpjre,
+                m.mpjpe,
+                m.lower_pe,
+                m.jitter,
+                m.gt_jitter
+            ),
+            None => println!(
+                "| {k} | {} | {} | – | – | – | – | – |",
+                rec.header.source,
+                poses.len()
+            ),
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,310 @@
+//! VR: the headset and both controllers drive the avatar through the documented OpenXR view and
+//! grip offsets (`TrackerOffset::openxr_view` / `openxr_grip`), with a mirror in front of you.
+//!
+//! ```sh
+//! cargo run --release --features xr --example vr
+//! ```
+//!
+//! Needs an OpenXR runtime (SteamVR, Monado, Meta Quest Link, …) and, on Linux, the loader
+//! `libopenxr_loader.so.1` (Debian: `libopenxr-loader1`). Without a runtime bevy_mod_openxr logs
+//! an error and the app falls back to a flat window (the avatar then waits for trackers).
+//!
+//! Stand upright for the first two seconds: that is the height calibration. On the keyboard, C
+//! calibrates again (or send `Recalibrate`), R starts / stops recording the trackers to
+//! `recordings/vr-<time>.sagerec` (device poses; replay them with the playback example).
+
+#[allow(dead_code)] // the flat-screen fallback uses only part of the shared scene code
+mod common;
+
+use bevy::prelude::*;
+use bevy_mod_openxr::{
+    action_binding::{OxrSendActionBindings, OxrSuggestActionBinding},
+    action_set_attaching::OxrAttachActionSet,
+    action_set_syncing::{OxrActionSetSyncSet, OxrSyncActionSet},
+    add_xr_plugins, openxr_session_running,
+    resources::OxrInstance,
+    session::OxrSession,
+};
+use bevy_mod_xr::camera::XrCamera;
+use bevy_mod_xr::session::{XrSessionCreated, XrTracker, session_available};
+use bevy_mod_xr::spaces::XrSpaceLocationFlags;
+use sage_avatar::body::skeleton::MIRROR;
+use sage_avatar::plugin::{
+    AvatarEntities, AvatarJoint, BodyPose, HeadHeight, PoseKind, PoseSource, Recalibrate,
+    SageAvatar, SageDebugPlugin, SagePlugin, SageSystems, SpawnSageAvatar, StartRecording,
+    StopRecording, Tracker, TrackerRole, TrackerSource, head_from_eyes,
+};
+
+/// The mirror plane is z = MIRROR_Z, facing the user (who starts at the origin looking along −Z).
+const MIRROR_Z: f32 = -1.5;
+
+fn main() -> AppExit {
+    App::new()
+        .add_plugins(add_xr_plugins(DefaultPlugins.set(common::asset_plugin())))
+        .add_plugins((SagePlugin::default(), SageDebugPlugin))
+        .add_systems(Startup, setup)
+        .add_systems(Startup, create_actions.run_if(session_available))
+        .add_systems(OxrSendActionBindings, suggest_action_bindings)
+        .add_systems(XrSessionCreated, (spawn_hand_trackers, attach_set))
+        .add_systems(
+            PreUpdate,
+            sync_actions
+                .before(OxrActionSetSyncSet)
+                .run_if(openxr_session_running),
+        )
+        .add_systems(
+            Update,
+            (
+                (
+                    head_tracker,
+                    untracked_spaces_stop_sampling,
+                    recalibrate_key,
+                )
+                    .before(SageSystems::Gather),
+                mirror_pose.after(SageSystems::Apply),
+                common::draw_grid,
+            ),
+        )
+        .run()
+}
+
+/// The avatar and its mirror image.
+#[derive(Resource)]
+struct Avatars {
+    avatar: Entity,
+    mirror: AvatarEntities,
+}
+
+/// The head tracker: the mean of the two eye views (child of the XR tracking root).
+#[derive(Component)]
+struct HeadFromEyes;
+
+fn setup(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+) {
+    common::spawn_scene(&mut commands, &mut meshes, &mut materials);
+    let avatar = commands
+        .spawn_sage_avatar(
+            SageAvatar::default().with_head_height(HeadHeight::Calibrate { seconds: 2.0 }),
+        )
+        .root;
+    let mirror = commands.spawn_sage_avatar(SageAvatar::default());
+    // a frame for the mirror
+    commands.spawn((
+        Mesh3d(meshes.add(Cuboid::new(2.2, 2.4, 0.02))),
+        MeshMaterial3d(materials.add(StandardMaterial {
+            base_color: Color::srgba(0.6, 0.7, 0.8, 0.08),
+            alpha_mode: AlphaMode::Blend,
+            ..default()
+        })),
+        Transform::from_xyz(0.0, 1.2, MIRROR_Z),
+    ));
+    commands.spawn((
+        Name::new("head tracker (XR view)"),
+        Transform::default(),
+        XrTracker,
+        HeadFromEyes,
+        Tracker::new(TrackerRole::Head, avatar).with_kind(PoseKind::Device),
+    ));
+    commands.insert_resource(Avatars { avatar, mirror });
+}
+
+/// The head tracker follows the mean of the eye cameras (both are children of the tracking
+/// root, like the head tracker, so local transforms are enough).
+fn head_tracker(
+    cams: Query<(&XrCamera, &Transform), Without<HeadFromEyes>>,
+    mut head: Query<&mut Transform, With<HeadFromEyes>>,
+) {
+    let mut eyes: Vec<(u32, Transform)> = cams.iter().map(|(c, t)| (c.0, *t)).collect();
+    eyes.sort_by_key(|(i, _)| *i);
+    let view = match eyes.as_slice() {
+        [(_, l), (_, r), ..] => head_from_eyes(l, r),
+        [(_, one)] => *one,
+        [] => return,
+    };
+    for mut t in &mut head {
+        *t = view;
+    }
+}
+
+#[derive(Resource)]
+struct ControllerActions {
+    set: openxr::ActionSet,
+    left: openxr::Action<openxr::Posef>,
+    right: openxr::Action<openxr::Posef>,
+}
+
+fn create_actions(instance: Res<OxrInstance>, mut commands: Commands) {
+    let Ok(set) = instance.create_action_set("sage_hands", "SAGE hands", 0) else {
+        error!("could not create the OpenXR action set");
+        return;
+    };
+    let (Ok(left), Ok(right)) = (
+        set.create_action("left_grip", "Left grip pose", &[]),
+        set.create_action("right_grip", "Right grip pose", &[]),
+    ) else {
+        error!("could not create the OpenXR grip actions");
+        return;
+    };
+    commands.insert_resource(ControllerActions { set, left, right });
+}
+
+fn suggest_action_bindings(
+    actions: Option<Res<ControllerActions>>,
+    mut bindings: MessageWriter<OxrSuggestActionBinding>,
+) {
+    let Some(actions) = actions else { return };
+    for profile in [
+        "/interaction_profiles/oculus/touch_controller",
+        "/interaction_profiles/valve/index_controller",
+        "/interaction_profiles/htc/vive_controller",
+        "/interaction_profiles/khr/simple_controller",
+    ] {
+        bindings.write(OxrSuggestActionBinding {
+            action: actions.left.as_raw(),
+            interaction_profile: profile.into(),
+            bindings: vec!["/user/hand/left/input/grip/pose".into()],
+        });
+        bindings.write(OxrSuggestActionBinding {
+            action: actions.right.as_raw(),
+            interaction_profile: profile.into(),
+            bindings: vec!["/user/hand/right/input/grip/pose".into()],
+        });
+    }
+}
+
+fn attach_set(
+    actions: Option<Res<ControllerActions>>,
+    mut attach: MessageWriter<OxrAttachActionSet>,
+) {
+    if let Some(a) = actions {
+        attach.write(OxrAttachActionSet(a.set.clone()));
+    }
+}
+
+fn sync_actions(
+    actions: Option<Res<ControllerActions>>,
+    mut sync: MessageWriter<OxrSyncActionSet>,
+) {
+    if let Some(a) = actions {
+        sync.write(OxrSyncActionSet(a.set.clone()));
+    }
+}
+
+/// The grip spaces become the hand trackers (device poses: the grip → wrist offsets apply).
+fn spawn_hand_trackers(
+    actions: Option<Res<ControllerActions>>,
+    session: Res<OxrSession>,
+    avatars: Res<Avatars>,
+    mut commands: Commands,
+) {
+    let Some(actions) = actions else { return };
+    for (role, action) in [
+        (TrackerRole::LeftHand, &actions.left),
+        (TrackerRole::RightHand, &actions.right),
+    ] {
+        match session.create_action_space(action, openxr::Path::NULL, Isometry3d::IDENTITY) {
+            Ok(space) => {
+                commands.spawn((
+                    Name::new(format!("{role:?} grip")),
+                    space,
+                    Tracker::new(role, avatars.avatar).with_kind(PoseKind::Device),
+                ));
+            }
+            Err(e) => error!("could not create the {role:?} grip space: {e}"),
+        }
+    }
+}
+
+/// A controller that loses tracking stops feeding samples (instead of repeating a stale pose),
+/// so the plugin reports `TrackingLost` after `SageAvatar::lost_after`.
+fn untracked_spaces_stop_sampling(mut q: Query<(&XrSpaceLocationFlags, &mut Tracker)>) {
+    for (flags, mut t) in &mut q {
+        let tracked = flags.position_tracked && flags.rotation_tracked;
+        t.source = if tracked {
+            TrackerSource::Transform
+        } else {
+            TrackerSource::Samples
+        };
+    }
+}
+
+fn recalibrate_key(
+    keys: Res<ButtonInput<KeyCode>>,
+    avatars: Res<Avatars>,
+    mut out: MessageWriter<Recalibrate>,
+    mut start: MessageWriter<StartRecording>,
+    mut stop: MessageWriter<StopRecording>,
+    mut recording: Local<bool>,
+) {
+    if keys.just_pressed(KeyCode::KeyC) {
+        out.write(Recalibrate {
+            avatar: avatars.avatar,
+        });
+    }
+    if keys.just_pressed(KeyCode::KeyR) {
+        if *recording {
+            stop.write(StopRecording {
+                avatar: avatars.avatar,
+            });
+        } else {
+            let _ = std::fs::create_dir_all("recordings");
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            start.write(StartRecording {
+                avatar: avatars.avatar,
+                path: format!("recordings/vr-{stamp}.sagerec").into(),
+                description: "OpenXR view and grip poses".into(),
+            });
+        }
+        *recording = !*recording;
+    }
+}
+
+/// The mirror avatar shows the avatar reflected in the plane z = MIRROR_Z: left and right joints
+/// swap, rotations are conjugated by the reflection.
+fn mirror_pose(
+    avatars: Res<Avatars>,
+    bodies: Query<&BodyPose>,
+    mut joints: Query<(&AvatarJoint, &mut Transform)>,
+) {
+    let Ok(body) = bodies.get(avatars.avatar) else {
+        return;
+    };
+    if body.source == PoseSource::Rest {
+        return;
+    }
+    // reflection across z = const: (x, y, z, w) ↦ (−x, −y, z, w)
+    let reflect = |q: Quat| Quat::from_xyzw(-q.x, -q.y, q.z, q.w);
+    let p = body.positions[0];
+    let pelvis = Vec3::new(p.x, p.y, 2.0 * MIRROR_Z - p.z);
+    let mut scale = None;
+    for (j, t) in &joints {
+        if j.avatar == avatars.avatar && j.joint == 0 {
+            scale = Some(t.scale);
+        }
+    }
+    for (j, mut t) in &mut joints {
+        if j.avatar != avatars.mirror.root {
+            continue;
+        }
+        // the reflection maps the body's own left axis too, so the joint frames are mirrored
+        // SMPL frames: swap sides and conjugate by the body-frame reflection x ↦ −x as well
+        let q = body.local_rotations[MIRROR[j.joint]];
+        let q = if j.joint == 0 {
+            reflect(q) * Quat::from_rotation_y(std::f32::consts::PI)
+        } else {
+            Quat::from_xyzw(q.x, -q.y, -q.z, q.w)
+        };
+        t.rotation = q.normalize();
+        if j.joint == 0 {
+            t.translation = pelvis;
+            if let Some(s) = scale {
+                t.scale = s;
+            }
+        }
+    }
+}
