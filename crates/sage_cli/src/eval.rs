@@ -20,10 +20,10 @@ pub struct EvalArgs {
     pub data: PathBuf,
     /// Split manifest.
     #[arg(long, default_value = "data/split.toml")]
-    pub split: PathBuf,
-    /// test, train or all.
-    #[arg(long, default_value = "test")]
-    pub on: String,
+    pub split_file: PathBuf,
+    /// Which clips: test, train or all.
+    #[arg(long, visible_alias = "on", default_value = "test")]
+    pub split: String,
     /// Apply the headset model (noise, latency, drops) to the trackers.
     #[arg(long)]
     pub noise: bool,
@@ -75,8 +75,8 @@ pub fn evaluate(
 pub fn run(a: EvalArgs) -> Result<()> {
     let model = sage_model::io::load_engine(&a.weights)?;
     let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
-    let m = SplitManifest::from_path(&a.split).map_err(anyhow::Error::msg)?;
-    let side = match a.on.as_str() {
+    let m = SplitManifest::from_path(&a.split_file).map_err(anyhow::Error::msg)?;
+    let side = match a.split.as_str() {
         "test" => Some(Split::Test),
         "train" => Some(Split::Train),
         "all" => None,
@@ -87,7 +87,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let label = format!(
         "{} ({}, {} clips{})",
         model.config.name,
-        a.on,
+        a.split,
         per.len(),
         if a.noise { ", headset noise" } else { "" }
     );

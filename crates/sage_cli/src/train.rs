@@ -59,9 +59,25 @@ pub struct TrainArgs {
     /// the official code, which uses the latents as they are).
     #[arg(long)]
     pub scale_latents: bool,
+    /// Device: `cpu`, or `cuda` (GPU 0) in a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
     /// Seconds between checkpoints.
     #[arg(long, default_value_t = 120)]
     pub checkpoint_every: u64,
+}
+
+/// The training device. `cuda` needs a build with the `cuda` feature (candle's CUDA backend);
+/// without it candle reports that it was not compiled with CUDA support.
+fn device(name: &str) -> Result<candle_core::Device> {
+    match name {
+        "cpu" => Ok(candle_core::Device::Cpu),
+        "cuda" => candle_core::Device::new_cuda(0).with_context(|| {
+            "`--device cuda` needs a CUDA GPU and a build with `--features cuda` \
+             (cargo run --release -p sage_cli --features cuda -- train ...)"
+        }),
+        other => bail!("unknown device `{other}` (cpu or cuda)"),
+    }
 }
 
 /// Default schedule of a stage: (epochs, steps per epoch, batch) at budget 1.
@@ -128,6 +144,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         return Ok(());
     }
+    let dev = device(&a.device)?;
     std::fs::create_dir_all(&a.out)?;
     let stages = parse_stage(&a.stage)?;
     let clips = train_data(&a.data, &a.split)?;
@@ -182,12 +199,13 @@ pub fn run(a: TrainArgs) -> Result<()> {
             a.steps_per_epoch.unwrap_or(scale(s)),
             a.batch.unwrap_or(b),
         );
-        let mut t = Trainer::new(
+        let mut t = Trainer::new_on(
             &cfg,
             current.as_ref().map(|c| &c.1),
             stage,
             schedule.clone(),
             a.seed,
+            &dev,
         )?;
         if a.scale_latents
             && stage == Stage::DiffusionUpper

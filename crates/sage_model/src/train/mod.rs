@@ -125,13 +125,40 @@ impl Trainer {
         schedule: StageSchedule,
         seed: u64,
     ) -> Result<Self> {
-        let dev = Device::Cpu;
-        let (_, varmap) = SageModel::random(config, seed, &dev)?;
+        Self::new_on(config, weights, stage, schedule, seed, &Device::Cpu)
+    }
+
+    /// [`Trainer::new`] on `device` (the CPU, or a CUDA device in a build with candle's `cuda`
+    /// feature). The seeded initial weights are drawn on the CPU, so they do not depend on it.
+    pub fn new_on(
+        config: &SageConfig,
+        weights: Option<&HashMap<String, Tensor>>,
+        stage: Stage,
+        schedule: StageSchedule,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        let dev = device.clone();
+        let (_, cpu) = SageModel::random(config, seed, &Device::Cpu)?;
+        let varmap = if dev.is_cpu() {
+            cpu
+        } else {
+            let vm = candle_nn::VarMap::new();
+            {
+                let src = cpu.data().lock().expect("varmap lock");
+                let mut dst = vm.data().lock().expect("varmap lock");
+                for (k, v) in src.iter() {
+                    let t = v.as_tensor().to_device(&dev)?;
+                    dst.insert(k.clone(), candle_core::Var::from_tensor(&t)?);
+                }
+            }
+            vm
+        };
         if let Some(w) = weights {
             let data = varmap.data().lock().expect("varmap lock");
             for (k, v) in data.iter() {
                 if let Some(t) = w.get(k) {
-                    v.set(t)?;
+                    v.set(&t.to_device(&dev)?)?;
                 }
             }
         }
