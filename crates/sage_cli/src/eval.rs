@@ -33,6 +33,16 @@ pub struct EvalArgs {
     /// Sampling seed.
     #[arg(long, default_value_t = 10)]
     pub seed: u64,
+    /// Evaluate as if the player stood elsewhere in the room: every clip turned by YAW degrees
+    /// about the vertical and moved by (X, Y) metres (model frame, Z up) before the trackers
+    /// are made, e.g. `--move 3,-2,90`. Tests how the input canonicalisation generalises.
+    #[arg(
+        long = "move",
+        value_name = "X,Y,YAW",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    pub moved: Option<Vec<f32>>,
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -80,16 +90,32 @@ pub fn run(a: EvalArgs) -> Result<()> {
         "test" => Some(Split::Test),
         "train" => Some(Split::Train),
         "all" => None,
-        o => anyhow::bail!("--on takes test, train or all, not `{o}`"),
+        o => anyhow::bail!("--split takes test, train or all, not `{o}`"),
     };
-    let clips = m.select(&d, side);
-    let (per, mean) = evaluate(&model, &clips, a.noise, !a.no_refiner, a.seed)?;
+    let mut clips: Vec<sage_motion::Clip> = m.select(&d, side).into_iter().cloned().collect();
+    if let Some(v) = &a.moved {
+        if v.len() != 3 {
+            anyhow::bail!("--move takes X,Y,YAW (metres, metres, degrees), got {v:?}");
+        }
+        for c in &mut clips {
+            *c = sage_motion::dataset::rotate_yaw(c, v[2].to_radians());
+            for t in &mut c.root_translation {
+                *t += glam::Vec3::new(v[0], v[1], 0.0);
+            }
+        }
+    }
+    let refs: Vec<&sage_motion::Clip> = clips.iter().collect();
+    let (per, mean) = evaluate(&model, &refs, a.noise, !a.no_refiner, a.seed)?;
     let label = format!(
-        "{} ({}, {} clips{})",
+        "{} ({}, {} clips{}{})",
         model.config.name,
         a.split,
         per.len(),
-        if a.noise { ", headset noise" } else { "" }
+        if a.noise { ", headset noise" } else { "" },
+        a.moved
+            .as_ref()
+            .map(|v| format!(", moved by ({}, {}) m and {}°", v[0], v[1], v[2]))
+            .unwrap_or_default()
     );
     println!("{}", format_table(&[(&label, mean)]));
     if let Some(j) = &a.json {

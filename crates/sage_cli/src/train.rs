@@ -59,6 +59,10 @@ pub struct TrainArgs {
     /// the official code, which uses the latents as they are).
     #[arg(long)]
     pub scale_latents: bool,
+    /// The paper's "parallel" ablation: the lower-body diffusion is not conditioned on the
+    /// upper latent (`SageConfig::stratified = false`, recorded in the weights).
+    #[arg(long)]
+    pub parallel_diffusion: bool,
     /// Device: `cpu`, or `cuda` (GPU 0) in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -165,6 +169,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
             );
         }
         cfg.canonicalization = want;
+    }
+    if a.parallel_diffusion {
+        if current.is_some() && cfg.stratified {
+            bail!(
+                "{} holds a stratified model; use a new --out for --parallel-diffusion",
+                a.out.display()
+            );
+        }
+        cfg.stratified = false;
     }
     let augment = if a.no_augment {
         Augment::off()

@@ -121,10 +121,20 @@ pub struct SageConfig {
     /// smooth-L1's quadratic regime on small latents.
     #[serde(default = "unit_scale")]
     pub latent_scale: [f32; 2],
+    /// Stratified generation (the paper): the lower-body diffusion model is conditioned on the
+    /// sampled upper-body latent. `false` is the paper's "parallel" ablation: both latents are
+    /// sampled independently from the trackers (the lower model then has the upper model's
+    /// structure: no `down_dim_init`, `align_net`).
+    #[serde(default = "yes")]
+    pub stratified: bool,
 }
 
 fn unit_scale() -> [f32; 2] {
     [1.0, 1.0]
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Names of the presets, smallest last.
@@ -181,6 +191,7 @@ impl SageConfig {
             },
             canonicalization: Canonicalization::World,
             latent_scale: unit_scale(),
+            stratified: true,
         }
     }
 
@@ -231,6 +242,7 @@ impl SageConfig {
             },
             canonicalization: Canonicalization::World,
             latent_scale: unit_scale(),
+            stratified: true,
         }
     }
 

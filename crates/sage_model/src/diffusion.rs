@@ -128,6 +128,8 @@ impl LatentDiffusion {
             &cfg.diffusion_upper
         };
         let (w, lat, t2) = (d.width, cfg.latent_dim, cfg.window / 2);
+        // the stratified lower model takes the upper latent; the parallel one does not
+        let takes_upper = lower && cfg.stratified;
         let dn = vb.pp("denoiser");
         let down = linear(lat + w, w, dn.pp("down_dim"))?;
         let dw = down.weight();
@@ -143,13 +145,13 @@ impl LatentDiffusion {
             align_net: Conv1x1::new(
                 t2,
                 t2,
-                dn.pp(if lower {
+                dn.pp(if takes_upper {
                     "upper_align_net"
                 } else {
                     "align_net"
                 }),
             )?,
-            down_dim_init: if lower {
+            down_dim_init: if takes_upper {
                 Some(linear(2 * lat, lat, dn.pp("down_dim_init"))?)
             } else {
                 None
@@ -237,7 +239,8 @@ impl LatentDiffusion {
     ) -> Result<Tensor> {
         let x = match (&self.down_dim_init, upper) {
             (Some(init), Some(u)) => init.forward(&Tensor::cat(&[u, x_t], 2)?)?,
-            (None, _) => x_t.clone(),
+            (None, None) => x_t.clone(),
+            (None, Some(_)) => candle_core::bail!("this model takes no upper latent"),
             (Some(_), None) => candle_core::bail!("the lower model needs the upper latent"),
         };
         let x = self.align_net.forward(&x)?;

@@ -141,7 +141,9 @@ pub fn reference_windows(
     let cu = model.diffusion_upper.condition(&sparse)?;
     let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
     let cl = model.diffusion_lower.condition(&sparse)?;
-    let lower = model.diffusion_lower.sample(&nl, Some(&upper), &cl)?;
+    let lower = model
+        .diffusion_lower
+        .sample(&nl, cfg.stratified.then_some(&upper), &cl)?;
     let [su, sl] = cfg.latent_scale;
     model
         .decoder

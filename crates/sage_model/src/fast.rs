@@ -347,6 +347,7 @@ impl Diffusion {
             "diffusion_upper."
         };
         let dn = format!("{p}denoiser.");
+        let takes_upper = lower && cfg.stratified;
         let (w, lat) = (d.width, cfg.latent_dim);
         let down = get(t, &format!("{dn}down_dim.weight"))?; // (w, lat + w)
         let mut down_x = Vec::with_capacity(w * lat);
@@ -425,7 +426,7 @@ impl Diffusion {
             .collect();
         Ok(Self {
             cond: CondEncoder::new(t, p, "denoiser.", d.cond_joints, w)?,
-            init: if lower {
+            init: if takes_upper {
                 Some((
                     get(t, &format!("{dn}down_dim_init.weight"))?,
                     get(t, &format!("{dn}down_dim_init.bias"))?,
@@ -437,7 +438,7 @@ impl Diffusion {
                 t,
                 &format!(
                     "{dn}{}.weight",
-                    if lower {
+                    if takes_upper {
                         "upper_align_net"
                     } else {
                         "align_net"
@@ -448,7 +449,7 @@ impl Diffusion {
                 t,
                 &format!(
                     "{dn}{}.bias",
-                    if lower {
+                    if takes_upper {
                         "upper_align_net"
                     } else {
                         "align_net"
@@ -868,8 +869,14 @@ impl FastModel {
         latent: &mut [f32],
         ws: &mut Workspace,
     ) {
-        self.lower
-            .sample(windows, batch, self.config.window, Some(upper), latent, ws);
+        self.lower.sample(
+            windows,
+            batch,
+            self.config.window,
+            self.config.stratified.then_some(upper),
+            latent,
+            ws,
+        );
     }
 
     /// Stage 3: the full-body decoder's last frame `(B, 132)` from both sampled latents

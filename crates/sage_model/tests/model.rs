@@ -253,6 +253,38 @@ fn engine_equals_the_candle_modules() {
 }
 
 #[test]
+fn parallel_diffusion_ablation_drops_the_upper_input_and_engine_still_equals_candle() {
+    let mut cfg = SageConfig::preset("tiny").unwrap();
+    cfg.stratified = false;
+    let names = sage_model::io::expected_tensors(&cfg).unwrap();
+    assert!(
+        !names
+            .keys()
+            .any(|k| k.contains("diffusion_lower.denoiser.down_dim_init"))
+    );
+    assert!(!names.keys().any(|k| k.contains("upper_align_net")));
+    assert!(names.contains_key("diffusion_lower.denoiser.align_net.weight"));
+    let official = sage_model::io::expected_tensors(&SageConfig::preset("tiny").unwrap()).unwrap();
+    assert!(official.contains_key("diffusion_lower.denoiser.down_dim_init.weight"));
+    let (m, vm) = SageModel::random(&cfg, 3, &Device::Cpu).unwrap();
+    let e = engine(&m, &vm);
+    let f = features(16);
+    let a = estimate_clip_reference(&m, &f, 5, 7, true).unwrap();
+    let b = estimate_clip(&e, &f, 5, 7, true).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        assert!(max_diff(&x.rot6d, &y.rot6d) <= 1e-4);
+    }
+    // the config (and so the weight file) records it; old files without the field are stratified
+    let json = serde_json::to_string(&cfg).unwrap();
+    assert!(json.contains("\"stratified\":false"));
+    let mut v: serde_json::Value =
+        serde_json::to_value(SageConfig::preset("tiny").unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("stratified");
+    let old: SageConfig = serde_json::from_value(v).unwrap();
+    assert!(old.stratified);
+}
+
+#[test]
 fn streaming_push_equals_batched_clip() {
     let (m, vm) = tiny();
     let m = Arc::new(engine(&m, &vm));

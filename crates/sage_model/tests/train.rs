@@ -38,7 +38,15 @@ fn sampler(cfg: &SageConfig) -> WindowSampler {
 }
 
 fn trainer(stage: Stage, weights: Option<&HashMap<String, Tensor>>, steps: usize) -> Trainer {
-    let cfg = SageConfig::preset("tiny").unwrap();
+    trainer_for(&SageConfig::preset("tiny").unwrap(), stage, weights, steps)
+}
+
+fn trainer_for(
+    cfg: &SageConfig,
+    stage: Stage,
+    weights: Option<&HashMap<String, Tensor>>,
+    steps: usize,
+) -> Trainer {
     let mut s = StageSchedule::official(
         stage,
         2,
@@ -46,16 +54,23 @@ fn trainer(stage: Stage, weights: Option<&HashMap<String, Tensor>>, steps: usize
         if stage == Stage::Refiner { 40 } else { 8 },
     );
     s.lr = 1e-3;
-    Trainer::new(&cfg, weights, stage, s, 10).unwrap()
+    Trainer::new(cfg, weights, stage, s, 10).unwrap()
 }
 
 #[test]
 fn every_trained_parameter_gets_a_gradient_in_every_stage() {
-    let cfg = SageConfig::preset("tiny").unwrap();
-    let smp = sampler(&cfg);
+    for stratified in [true, false] {
+        let mut cfg = SageConfig::preset("tiny").unwrap();
+        cfg.stratified = stratified; // false: the parallel-diffusion ablation
+        every_parameter_gets_a_gradient(&cfg);
+    }
+}
+
+fn every_parameter_gets_a_gradient(cfg: &SageConfig) {
+    let smp = sampler(cfg);
     let mut weights: Option<HashMap<String, Tensor>> = None;
     for stage in Stage::ALL {
-        let mut t = trainer(stage, weights.as_ref(), 1);
+        let mut t = trainer_for(cfg, stage, weights.as_ref(), 1);
         let names = t.trained_names();
         assert!(!names.is_empty(), "{stage:?} trains something");
         let (terms, missing) = t.step(&smp).unwrap();

@@ -269,7 +269,7 @@ fn diffusion_loss(
     } else {
         &model.diffusion_upper
     };
-    let upper = if lower {
+    let upper = if lower && model.config.stratified {
         Some(sampled_upper(model, batch, &mut rng)?)
     } else {
         None
@@ -343,13 +343,18 @@ fn decoder_loss(
     let cl = model.diffusion_lower.condition(&batch.sparse)?;
     let (up, lo) = if finetune {
         let up = model.diffusion_upper.sample_with_grad(&nu, None, &cu)?;
-        let lo = model
-            .diffusion_lower
-            .sample_with_grad(&nl, Some(&up), &cl)?;
+        let lo = model.diffusion_lower.sample_with_grad(
+            &nl,
+            model.config.stratified.then_some(&up),
+            &cl,
+        )?;
         (up, lo)
     } else {
         let up = model.diffusion_upper.sample(&nu, None, &cu)?.detach();
-        let lo = model.diffusion_lower.sample(&nl, Some(&up), &cl)?.detach();
+        let lo = model
+            .diffusion_lower
+            .sample(&nl, model.config.stratified.then_some(&up), &cl)?
+            .detach();
         (up, lo)
     };
     let [su, sl] = cfg.latent_scale;
