@@ -250,12 +250,20 @@ impl SageConfig {
     pub fn preset(name: &str) -> Option<Self> {
         Some(match name {
             "paper" => Self::paper(),
-            "cpu-256" => Self::small("cpu-256", 256, 4, 2, 192, 256, 5),
-            "cpu-128" => Self::small("cpu-128", 128, 3, 2, 128, 256, 5),
-            "cpu-64" => Self::small("cpu-64", 64, 2, 1, 96, 128, 5),
+            // The CPU presets default to head-relative, yaw-aligned input: exactly invariant to
+            // where the player stands and faces, and the best of the three on our data
+            // (docs/training.md, "Input canonicalisation"); `paper` keeps the paper's world frame.
+            "cpu-256" => Self::small("cpu-256", 256, 4, 2, 192, 256, 5).vr_input(),
+            "cpu-128" => Self::small("cpu-128", 128, 3, 2, 128, 256, 5).vr_input(),
+            "cpu-64" => Self::small("cpu-64", 64, 2, 1, 96, 128, 5).vr_input(),
             "tiny" => Self::small("tiny", 32, 1, 1, 32, 32, 3),
             _ => return None,
         })
+    }
+
+    fn vr_input(mut self) -> Self {
+        self.canonicalization = Canonicalization::HeadRelativeYaw;
+        self
     }
 
     /// Checks the sizes fit together.
