@@ -547,6 +547,15 @@ fn standing_calibration_scales_input_and_avatar() {
     );
     // and its feet are not under the floor
     assert!(body.positions.iter().all(|p| p.y > -1e-4));
+    // a recalibration on request gives a second CalibrationDone after its 0.5 s
+    app.world_mut().write_message(Recalibrate { avatar });
+    let mut again = Vec::new();
+    for _ in 0..45 {
+        app.update();
+        again.extend(drain::<CalibrationDone>(&app, &mut cursor));
+    }
+    assert_eq!(again.len(), 1, "{again:?}");
+    assert!((again[0].head_height - done[0].head_height).abs() < 0.1);
 }
 
 #[test]
