@@ -370,10 +370,22 @@ impl Plugin for SagePlugin {
                 record::record_trackers
                     .in_set(SageSystems::Gather)
                     .after(systems::gather),
-                (systems::run_async, systems::upper).in_set(SageSystems::Upper),
-                systems::lower.in_set(SageSystems::Lower),
-                systems::decode.in_set(SageSystems::Decode),
-                systems::refine.in_set(SageSystems::Refine),
+                // async mode: one task does all model stages, started in `Upper`
+                systems::run_async
+                    .run_if(systems::in_task)
+                    .in_set(SageSystems::Upper),
+                systems::upper
+                    .run_if(systems::inline)
+                    .in_set(SageSystems::Upper),
+                systems::lower
+                    .run_if(systems::inline)
+                    .in_set(SageSystems::Lower),
+                systems::decode
+                    .run_if(systems::inline)
+                    .in_set(SageSystems::Decode),
+                systems::refine
+                    .run_if(systems::inline)
+                    .in_set(SageSystems::Refine),
                 systems::apply.in_set(SageSystems::Apply),
             ),
         );

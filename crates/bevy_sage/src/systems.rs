@@ -319,42 +319,21 @@ fn model_stage(
 }
 
 /// Stage 2: upper-body latent diffusion of every prepared step.
-pub(crate) fn upper(
-    model: Option<Res<SageModel>>,
-    settings: Res<SageSettings>,
-    batch: ResMut<StepBatch>,
-) {
-    if settings.async_inference {
-        return;
-    }
+pub(crate) fn upper(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
     model_stage(model, batch, |m, b, n| {
         m.sample_upper(&b.windows, n, &mut b.upper, &mut b.ws)
     });
 }
 
 /// Stage 3: lower-body latent diffusion, conditioned on the upper latents.
-pub(crate) fn lower(
-    model: Option<Res<SageModel>>,
-    settings: Res<SageSettings>,
-    batch: ResMut<StepBatch>,
-) {
-    if settings.async_inference {
-        return;
-    }
+pub(crate) fn lower(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
     model_stage(model, batch, |m, b, n| {
         m.sample_lower(&b.windows, n, &b.upper, &mut b.lower, &mut b.ws)
     });
 }
 
 /// Stage 4: the full-body decoder.
-pub(crate) fn decode(
-    model: Option<Res<SageModel>>,
-    settings: Res<SageSettings>,
-    batch: ResMut<StepBatch>,
-) {
-    if settings.async_inference {
-        return;
-    }
+pub(crate) fn decode(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
     model_stage(model, batch, |m, b, n| {
         b.unrefined = m.decode_last(&b.windows, n, &b.upper, &b.lower, &mut b.ws);
     });
@@ -402,13 +381,9 @@ fn refine_rounds(
 /// batching every avatar.
 pub(crate) fn refine(
     model: Option<Res<SageModel>>,
-    settings: Res<SageSettings>,
     batch: ResMut<StepBatch>,
     mut avatars: Query<(Entity, &mut AvatarRuntime)>,
 ) {
-    if settings.async_inference {
-        return;
-    }
     model_stage(model, batch, |m, b, _| {
         let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
         let mut states: HashMap<Entity, &mut StreamState> = rts
@@ -445,14 +420,10 @@ pub(crate) struct InFlight {
 /// the `AsyncComputeTaskPool`: all four model stages in one task, one frame of latency.
 pub(crate) fn run_async(
     model: Option<Res<SageModel>>,
-    settings: Res<SageSettings>,
     mut batch: ResMut<StepBatch>,
     mut inflight: ResMut<InFlight>,
     mut avatars: Query<(Entity, &mut AvatarRuntime)>,
 ) {
-    if !settings.async_inference {
-        return;
-    }
     let Some(model) = model else {
         return;
     };
@@ -547,10 +518,11 @@ fn pose_fk(
 }
 
 /// Raises the pelvis so the lowest foot (sole under the toe and ankle joints) is on the floor.
-fn keep_above_floor(a: &SageAvatar, scale: f32, local: &[Quat; NUM_JOINTS], pelvis: Vec3) -> Vec3 {
-    let (_, p) = pose_fk(a, scale, local, pelvis);
-    let lowest = (p[10].y.min(p[11].y) - TOE_CLEARANCE * scale)
-        .min(p[7].y.min(p[8].y) - ANKLE_CLEARANCE * scale);
+/// `rel` are the joint positions relative to the pelvis (FK at the origin).
+fn keep_above_floor(a: &SageAvatar, scale: f32, rel: &[Vec3; NUM_JOINTS], pelvis: Vec3) -> Vec3 {
+    let y = |j: usize| rel[j].y + pelvis.y;
+    let lowest =
+        (y(10).min(y(11)) - TOE_CLEARANCE * scale).min(y(7).min(y(8)) - ANKLE_CLEARANCE * scale);
     if lowest < a.floor_height {
         pelvis + Vec3::Y * (a.floor_height - lowest)
     } else {
@@ -591,9 +563,9 @@ pub(crate) fn apply(
         local[0] = model_to_bevy_rot(local[0]);
         let scale = avatar_scale(a, &rt);
         // the estimated head meets the tracked head
-        let (_, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
-        let pelvis = keep_above_floor(a, scale, &local, job.head - rel[15]);
-        let (global, positions) = pose_fk(a, scale, &local, pelvis);
+        let (global, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
+        let pelvis = keep_above_floor(a, scale, &rel, job.head - rel[15]);
+        let positions = rel.map(|p| p + pelvis);
         *body = BodyPose {
             tick: job.tick,
             time: job.time,
@@ -640,8 +612,9 @@ pub(crate) fn apply(
                     let stand = a.floor_height + rest_pelvis_height(a) * scale;
                     let mut pelvis = held.pelvis;
                     pelvis.y += (stand - pelvis.y) * u;
-                    let pelvis = keep_above_floor(a, scale, &local, pelvis);
-                    let (global, positions) = pose_fk(a, scale, &local, pelvis);
+                    let (global, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
+                    let pelvis = keep_above_floor(a, scale, &rel, pelvis);
+                    let positions = rel.map(|p| p + pelvis);
                     body.source = PoseSource::Neutral(u);
                     body.local_rotations = local;
                     body.global_rotations = global;
@@ -709,4 +682,14 @@ fn interpolate(history: &std::collections::VecDeque<TimedPose>, t: f64) -> Optio
         pelvis: a.pelvis.lerp(b.pelvis, u),
         local,
     })
+}
+
+/// Run condition: the model stages run inline (not in an async task).
+pub(crate) fn inline(settings: Res<SageSettings>) -> bool {
+    !settings.async_inference
+}
+
+/// Run condition: the model stages run in an async task.
+pub(crate) fn in_task(settings: Res<SageSettings>) -> bool {
+    settings.async_inference
 }
