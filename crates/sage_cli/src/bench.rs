@@ -107,6 +107,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if a.grid {
         return grid(&a);
     }
+    if let Some(w) = &a.weights {
+        let file = w.display().to_string();
+        let bytes = std::fs::read(w).with_context(|| format!("reading {file}"))?;
+        if sage_model::io::weight_kind(&bytes, &file)? == sage_model::io::WeightKind::Regression {
+            return regression(&sage_model::io::load_regression(&bytes, &file)?, &a, &file);
+        }
+    }
     let (cfg, tensors, what) = match (&a.weights, &a.preset) {
         (Some(w), _) => {
             let (c, t) = sage_model::io::load_tensors(w, &dev)?;
@@ -157,6 +164,69 @@ pub fn run(a: BenchArgs) -> Result<()> {
         println!(
             "batch {b:>3}: {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame)",
             1e3 / fps
+        );
+    }
+    Ok(())
+}
+
+/// Streaming latency of the regression baseline at batch 1, ms per frame: candle modules (it
+/// has no hand-written engine), window assembly and canonicalisation included.
+pub fn regression_latency(
+    model: &sage_model::baseline::Regressor,
+    frames: usize,
+) -> Result<Latency> {
+    let cfg = &model.config;
+    let t = cfg.window;
+    let mut window: std::collections::VecDeque<[f32; FEATURE_DIM]> =
+        std::iter::repeat_n(frame(0), t).collect();
+    let mut step = |i: usize| -> Result<()> {
+        window.pop_front();
+        window.push_back(frame(i));
+        let mut w: Vec<f32> = window.iter().flatten().copied().collect();
+        sage_model::input::canonicalize(&mut w, cfg.canonicalization);
+        let x = candle_core::Tensor::from_vec(w, (1, t, FEATURE_DIM), &candle_core::Device::Cpu)?;
+        model.forward(&x, false)?.to_vec2::<f32>()?;
+        Ok(())
+    };
+    for i in 0..20 {
+        step(i)?;
+    }
+    let mut times = Vec::with_capacity(frames);
+    for i in 0..frames {
+        let t0 = Instant::now();
+        step(20 + i)?;
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(stats(times))
+}
+
+/// `sage bench` of a regression-baseline weight file.
+fn regression(model: &sage_model::baseline::Regressor, a: &BenchArgs, file: &str) -> Result<()> {
+    let cfg = &model.config;
+    let t = cfg.window;
+    let (_, vm) = sage_model::baseline::Regressor::random(cfg, 1, &candle_core::Device::Cpu)?;
+    println!(
+        "regression baseline {file}: {:.2} M parameters, candle modules, RAYON_NUM_THREADS={}",
+        sage_model::baseline::parameter_count(&vm) as f64 / 1e6,
+        threads()
+    );
+    let l = regression_latency(model, a.frames)?;
+    println!(
+        "streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames)",
+        l.median, l.p99, l.mean, a.frames
+    );
+    for &b in &a.batch {
+        let x: Vec<f32> = (0..b * t).flat_map(frame).collect();
+        let x = candle_core::Tensor::from_vec(x, (b, t, FEATURE_DIM), &candle_core::Device::Cpu)?;
+        model.forward(&x, false)?;
+        let t0 = Instant::now();
+        for _ in 0..a.batch_steps {
+            model.forward(&x, false)?.to_vec2::<f32>()?;
+        }
+        let ms = t0.elapsed().as_secs_f64() * 1e3 / a.batch_steps as f64;
+        println!(
+            "batch {b:>3}: {ms:.1} ms per step ({:.2} ms per avatar-frame)",
+            ms / b as f64
         );
     }
     Ok(())

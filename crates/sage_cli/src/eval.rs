@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use sage_body::Skeleton;
 use sage_model::estimator::estimate_clip;
+use sage_model::io::WeightKind;
 use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
@@ -48,9 +49,54 @@ pub struct EvalArgs {
     pub json: Option<PathBuf>,
 }
 
+/// A model `sage eval` can score: a SAGE model (inference engine) or the regression baseline.
+pub enum EvalModel {
+    /// SAGE.
+    Sage(Box<sage_model::FastModel>),
+    /// The AvatarPoser-style regression baseline (no refiner).
+    Regression(Box<sage_model::baseline::Regressor>),
+}
+
+impl EvalModel {
+    /// Loads either kind of weight file.
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let file = path.display().to_string();
+        let bytes = std::fs::read(path).with_context(|| format!("reading {file}"))?;
+        Ok(match sage_model::io::weight_kind(&bytes, &file)? {
+            WeightKind::Sage => Self::Sage(Box::new(sage_model::io::load_engine_from_bytes(
+                &bytes, &file,
+            )?)),
+            WeightKind::Regression => {
+                Self::Regression(Box::new(sage_model::io::load_regression(&bytes, &file)?))
+            }
+        })
+    }
+
+    /// The config's name.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Sage(m) => &m.config.name,
+            Self::Regression(m) => &m.config.name,
+        }
+    }
+
+    /// Poses of a whole feature sequence (the regression baseline has no refiner).
+    pub fn estimate(
+        &self,
+        f: &SparseFeatures,
+        seed: u64,
+        refiner: bool,
+    ) -> Result<Vec<sage_model::PoseEstimate>> {
+        Ok(match self {
+            Self::Sage(m) => estimate_clip(m, f, seed, 256, refiner)?,
+            Self::Regression(m) => sage_model::baseline::estimate_clip_regression(m, f, 256)?,
+        })
+    }
+}
+
 /// Metrics of every clip of a split, and their mean.
 pub fn evaluate(
-    model: &sage_model::FastModel,
+    model: &EvalModel,
     clips: &[&sage_motion::Clip],
     noise: bool,
     refiner: bool,
@@ -67,7 +113,7 @@ pub fn evaluate(
             tf = HeadsetModel::default().apply(&tf).0;
         }
         let f = SparseFeatures::from_trackers(&tf);
-        let poses = estimate_clip(model, &f, seed, 256, refiner)?;
+        let poses = model.estimate(&f, seed, refiner)?;
         let pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
         let m = evaluate_sequence(
             &s,
@@ -83,7 +129,7 @@ pub fn evaluate(
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
-    let model = sage_model::io::load_engine(&a.weights)?;
+    let model = EvalModel::load(&a.weights)?;
     let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
     let m = SplitManifest::from_path(&a.split_file).map_err(anyhow::Error::msg)?;
     let side = match a.split.as_str() {
@@ -108,7 +154,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let (per, mean) = evaluate(&model, &refs, a.noise, !a.no_refiner, a.seed)?;
     let label = format!(
         "{} ({}, {} clips{}{})",
-        model.config.name,
+        model.name(),
         a.split,
         per.len(),
         if a.noise { ", headset noise" } else { "" },

@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod compare;
 mod data;
 mod eval;
 mod infer;
@@ -39,6 +40,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate weights on a dataset split: the paper's table.
     Eval(eval::EvalArgs),
+    /// Compare trained models in one table (eight metrics clean and noisy, latency, parameters,
+    /// training time) and an accuracy-vs-latency PNG.
+    Compare(compare::CompareArgs),
 }
 
 fn main() -> Result<()> {
@@ -50,5 +54,6 @@ fn main() -> Result<()> {
         Command::Infer(a) => infer::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Compare(a) => compare::run(a),
     }
 }

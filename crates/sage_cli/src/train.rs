@@ -4,9 +4,10 @@
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use sage_model::baseline::RegressionConfig;
 use sage_model::config::{Canonicalization, SageConfig};
 use sage_model::train::data::WindowSampler;
-use sage_model::train::{Stage, StageSchedule, Trainer};
+use sage_model::train::{RegressionTrainer, Stage, StageSchedule, Trainer};
 use sage_motion::dataset::{Augment, Dataset, Split, SplitManifest};
 use std::collections::HashMap;
 use std::io::Write;
@@ -16,8 +17,9 @@ use std::time::Instant;
 #[derive(Args, Clone)]
 pub struct TrainArgs {
     /// Stage: vqvae-upper, vqvae-lower, diffusion-upper, diffusion-lower, decoder, finetune,
-    /// refiner, or `all` (every stage in order, skipping finished ones); `plot` redraws the
-    /// loss curves of `--out` from their CSVs.
+    /// refiner, or `all` (every stage in order, skipping finished ones); `baseline` trains the
+    /// AvatarPoser-style regression baseline instead (`--preset regression-64|regression-128`);
+    /// `plot` redraws the loss curves of `--out` from their CSVs.
     pub stage: String,
     /// Model preset (ignored when the output folder already holds weights with a config).
     #[arg(long, default_value = "cpu-64")]
@@ -52,7 +54,7 @@ pub struct TrainArgs {
     /// Input canonicalisation: world, head-relative, head-relative-yaw.
     #[arg(long)]
     pub canonicalization: Option<String>,
-    /// Scale of the default schedule (1.0 ≈ the budget in `docs/training.md`).
+    /// Scale of the default schedule (1.0 = the shipped model's schedule in `docs/training.md`).
     #[arg(long, default_value_t = 1.0)]
     pub budget: f64,
     /// Before the diffusion stages, set `latent_scale` to the VQ latents' RMS (a deviation from
@@ -63,6 +65,11 @@ pub struct TrainArgs {
     /// upper latent (`SageConfig::stratified = false`, recorded in the weights).
     #[arg(long)]
     pub parallel_diffusion: bool,
+    /// The paper's "w/o disentanglement" ablation: one full-body VQ-VAE and one diffusion model
+    /// (`SageConfig::disentangled = false`, recorded in the weights; the lower-body stages are
+    /// skipped).
+    #[arg(long)]
+    pub no_disentanglement: bool,
     /// Device: `cpu`, or `cuda` (GPU 0) in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -84,14 +91,16 @@ fn device(name: &str) -> Result<candle_core::Device> {
     }
 }
 
-/// Default schedule of a stage: (epochs, steps per epoch, batch) at budget 1.
+/// Default schedule of a stage: (epochs, steps per epoch, batch) at budget 1, the shipped
+/// model's schedule (`docs/training.md`). The decoder gets the most steps: the canonicalisation
+/// study found it the stage that limits accuracy at CPU budgets.
 fn default_schedule(stage: Stage) -> (usize, usize, usize) {
     match stage {
         Stage::VqVaeUpper | Stage::VqVaeLower => (8, 250, 128),
-        Stage::DiffusionUpper | Stage::DiffusionLower => (8, 250, 128),
-        Stage::Decoder => (6, 150, 64),
-        Stage::Finetune => (3, 100, 32),
-        Stage::Refiner => (4, 60, 300),
+        Stage::DiffusionUpper | Stage::DiffusionLower => (8, 300, 128),
+        Stage::Decoder => (8, 1000, 64),
+        Stage::Finetune => (3, 150, 32),
+        Stage::Refiner => (4, 120, 300),
     }
 }
 
@@ -136,20 +145,20 @@ pub fn train_data(data: &Path, split: &Path) -> Result<Vec<sage_motion::Clip>> {
 pub fn run(a: TrainArgs) -> Result<()> {
     if a.stage == "plot" {
         // redraw every stage's loss curve from its CSV
-        for stage in Stage::ALL {
-            let csv = a.out.join(format!("{}.csv", stage.name()));
+        let names = Stage::ALL.iter().map(|s| s.name());
+        for name in names.chain([sage_model::train::REGRESSION_STAGE]) {
+            let csv = a.out.join(format!("{name}.csv"));
             if csv.exists() {
-                crate::plot::loss_curve(
-                    &csv,
-                    &a.out.join(format!("{}.png", stage.name())),
-                    stage.name(),
-                )?;
+                crate::plot::loss_curve(&csv, &a.out.join(format!("{name}.png")), name)?;
             }
         }
         return Ok(());
     }
     let dev = device(&a.device)?;
     std::fs::create_dir_all(&a.out)?;
+    if a.stage == "baseline" {
+        return run_baseline(&a);
+    }
     let stages = parse_stage(&a.stage)?;
     let clips = train_data(&a.data, &a.split)?;
     let mut current = load_weights(&a.out)?;
@@ -170,14 +179,35 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         cfg.canonicalization = want;
     }
-    if a.parallel_diffusion {
-        if current.is_some() && cfg.stratified {
+    // the lower diffusion and everything after it depend on `stratified`: it may change while
+    // none of them is trained (so a parallel ablation can start from a stratified run's VQ-VAEs
+    // and upper diffusion, which do not depend on it)
+    let lower_trained = [
+        Stage::DiffusionLower,
+        Stage::Decoder,
+        Stage::Finetune,
+        Stage::Refiner,
+    ]
+    .iter()
+    .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+    if a.parallel_diffusion && cfg.stratified {
+        if lower_trained {
             bail!(
-                "{} holds a stratified model; use a new --out for --parallel-diffusion",
+                "{} holds a stratified model with its lower diffusion trained; use a new --out \
+                 for --parallel-diffusion",
                 a.out.display()
             );
         }
         cfg.stratified = false;
+    }
+    if a.no_disentanglement && cfg.disentangled {
+        if current.is_some() {
+            bail!(
+                "{} holds a disentangled model; use a new --out for --no-disentanglement",
+                a.out.display()
+            );
+        }
+        cfg.disentangled = false;
     }
     let augment = if a.no_augment {
         Augment::off()
@@ -195,6 +225,19 @@ pub fn run(a: TrainArgs) -> Result<()> {
         a.out.display()
     );
     for stage in stages {
+        if !stage.applies(&cfg) {
+            if a.stage == "all" {
+                println!(
+                    "{}: not part of a non-disentangled model, skipping",
+                    stage.name()
+                );
+                continue;
+            }
+            bail!(
+                "stage {} does not exist for a model that is not disentangled",
+                stage.name()
+            );
+        }
         let done = a.out.join(format!("{}.done.json", stage.name()));
         if done.exists() && a.stage == "all" {
             println!(
@@ -239,103 +282,229 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 rms[0], rms[1]
             );
         }
-        let ck = a.out.join(format!("{}.ckpt", stage.name()));
-        let csv_path = a.out.join(format!("{}.csv", stage.name()));
-        if a.resume && ck.exists() {
-            t.load_checkpoint(&ck)?;
-            println!("{}: resumed at step {}", stage.name(), t.step);
-        }
-        let mut csv = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&csv_path)?;
-        if t.step == 0 {
-            csv.set_len(0)?;
-        }
-        let total = schedule.total_steps();
-        let bar = ProgressBar::new(total as u64).with_position(t.step as u64);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix:>16} [{elapsed_precise}] {bar:30} {pos}/{len} ETA {eta} {msg}",
-            )
-            .expect("template"),
-        );
-        bar.set_prefix(stage.name());
-        let started = Instant::now();
-        let mut last_ck = Instant::now();
-        let mut header_done = t.step > 0;
-        let mut ema: Option<f32> = None;
-        while t.step < total {
-            let t0 = Instant::now();
-            let (terms, missing) = t.step(&sampler)?;
-            if missing > 0 {
-                bail!(
-                    "{}: {missing} trained variables got no gradient",
-                    stage.name()
-                );
-            }
-            let rate = schedule.batch as f64 / t0.elapsed().as_secs_f64();
-            if !header_done {
-                writeln!(
-                    csv,
-                    "step,epoch,lr,windows_per_s,{}",
-                    terms.iter().map(|x| x.0).collect::<Vec<_>>().join(",")
-                )?;
-                header_done = true;
-            }
-            let epoch = (t.step - 1) / schedule.steps_per_epoch;
-            writeln!(
-                csv,
-                "{},{},{:e},{:.1},{}",
-                t.step,
-                epoch,
-                schedule.lr_at(epoch),
-                rate,
-                terms
-                    .iter()
-                    .map(|x| format!("{:.6}", x.1))
-                    .collect::<Vec<_>>()
-                    .join(",")
-            )?;
-            let v = terms[0].1;
-            ema = Some(ema.map_or(v, |e| 0.95 * e + 0.05 * v));
-            bar.set_message(format!(
-                "loss {:.4} (avg {:.4}) {rate:.0} win/s",
-                v,
-                ema.unwrap_or(v)
-            ));
-            bar.inc(1);
-            if last_ck.elapsed().as_secs() >= a.checkpoint_every {
-                t.save_checkpoint(&ck)?;
-                csv.flush()?;
-                last_ck = Instant::now();
-            }
-        }
-        bar.finish();
-        t.save_checkpoint(&ck)?;
-        csv.flush()?;
+        let secs = run_loop(&mut t, stage.name(), &schedule, &sampler, &a)?;
         let weights = t.tensors();
         sage_model::io::save(a.out.join("weights.safetensors"), &cfg, &weights)?;
-        crate::plot::loss_curve(
-            &csv_path,
-            &a.out.join(format!("{}.png", stage.name())),
-            stage.name(),
-        )?;
-        let secs = started.elapsed().as_secs_f64();
         std::fs::write(
             &done,
             serde_json::to_string_pretty(&serde_json::json!({
-                "stage": stage.name(), "steps": total, "schedule": schedule, "seconds_this_run": secs, "seed": a.seed,
+                "stage": stage.name(), "steps": schedule.total_steps(), "schedule": schedule, "seconds_this_run": secs, "seed": a.seed,
                 "augment": augment, "canonicalization": cfg.canonicalization,
             }))?,
         )?;
         println!(
             "{}: {} steps in {:.1} min this run",
             stage.name(),
-            total,
+            schedule.total_steps(),
             secs / 60.0
         );
         current = Some((cfg.clone(), weights));
     }
     Ok(())
+}
+
+/// What the shared training loop needs of a trainer.
+trait StageRun {
+    fn step(&mut self, s: &WindowSampler)
+    -> candle_core::Result<(sage_model::train::Terms, usize)>;
+    fn steps_done(&self) -> usize;
+    fn save_checkpoint(&self, p: &Path) -> candle_core::Result<()>;
+    fn load_checkpoint(&mut self, p: &Path) -> candle_core::Result<()>;
+}
+
+impl StageRun for Trainer {
+    fn step(
+        &mut self,
+        s: &WindowSampler,
+    ) -> candle_core::Result<(sage_model::train::Terms, usize)> {
+        Trainer::step(self, s)
+    }
+    fn steps_done(&self) -> usize {
+        self.step
+    }
+    fn save_checkpoint(&self, p: &Path) -> candle_core::Result<()> {
+        Trainer::save_checkpoint(self, p)
+    }
+    fn load_checkpoint(&mut self, p: &Path) -> candle_core::Result<()> {
+        Trainer::load_checkpoint(self, p)
+    }
+}
+
+impl StageRun for RegressionTrainer {
+    fn step(
+        &mut self,
+        s: &WindowSampler,
+    ) -> candle_core::Result<(sage_model::train::Terms, usize)> {
+        RegressionTrainer::step(self, s)
+    }
+    fn steps_done(&self) -> usize {
+        self.step
+    }
+    fn save_checkpoint(&self, p: &Path) -> candle_core::Result<()> {
+        RegressionTrainer::save_checkpoint(self, p)
+    }
+    fn load_checkpoint(&mut self, p: &Path) -> candle_core::Result<()> {
+        RegressionTrainer::load_checkpoint(self, p)
+    }
+}
+
+/// Runs one stage to the end of its schedule: resume from `<name>.ckpt` (with `--resume`),
+/// progress bar, a CSV line per step, checkpoints every `--checkpoint-every` seconds and at the
+/// end, the loss-curve PNG. Returns the seconds this run took.
+fn run_loop(
+    t: &mut dyn StageRun,
+    name: &str,
+    schedule: &StageSchedule,
+    sampler: &WindowSampler,
+    a: &TrainArgs,
+) -> Result<f64> {
+    let ck = a.out.join(format!("{name}.ckpt"));
+    let csv_path = a.out.join(format!("{name}.csv"));
+    if a.resume && ck.exists() {
+        t.load_checkpoint(&ck)?;
+        println!("{name}: resumed at step {}", t.steps_done());
+    }
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)?;
+    if t.steps_done() == 0 {
+        csv.set_len(0)?;
+    }
+    let total = schedule.total_steps();
+    let bar = ProgressBar::new(total as u64).with_position(t.steps_done() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>16} [{elapsed_precise}] {bar:30} {pos}/{len} ETA {eta} {msg}",
+        )
+        .expect("template"),
+    );
+    bar.set_prefix(name.to_string());
+    let started = Instant::now();
+    let mut last_ck = Instant::now();
+    let mut header_done = t.steps_done() > 0;
+    let mut ema: Option<f32> = None;
+    while t.steps_done() < total {
+        let t0 = Instant::now();
+        let (terms, missing) = t.step(sampler)?;
+        if missing > 0 {
+            bail!("{name}: {missing} trained variables got no gradient");
+        }
+        let rate = schedule.batch as f64 / t0.elapsed().as_secs_f64();
+        if !header_done {
+            writeln!(
+                csv,
+                "step,epoch,lr,windows_per_s,{}",
+                terms.iter().map(|x| x.0).collect::<Vec<_>>().join(",")
+            )?;
+            header_done = true;
+        }
+        let step = t.steps_done();
+        let epoch = (step - 1) / schedule.steps_per_epoch;
+        writeln!(
+            csv,
+            "{},{},{:e},{:.1},{}",
+            step,
+            epoch,
+            schedule.lr_at(epoch),
+            rate,
+            terms
+                .iter()
+                .map(|x| format!("{:.6}", x.1))
+                .collect::<Vec<_>>()
+                .join(",")
+        )?;
+        let v = terms[0].1;
+        ema = Some(ema.map_or(v, |e| 0.95 * e + 0.05 * v));
+        bar.set_message(format!(
+            "loss {:.4} (avg {:.4}) {rate:.0} win/s",
+            v,
+            ema.unwrap_or(v)
+        ));
+        bar.inc(1);
+        if last_ck.elapsed().as_secs() >= a.checkpoint_every {
+            t.save_checkpoint(&ck)?;
+            csv.flush()?;
+            last_ck = Instant::now();
+        }
+    }
+    bar.finish();
+    t.save_checkpoint(&ck)?;
+    csv.flush()?;
+    crate::plot::loss_curve(&csv_path, &a.out.join(format!("{name}.png")), name)?;
+    Ok(started.elapsed().as_secs_f64())
+}
+
+/// `sage train baseline`: the AvatarPoser-style regression baseline (`--preset regression-64`
+/// by default), one stage with the SAGE decoder's loss and optimiser settings.
+fn run_baseline(a: &TrainArgs) -> Result<()> {
+    let preset = if a.preset.starts_with("regression") {
+        a.preset.as_str()
+    } else {
+        "regression-64"
+    };
+    let weights = a.out.join("weights.safetensors");
+    let mut cfg = if weights.exists() {
+        let bytes = std::fs::read(&weights)?;
+        sage_model::io::load_regression(&bytes, &weights.display().to_string())?.config
+    } else {
+        RegressionConfig::preset(preset).with_context(|| {
+            format!(
+                "unknown regression preset `{preset}` (one of {:?})",
+                sage_model::baseline::REGRESSION_PRESETS
+            )
+        })?
+    };
+    if let Some(c) = &a.canonicalization {
+        cfg.canonicalization = serde_json::from_str(&format!("\"{c}\""))
+            .with_context(|| format!("canonicalization `{c}`"))?;
+    }
+    let clips = train_data(&a.data, &a.split)?;
+    let augment = if a.no_augment {
+        Augment::off()
+    } else {
+        Augment::default()
+    };
+    let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);
+    let (e, s, b) = default_baseline_schedule();
+    let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
+    let schedule = StageSchedule::official(
+        Stage::Decoder,
+        a.epochs.unwrap_or(e),
+        a.steps_per_epoch.unwrap_or(scale(s)),
+        a.batch.unwrap_or(b),
+    );
+    let mut t = RegressionTrainer::new(&cfg, schedule.clone(), a.seed)?;
+    println!(
+        "training `{}` ({:?}, {} parameters) on {} clips, augment {}, out {}",
+        cfg.name,
+        cfg.canonicalization,
+        sage_model::baseline::parameter_count(&t.varmap),
+        sampler.num_clips(),
+        if a.no_augment { "off" } else { "on" },
+        a.out.display()
+    );
+    let name = sage_model::train::REGRESSION_STAGE;
+    let secs = run_loop(&mut t, name, &schedule, &sampler, a)?;
+    sage_model::io::save_regression(&weights, &cfg, &t.tensors())?;
+    std::fs::write(
+        a.out.join(format!("{name}.done.json")),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "stage": name, "steps": schedule.total_steps(), "schedule": schedule,
+            "seconds_this_run": secs, "seed": a.seed, "augment": augment,
+            "canonicalization": cfg.canonicalization,
+        }))?,
+    )?;
+    println!(
+        "{name}: {} steps in {:.1} min this run",
+        schedule.total_steps(),
+        secs / 60.0
+    );
+    Ok(())
+}
+
+/// The baseline's schedule at budget 1: (epochs, steps per epoch, batch). Its wall time on one
+/// thread is about the shipped SAGE schedule's (`docs/ablations.md`).
+fn default_baseline_schedule() -> (usize, usize, usize) {
+    (8, 1000, 64)
 }

@@ -25,10 +25,8 @@ fn main() -> anyhow::Result<()> {
         cfg.canonicalization,
     );
     let b = s.batch(256, 1, &Device::Cpu)?;
-    for (vq, part) in [
-        (&model.vqvae_upper, sage_model::vqvae::Part::Upper),
-        (&model.vqvae_lower, sage_model::vqvae::Part::Lower),
-    ] {
+    for vq in std::iter::once(&model.vqvae_upper).chain(model.vqvae_lower.as_ref()) {
+        let part = vq.part();
         let idx = Tensor::from_vec(
             part.joints().iter().map(|&j| j as u32).collect::<Vec<_>>(),
             part.joints().len(),

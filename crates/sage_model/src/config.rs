@@ -127,6 +127,13 @@ pub struct SageConfig {
     /// structure: no `down_dim_init`, `align_net`).
     #[serde(default = "yes")]
     pub stratified: bool,
+    /// `true` (SAGE): separate upper- and lower-body VQ-VAEs and diffusion models. `false`: the
+    /// paper's "w/o disentanglement" ablation — one full-body VQ-VAE (all 22 joints, sized by
+    /// `vqvae_upper`) and one diffusion model (sized by `diffusion_upper`), stored under the
+    /// `vqvae_upper` / `diffusion_upper` names; no lower-body networks, and the decoder takes the
+    /// one latent. `stratified` is then meaningless.
+    #[serde(default = "yes")]
+    pub disentangled: bool,
 }
 
 fn unit_scale() -> [f32; 2] {
@@ -192,6 +199,7 @@ impl SageConfig {
             canonicalization: Canonicalization::World,
             latent_scale: unit_scale(),
             stratified: true,
+            disentangled: true,
         }
     }
 
@@ -243,7 +251,13 @@ impl SageConfig {
             canonicalization: Canonicalization::World,
             latent_scale: unit_scale(),
             stratified: true,
+            disentangled: true,
         }
+    }
+
+    /// Number of latents the decoder takes (2 disentangled, 1 not).
+    pub fn n_latents(&self) -> usize {
+        if self.disentangled { 2 } else { 1 }
     }
 
     /// A preset by name (see [`PRESETS`]).

@@ -34,7 +34,11 @@ impl FullBodyDecoder {
             cond_encoder: Conv1x1::new(3, d.cond_joints, vb.pp("cond_encoder"))?,
             cond_encoder2: linear(d.cond_joints * 18, d.cond_dim, vb.pp("cond_encoder2"))?,
             sparse_up_conv: Conv1x1::new(cfg.window, cfg.window / 2, vb.pp("sparse_up_conv"))?,
-            post_quant_emb: linear(d.cond_dim + 2 * cfg.latent_dim, w, vb.pp("post_quant_emb"))?,
+            post_quant_emb: linear(
+                d.cond_dim + cfg.n_latents() * cfg.latent_dim,
+                w,
+                vb.pp("post_quant_emb"),
+            )?,
             stack: Stack::new(
                 w,
                 d.stack.heads,
@@ -49,11 +53,12 @@ impl FullBodyDecoder {
         })
     }
 
-    /// `(B, 20, 132)` local 6D rotations from latents `(B, 10, latent)` and sparse `(B, 20, 3, 18)`.
+    /// `(B, 20, 132)` local 6D rotations from latents `(B, 10, latent)` and sparse `(B, 20, 3, 18)`
+    /// (`lower` is `None` for the non-disentangled ablation: `upper` is then the full-body latent).
     pub fn forward(
         &self,
         upper: &Tensor,
-        lower: &Tensor,
+        lower: Option<&Tensor>,
         sparse: &Tensor,
         train: bool,
     ) -> Result<Tensor> {
@@ -64,9 +69,11 @@ impl FullBodyDecoder {
         let c = self
             .sparse_up_conv
             .forward(&self.cond_encoder2.forward(&c.reshape((b, t, ()))?)?)?;
-        let x = self
-            .post_quant_emb
-            .forward(&Tensor::cat(&[&c, upper, lower], 2)?)?;
+        let x = match lower {
+            Some(lower) => Tensor::cat(&[&c, upper, lower], 2)?,
+            None => Tensor::cat(&[&c, upper], 2)?,
+        };
+        let x = self.post_quant_emb.forward(&x)?;
         let x = self.stack.blocks(&x, train)?;
         let x = self.stack.finish(&self.up_conv.forward(&x)?, train)?;
         Tensor::cat(&[self.reg_root.forward(&x)?, self.reg_body.forward(&x)?], 2)
@@ -75,7 +82,12 @@ impl FullBodyDecoder {
     /// Only the last frame `(B, 132)` (what inference keeps). The transposed convolution's last
     /// output frame depends on the last two latent frames only, but the stack before it mixes
     /// all of them, so this is the full forward and a slice.
-    pub fn forward_last(&self, upper: &Tensor, lower: &Tensor, sparse: &Tensor) -> Result<Tensor> {
+    pub fn forward_last(
+        &self,
+        upper: &Tensor,
+        lower: Option<&Tensor>,
+        sparse: &Tensor,
+    ) -> Result<Tensor> {
         let y = self.forward(upper, lower, sparse, false)?;
         let t = y.dim(1)?;
         y.narrow(1, t - 1, 1)?.squeeze(1)

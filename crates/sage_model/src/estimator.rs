@@ -140,14 +140,21 @@ pub fn reference_windows(
     let nl = Tensor::from_slice(noise_l, (b, half, lat), dev)?;
     let cu = model.diffusion_upper.condition(&sparse)?;
     let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
-    let cl = model.diffusion_lower.condition(&sparse)?;
-    let lower = model
-        .diffusion_lower
-        .sample(&nl, cfg.stratified.then_some(&upper), &cl)?;
-    let [su, sl] = cfg.latent_scale;
+    let lower = match &model.diffusion_lower {
+        Some(d) => {
+            let cl = d.condition(&sparse)?;
+            let lower = d.sample(&nl, cfg.stratified.then_some(&upper), &cl)?;
+            Some((lower * cfg.latent_scale[1] as f64)?)
+        }
+        None => None,
+    };
     model
         .decoder
-        .forward_last(&(upper * su as f64)?, &(lower * sl as f64)?, &sparse)?
+        .forward_last(
+            &(upper * cfg.latent_scale[0] as f64)?,
+            lower.as_ref(),
+            &sparse,
+        )?
         .flatten_all()?
         .to_vec1()
 }
@@ -369,21 +376,18 @@ impl Estimator {
     }
 }
 
-/// The windows of a feature sequence (first frame repeated in front) and their noise, for
-/// windows `range`.
-fn clip_windows(
-    cfg: &crate::SageConfig,
+/// The canonicalised windows `(B, T, 54)` ending at frames `range` of a feature sequence (the
+/// first frame repeated in front) and the yaw each canonicalisation took out.
+pub fn feature_windows(
+    window: usize,
+    canonicalization: crate::Canonicalization,
     features: &SparseFeatures,
-    seed: u64,
     range: std::ops::Range<usize>,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
-    let (t, half, lat) = (cfg.window, cfg.window / 2, cfg.latent_dim);
+) -> (Vec<f32>, Vec<f32>) {
+    let t = window;
     let frame = |i: isize| -> &[f32] { features.frame(i.max(0) as usize) };
-    let b = range.len();
-    let mut windows = Vec::with_capacity(b * t * FEATURE_DIM);
-    let mut yaws = Vec::with_capacity(b);
-    let mut nu = Vec::with_capacity(b * half * lat);
-    let mut nl = Vec::with_capacity(b * half * lat);
+    let mut windows = Vec::with_capacity(range.len() * t * FEATURE_DIM);
+    let mut yaws = Vec::with_capacity(range.len());
     for i in range {
         let mut w: Vec<f32> = (0..t)
             .flat_map(|k| {
@@ -392,12 +396,30 @@ fn clip_windows(
                     .copied()
             })
             .collect();
-        yaws.push(canonicalize(&mut w, cfg.canonicalization));
+        yaws.push(canonicalize(&mut w, canonicalization));
         windows.extend(w);
+    }
+    (windows, yaws)
+}
+
+/// The windows of a feature sequence (first frame repeated in front) and their noise, for
+/// windows `range`.
+fn clip_windows(
+    cfg: &crate::SageConfig,
+    features: &SparseFeatures,
+    seed: u64,
+    range: std::ops::Range<usize>,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+    let b = range.len();
+    let mut nu = Vec::with_capacity(b * half * lat);
+    let mut nl = Vec::with_capacity(b * half * lat);
+    for i in range.clone() {
         let (u, l) = window_noise(seed, i as u64, half, lat, cfg.sampler.init_noise);
         nu.extend(u);
         nl.extend(l);
     }
+    let (windows, yaws) = feature_windows(cfg.window, cfg.canonicalization, features, range);
     (windows, nu, nl, yaws)
 }
 

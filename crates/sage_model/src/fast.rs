@@ -685,14 +685,18 @@ impl Decoder {
         let n = batch * l;
         self.cond
             .forward(sparse, batch, window, &mut ws.a, &mut ws.cond);
-        let cin = self.cond_dim + 2 * lat;
+        // `lo` is empty for a non-disentangled model (one latent)
+        let n_lat = if lo.is_empty() { 1 } else { 2 };
+        let cin = self.cond_dim + n_lat * lat;
         ws.cat.resize(n * cin, 0.0);
         for r in 0..n {
             let dst = &mut ws.cat[r * cin..(r + 1) * cin];
             dst[..self.cond_dim]
                 .copy_from_slice(&ws.cond[r * self.cond_dim..(r + 1) * self.cond_dim]);
             dst[self.cond_dim..self.cond_dim + lat].copy_from_slice(&up[r * lat..(r + 1) * lat]);
-            dst[self.cond_dim + lat..].copy_from_slice(&lo[r * lat..(r + 1) * lat]);
+            if n_lat == 2 {
+                dst[self.cond_dim + lat..].copy_from_slice(&lo[r * lat..(r + 1) * lat]);
+            }
         }
         ws.h.resize(n * w, 0.0);
         linear(&ws.cat, n, cin, &self.pq_w, Some(&self.pq_b), w, &mut ws.h);
@@ -790,7 +794,8 @@ pub struct FastModel {
     /// The configuration.
     pub config: SageConfig,
     upper: Diffusion,
-    lower: Diffusion,
+    /// `None` for a non-disentangled model.
+    lower: Option<Diffusion>,
     decoder: Decoder,
     gru: Vec<GruLayer>,
     out_w: Vec<f32>,
@@ -816,7 +821,10 @@ impl FastModel {
         Ok(Self {
             config: config.clone(),
             upper: Diffusion::new(config, tensors, false)?,
-            lower: Diffusion::new(config, tensors, true)?,
+            lower: config
+                .disentangled
+                .then(|| Diffusion::new(config, tensors, true))
+                .transpose()?,
             decoder: Decoder::new(config, tensors)?,
             gru,
             out_w: get(tensors, "refiner.linear.weight")?,
@@ -860,7 +868,8 @@ impl FastModel {
     }
 
     /// Stage 2: samples the lower-body latents in place from their initial noise, conditioned on
-    /// the windows and on the sampled upper latents.
+    /// the windows and on the sampled upper latents. Does nothing for a non-disentangled model
+    /// (its one latent is sampled by [`FastModel::sample_upper`]).
     pub fn sample_lower(
         &self,
         windows: &[f32],
@@ -869,14 +878,16 @@ impl FastModel {
         latent: &mut [f32],
         ws: &mut Workspace,
     ) {
-        self.lower.sample(
-            windows,
-            batch,
-            self.config.window,
-            self.config.stratified.then_some(upper),
-            latent,
-            ws,
-        );
+        if let Some(lower) = &self.lower {
+            lower.sample(
+                windows,
+                batch,
+                self.config.window,
+                self.config.stratified.then_some(upper),
+                latent,
+                ws,
+            );
+        }
     }
 
     /// Stage 3: the full-body decoder's last frame `(B, 132)` from both sampled latents
@@ -892,7 +903,12 @@ impl FastModel {
         let cfg = &self.config;
         let (t, lat) = (cfg.window, cfg.latent_dim);
         let [su, sl] = cfg.latent_scale;
-        let (up, lo) = (scaled(upper, su), scaled(lower, sl));
+        let up = scaled(upper, su);
+        let lo = if cfg.disentangled {
+            scaled(lower, sl)
+        } else {
+            std::borrow::Cow::Borrowed(&[][..])
+        };
         let mut out = vec![0.0; batch * 132];
         self.decoder
             .forward_last(windows, &up, &lo, batch, t, lat, ws, &mut out);

@@ -123,18 +123,82 @@ pub fn save(
     cfg: &SageConfig,
     tensors: &HashMap<String, Tensor>,
 ) -> candle_core::Result<()> {
+    let json = serde_json::to_string(cfg).map_err(candle_core::Error::msg)?;
+    save_with(path.as_ref(), "sage_config", json, tensors)
+}
+
+fn save_with(
+    path: &Path,
+    key: &str,
+    json: String,
+    tensors: &HashMap<String, Tensor>,
+) -> candle_core::Result<()> {
     let mut meta = HashMap::new();
     meta.insert("format".to_string(), FORMAT.to_string());
-    meta.insert(
-        "sage_config".to_string(),
-        serde_json::to_string(cfg).map_err(candle_core::Error::msg)?,
-    );
-    let path = path.as_ref();
+    meta.insert(key.to_string(), json);
     let tmp = path.with_extension("safetensors.tmp");
     let mut sorted: Vec<(&String, &Tensor)> = tensors.iter().collect();
     sorted.sort_by(|a, b| a.0.cmp(b.0));
     safetensors::serialize_to_file(sorted, Some(meta), &tmp).map_err(candle_core::Error::wrap)?;
     std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
+}
+
+/// The metadata key holding a regression baseline's config (instead of `sage_config`).
+pub const REGRESSION_KEY: &str = "regression_config";
+
+/// What a weight file holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightKind {
+    /// A SAGE model (`sage_config`).
+    Sage,
+    /// The regression baseline (`regression_config`, [`crate::baseline`]).
+    Regression,
+}
+
+/// Tells a SAGE weight file from a regression-baseline one by its metadata.
+pub fn weight_kind(bytes: &[u8], file: &str) -> Result<WeightKind, LoadError> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let m = meta.metadata().clone().unwrap_or_default();
+    if m.contains_key("sage_config") {
+        Ok(WeightKind::Sage)
+    } else if m.contains_key(REGRESSION_KEY) {
+        Ok(WeightKind::Regression)
+    } else {
+        Err(LoadError::Config(
+            file.into(),
+            "neither `sage_config` nor `regression_config` in the metadata: not a sage weight file"
+                .into(),
+        ))
+    }
+}
+
+/// Saves the regression baseline's weights and config.
+pub fn save_regression(
+    path: impl AsRef<Path>,
+    cfg: &crate::baseline::RegressionConfig,
+    tensors: &HashMap<String, Tensor>,
+) -> candle_core::Result<()> {
+    let json = serde_json::to_string(cfg).map_err(candle_core::Error::msg)?;
+    save_with(path.as_ref(), REGRESSION_KEY, json, tensors)
+}
+
+/// Loads a regression-baseline weight file (every tensor the config needs must be there).
+pub fn load_regression(bytes: &[u8], file: &str) -> Result<crate::baseline::Regressor, LoadError> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let m = meta.metadata().clone().unwrap_or_default();
+    let json = m.get(REGRESSION_KEY).ok_or_else(|| {
+        LoadError::Config(file.into(), "no `regression_config` in the metadata".into())
+    })?;
+    let cfg: crate::baseline::RegressionConfig = serde_json::from_str(json)
+        .map_err(|e| LoadError::Config(file.into(), format!("bad `regression_config`: {e}")))?;
+    cfg.validate()
+        .map_err(|e| LoadError::Config(file.into(), format!("invalid config: {e}")))?;
+    let t = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
+        .map_err(|e| LoadError::Candle(file.into(), e))?;
+    let vb = VarBuilder::from_tensors(t, DType::F32, &Device::Cpu);
+    crate::baseline::Regressor::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))
 }
 
 /// The values of every variable of a `VarMap`.

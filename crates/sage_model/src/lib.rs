@@ -7,12 +7,14 @@
 //! One model per file, candle-transformers style (a config, `new(vb)`, `forward`):
 //! [`vqvae`] (+ [`quantizer`]), [`diffusion`] (+ [`schedule`]), [`decoder`], [`refiner`];
 //! [`nn`] holds the shared blocks, [`model`] puts them together, [`io`] reads and writes weight
-//! files, [`input`] shapes the sparse input and [`estimator`] runs inference.
+//! files, [`input`] shapes the sparse input and [`estimator`] runs inference. [`baseline`] is the
+//! AvatarPoser-style regression model the ablations compare against.
 
 #![warn(missing_docs)]
 // Index-heavy numeric kernels read better with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
+pub mod baseline;
 pub mod config;
 pub mod decoder;
 pub mod diffusion;

@@ -16,14 +16,14 @@ use rand_distr::Distribution;
 pub struct SageModel {
     /// The configuration.
     pub config: SageConfig,
-    /// Upper-body VQ-VAE (`vqvae_upper.`).
+    /// Upper-body VQ-VAE (`vqvae_upper.`); the full-body one when not disentangled.
     pub vqvae_upper: VqVae,
-    /// Lower-body VQ-VAE (`vqvae_lower.`).
-    pub vqvae_lower: VqVae,
-    /// Upper-body diffusion (`diffusion_upper.`).
+    /// Lower-body VQ-VAE (`vqvae_lower.`); `None` when not disentangled.
+    pub vqvae_lower: Option<VqVae>,
+    /// Upper-body diffusion (`diffusion_upper.`); the full-body one when not disentangled.
     pub diffusion_upper: LatentDiffusion,
-    /// Lower-body diffusion (`diffusion_lower.`).
-    pub diffusion_lower: LatentDiffusion,
+    /// Lower-body diffusion (`diffusion_lower.`); `None` when not disentangled.
+    pub diffusion_lower: Option<LatentDiffusion>,
     /// Full-body decoder (`decoder.`).
     pub decoder: FullBodyDecoder,
     /// Refiner (`refiner.`).
@@ -44,17 +44,34 @@ impl SageModel {
     /// Recomputes everything derived from the weights (call after the weights change).
     pub fn prepare(&mut self) -> Result<()> {
         self.diffusion_upper.precompute()?;
-        self.diffusion_lower.precompute()
+        match &mut self.diffusion_lower {
+            Some(d) => d.precompute(),
+            None => Ok(()),
+        }
     }
 
     /// Builds every network without precomputing (for training, or to list the parameters).
     pub fn new_unprepared(config: &SageConfig, vb: VarBuilder) -> Result<Self> {
         config.validate().map_err(candle_core::Error::msg)?;
         Ok(Self {
-            vqvae_upper: VqVae::new(config, Part::Upper, vb.pp("vqvae_upper"))?,
-            vqvae_lower: VqVae::new(config, Part::Lower, vb.pp("vqvae_lower"))?,
+            vqvae_upper: VqVae::new(
+                config,
+                if config.disentangled {
+                    Part::Upper
+                } else {
+                    Part::Full
+                },
+                vb.pp("vqvae_upper"),
+            )?,
+            vqvae_lower: config
+                .disentangled
+                .then(|| VqVae::new(config, Part::Lower, vb.pp("vqvae_lower")))
+                .transpose()?,
             diffusion_upper: LatentDiffusion::new(config, false, vb.pp("diffusion_upper"))?,
-            diffusion_lower: LatentDiffusion::new(config, true, vb.pp("diffusion_lower"))?,
+            diffusion_lower: config
+                .disentangled
+                .then(|| LatentDiffusion::new(config, true, vb.pp("diffusion_lower")))
+                .transpose()?,
             decoder: FullBodyDecoder::new(config, vb.pp("decoder"))?,
             refiner: Refiner::new(config, vb.pp("refiner"))?,
             device: vb.device().clone(),

@@ -21,6 +21,8 @@ pub enum Part {
     Upper,
     /// Joints `sage_body::skeleton::LOWER_BODY`.
     Lower,
+    /// All 22 joints (the "w/o disentanglement" ablation, `SageConfig::disentangled = false`).
+    Full,
 }
 
 impl Part {
@@ -29,9 +31,20 @@ impl Part {
         match self {
             Part::Upper => &sage_body::skeleton::UPPER_BODY,
             Part::Lower => &sage_body::skeleton::LOWER_BODY,
+            Part::Full => &ALL_JOINTS,
         }
     }
 }
+
+const ALL_JOINTS: [usize; sage_body::NUM_JOINTS] = {
+    let mut a = [0; sage_body::NUM_JOINTS];
+    let mut i = 0;
+    while i < a.len() {
+        a[i] = i;
+        i += 1;
+    }
+    a
+};
 
 /// One VQ-VAE.
 #[derive(Clone, Debug)]
@@ -54,7 +67,7 @@ impl VqVae {
     /// Builds the VQ-VAE of `part`.
     pub fn new(cfg: &SageConfig, part: Part, vb: VarBuilder) -> Result<Self> {
         let v: &VqVaeConfig = match part {
-            Part::Upper => &cfg.vqvae_upper,
+            Part::Upper | Part::Full => &cfg.vqvae_upper,
             Part::Lower => &cfg.vqvae_lower,
         };
         let j = part.joints().len();

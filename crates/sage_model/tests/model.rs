@@ -69,7 +69,7 @@ fn every_preset_builds_and_every_module_has_the_right_shapes() {
         let b = 2;
         let (t, l) = (cfg.window, cfg.latent_dim);
         let sparse = Tensor::zeros((b, t, 3, 18), DType::F32, &Device::Cpu).unwrap();
-        for (vq, j) in [(&m.vqvae_upper, 14), (&m.vqvae_lower, 9)] {
+        for (vq, j) in [(&m.vqvae_upper, 14), (m.vqvae_lower.as_ref().unwrap(), 9)] {
             let rot = Tensor::zeros((b, t, j, 6), DType::F32, &Device::Cpu).unwrap();
             let z = vq.encode(&rot, &sparse, false).unwrap();
             assert_eq!(z.dims(), &[b, t / 2, l], "{name} encoder");
@@ -85,17 +85,21 @@ fn every_preset_builds_and_every_module_has_the_right_shapes() {
         let cu = m.diffusion_upper.condition(&sparse).unwrap();
         let up = m.diffusion_upper.sample(&noise, None, &cu).unwrap();
         assert_eq!(up.dims(), &[b, t / 2, l]);
-        let cl = m.diffusion_lower.condition(&sparse).unwrap();
-        let lo = m.diffusion_lower.sample(&noise, Some(&up), &cl).unwrap();
+        let dl = m.diffusion_lower.as_ref().unwrap();
+        let cl = dl.condition(&sparse).unwrap();
+        let lo = dl.sample(&noise, Some(&up), &cl).unwrap();
         assert_eq!(lo.dims(), &[b, t / 2, l]);
         assert!(
-            m.diffusion_lower.sample(&noise, None, &cl).is_err(),
+            dl.sample(&noise, None, &cl).is_err(),
             "lower needs the upper latent"
         );
-        let y = m.decoder.forward(&up, &lo, &sparse, false).unwrap();
+        let y = m.decoder.forward(&up, Some(&lo), &sparse, false).unwrap();
         assert_eq!(y.dims(), &[b, t, 132], "{name} decoder");
         assert_eq!(
-            m.decoder.forward_last(&up, &lo, &sparse).unwrap().dims(),
+            m.decoder
+                .forward_last(&up, Some(&lo), &sparse)
+                .unwrap()
+                .dims(),
             &[b, 132]
         );
         let r = m.refiner.forward_seq(&y).unwrap();
@@ -282,6 +286,38 @@ fn parallel_diffusion_ablation_drops_the_upper_input_and_engine_still_equals_can
     v.as_object_mut().unwrap().remove("stratified");
     let old: SageConfig = serde_json::from_value(v).unwrap();
     assert!(old.stratified);
+}
+
+#[test]
+fn non_disentangled_ablation_has_one_vqvae_and_one_diffusion_and_engine_equals_candle() {
+    let mut cfg = SageConfig::preset("tiny").unwrap();
+    cfg.disentangled = false;
+    let names = sage_model::io::expected_tensors(&cfg).unwrap();
+    assert!(!names.keys().any(|k| k.starts_with("vqvae_lower.")));
+    assert!(!names.keys().any(|k| k.starts_with("diffusion_lower.")));
+    // the full-body VQ-VAE decodes all 22 joints; the decoder takes one latent
+    let w = cfg.vqvae_upper.encoder.width;
+    assert_eq!(names["vqvae_upper.reg_body.2.weight"], vec![22 * 6, w]);
+    assert_eq!(
+        names["decoder.post_quant_emb.weight"],
+        vec![
+            cfg.decoder.stack.width,
+            cfg.decoder.cond_dim + cfg.latent_dim
+        ]
+    );
+    let (m, vm) = SageModel::random(&cfg, 3, &Device::Cpu).unwrap();
+    let e = engine(&m, &vm);
+    let f = features(16);
+    let a = estimate_clip_reference(&m, &f, 5, 7, true).unwrap();
+    let b = estimate_clip(&e, &f, 5, 7, true).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        assert!(max_diff(&x.rot6d, &y.rot6d) <= 1e-4);
+    }
+    let mut v: serde_json::Value =
+        serde_json::to_value(SageConfig::preset("tiny").unwrap()).unwrap();
+    v.as_object_mut().unwrap().remove("disentangled");
+    let old: SageConfig = serde_json::from_value(v).unwrap();
+    assert!(old.disentangled, "old files are disentangled");
 }
 
 #[test]

@@ -64,12 +64,21 @@ fn every_trained_parameter_gets_a_gradient_in_every_stage() {
         cfg.stratified = stratified; // false: the parallel-diffusion ablation
         every_parameter_gets_a_gradient(&cfg);
     }
+    // the "w/o disentanglement" ablation: one full-body VQ-VAE and one diffusion model
+    let mut cfg = SageConfig::preset("tiny").unwrap();
+    cfg.disentangled = false;
+    every_parameter_gets_a_gradient(&cfg);
 }
 
 fn every_parameter_gets_a_gradient(cfg: &SageConfig) {
     let smp = sampler(cfg);
     let mut weights: Option<HashMap<String, Tensor>> = None;
     for stage in Stage::ALL {
+        if !stage.applies(cfg) {
+            let s = StageSchedule::official(stage, 1, 1, 8);
+            assert!(Trainer::new(cfg, weights.as_ref(), stage, s, 10).is_err());
+            continue;
+        }
         let mut t = trainer_for(cfg, stage, weights.as_ref(), 1);
         let names = t.trained_names();
         assert!(!names.is_empty(), "{stage:?} trains something");
@@ -140,4 +149,95 @@ fn resume_continues_bit_for_bit() {
     // a checkpoint of another stage is refused
     let mut other = trainer(Stage::Decoder, None, 6);
     assert!(other.load_checkpoint(&ck).is_err());
+}
+
+#[test]
+fn regression_baseline_trains_resumes_and_round_trips() {
+    use sage_model::baseline::{RegressionConfig, estimate_clip_regression};
+    use sage_model::train::RegressionTrainer;
+    let mut cfg = RegressionConfig::preset("regression-64").unwrap();
+    cfg.stack.width = 32;
+    cfg.stack.mlp = 64;
+    cfg.stack.layers = 1;
+    let smp = WindowSampler::new(
+        clips(),
+        cfg.window,
+        sage_motion::dataset::Augment::default(),
+        cfg.canonicalization,
+    );
+    let mut sched = StageSchedule::official(Stage::Decoder, 1, 40, 16);
+    sched.lr = 1e-3;
+    let held = smp.batch(32, 999, &candle_core::Device::Cpu).unwrap();
+    let eval = |t: &RegressionTrainer| {
+        let b = held.sparse.dim(0).unwrap();
+        let pred = t.model.forward(&held.sparse, false).unwrap();
+        let target = sage_model::train::stages::last_frame(&held.rot6d)
+            .unwrap()
+            .reshape((b, 132))
+            .unwrap();
+        sage_model::train::stages::pose_loss(&pred, &target, &held.pos_last)
+            .unwrap()
+            .1[0]
+            .1
+    };
+    let mut t = RegressionTrainer::new(&cfg, sched.clone(), 4).unwrap();
+    let before = eval(&t);
+    for _ in 0..40 {
+        let (_, missing) = t.step(&smp).unwrap();
+        assert_eq!(missing, 0, "every parameter gets a gradient");
+    }
+    let after = eval(&t);
+    assert!(after < 0.8 * before, "loss {before} → {after}");
+
+    // resume: 3 + checkpoint + 3 steps = 6 straight steps, bit for bit
+    let dir = tempfile::tempdir().unwrap();
+    let mut straight = RegressionTrainer::new(&cfg, sched.clone(), 5).unwrap();
+    let mut first = RegressionTrainer::new(&cfg, sched.clone(), 5).unwrap();
+    for _ in 0..3 {
+        straight.step(&smp).unwrap();
+        first.step(&smp).unwrap();
+    }
+    let ck = dir.path().join("baseline.ckpt");
+    first.save_checkpoint(&ck).unwrap();
+    let mut resumed = RegressionTrainer::new(&cfg, sched, 5).unwrap();
+    resumed.load_checkpoint(&ck).unwrap();
+    for _ in 0..3 {
+        straight.step(&smp).unwrap();
+        resumed.step(&smp).unwrap();
+    }
+    let (a, b) = (straight.tensors(), resumed.tensors());
+    for (k, v) in &a {
+        let d = (v - &b[k]).unwrap().abs().unwrap().max_all().unwrap();
+        assert_eq!(d.to_scalar::<f32>().unwrap(), 0.0, "{k}");
+    }
+
+    // weight file: kind detected, loads back to the same outputs
+    let w = dir.path().join("w.safetensors");
+    sage_model::io::save_regression(&w, &cfg, &t.tensors()).unwrap();
+    let bytes = std::fs::read(&w).unwrap();
+    assert_eq!(
+        sage_model::io::weight_kind(&bytes, "w").unwrap(),
+        sage_model::io::WeightKind::Regression
+    );
+    let loaded = sage_model::io::load_regression(&bytes, "w").unwrap();
+    assert!(sage_model::io::load_engine(&w).is_err(), "not a SAGE file");
+    let f = sage_motion::features::SparseFeatures::from_clip(
+        &clips()[0],
+        &sage_body::Skeleton::smpl_mean(),
+    );
+    let p = estimate_clip_regression(&loaded, &f, 7).unwrap();
+    let q = estimate_clip_regression(&t.model, &f, 64).unwrap();
+    assert_eq!(p.len(), f.num_frames());
+    for (x, y) in p.iter().zip(&q) {
+        let d = x
+            .rot6d
+            .iter()
+            .zip(&y.rot6d)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(d <= 1e-5, "{d}");
+    }
+    // truncated file: a clear error, no panic
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(sage_model::io::load_regression(&std::fs::read(&w).unwrap(), "w").is_err());
 }

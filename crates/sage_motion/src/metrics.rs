@@ -177,6 +177,25 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
     m
 }
 
+impl Metrics {
+    /// The eight metrics of the paper's table as Markdown cells (`a | b | … | h`, two decimals):
+    /// MPJRE, MPJPE, MPJVE, Jitter, Hand PE, Upper PE, Lower PE, Root PE.
+    pub fn cells(&self) -> String {
+        [
+            self.mpjre,
+            self.mpjpe,
+            self.mpjve,
+            self.jitter,
+            self.hand_pe,
+            self.upper_pe,
+            self.lower_pe,
+            self.root_pe,
+        ]
+        .map(|v| format!("{v:.2}"))
+        .join(" | ")
+    }
+}
+
 /// The paper's table (Markdown), one row per `(label, metrics)`.
 pub fn format_table(rows: &[(&str, Metrics)]) -> String {
     let mut s = String::from(
@@ -184,15 +203,8 @@ pub fn format_table(rows: &[(&str, Metrics)]) -> String {
     );
     for (label, m) in rows {
         s.push_str(&format!(
-            "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-            m.mpjre,
-            m.mpjpe,
-            m.mpjve,
-            m.jitter,
-            m.hand_pe,
-            m.upper_pe,
-            m.lower_pe,
-            m.root_pe,
+            "| {label} | {} | {:.2} |\n",
+            m.cells(),
             m.gt_jitter
         ));
     }

@@ -138,6 +138,12 @@ impl Trainer {
         seed: u64,
         device: &Device,
     ) -> Result<Self> {
+        if !stage.applies(config) {
+            candle_core::bail!(
+                "stage {} does not exist for a model that is not disentangled",
+                stage.name()
+            );
+        }
         let dev = device.clone();
         let (_, cpu) = SageModel::random(config, seed, &Device::Cpu)?;
         let varmap = if dev.is_cpu() {
@@ -262,61 +268,14 @@ impl Trainer {
 
     /// Writes a checkpoint: weights, optimiser moments, step.
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
-        let mut t: HashMap<String, Tensor> = self
-            .tensors()
-            .into_iter()
-            .map(|(k, v)| (format!("w.{k}"), v))
-            .collect();
-        t.extend(self.opt.state());
-        let mut meta = HashMap::new();
-        meta.insert("format".to_string(), "sage-checkpoint/1".to_string());
-        meta.insert(
-            "sage_config".to_string(),
-            serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?,
-        );
-        meta.insert("stage".to_string(), self.stage.name().to_string());
-        meta.insert("step".to_string(), self.step.to_string());
-        meta.insert("seed".to_string(), self.seed.to_string());
-        meta.insert(
-            "schedule".to_string(),
-            serde_json::to_string(&self.schedule).map_err(candle_core::Error::msg)?,
-        );
-        let tmp = path.with_extension("tmp");
-        let mut sorted: Vec<(&String, &Tensor)> = t.iter().collect();
-        sorted.sort_by(|a, b| a.0.cmp(b.0));
-        safetensors::serialize_to_file(sorted, Some(meta), &tmp)
-            .map_err(candle_core::Error::wrap)?;
-        std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
+        let json = serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?;
+        let run = (self.stage.name(), self.step, self.seed, &self.schedule);
+        write_checkpoint(path, &self.tensors(), &self.opt, ("sage_config", json), run)
     }
 
     /// Resumes from a checkpoint written by [`Trainer::save_checkpoint`] for the same stage.
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
-        let bytes = std::fs::read(path).map_err(candle_core::Error::wrap)?;
-        let (_, meta) =
-            safetensors::SafeTensors::read_metadata(&bytes).map_err(candle_core::Error::wrap)?;
-        let m = meta.metadata().clone().unwrap_or_default();
-        if m.get("stage").map(String::as_str) != Some(self.stage.name()) {
-            candle_core::bail!(
-                "{}: checkpoint of stage {:?}, not {}",
-                path.display(),
-                m.get("stage"),
-                self.stage.name()
-            );
-        }
-        let step: usize = m
-            .get("step")
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| candle_core::Error::msg("checkpoint has no step"))?;
-        let t = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
-        {
-            let data = self.varmap.data().lock().expect("varmap lock");
-            for (k, v) in data.iter() {
-                let w = t
-                    .get(&format!("w.{k}"))
-                    .ok_or_else(|| candle_core::Error::msg(format!("checkpoint has no w.{k}")))?;
-                v.set(w)?;
-            }
-        }
+        let (t, step) = read_checkpoint(path, self.stage.name(), &self.varmap)?;
         self.opt.load_state(&t, step as u64)?;
         self.step = step;
         self.model.prepare()?;
@@ -326,6 +285,173 @@ impl Trainer {
                 &self.tensors(),
             )?);
         }
+        Ok(())
+    }
+}
+
+/// Writes weights (`w.<name>`), the optimiser's moments, the model config (`(key, json)`) and
+/// the run's `(stage, step, seed, schedule)` to a checkpoint file (atomically: a temporary file
+/// renamed).
+fn write_checkpoint(
+    path: &Path,
+    weights: &HashMap<String, Tensor>,
+    opt: &AdamW,
+    config: (&str, String),
+    (stage, step, seed, schedule): (&str, usize, u64, &StageSchedule),
+) -> Result<()> {
+    let mut t: HashMap<String, Tensor> = weights
+        .iter()
+        .map(|(k, v)| (format!("w.{k}"), v.clone()))
+        .collect();
+    t.extend(opt.state());
+    let schedule = serde_json::to_string(schedule).map_err(candle_core::Error::msg)?;
+    let m: HashMap<String, String> = [
+        ("format", "sage-checkpoint/1".to_string()),
+        (config.0, config.1),
+        ("stage", stage.to_string()),
+        ("step", step.to_string()),
+        ("seed", seed.to_string()),
+        ("schedule", schedule),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let tmp = path.with_extension("tmp");
+    let mut sorted: Vec<(&String, &Tensor)> = t.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    safetensors::serialize_to_file(sorted, Some(m), &tmp).map_err(candle_core::Error::wrap)?;
+    std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
+}
+
+/// Reads a checkpoint of `stage`: sets every variable of `varmap` from it and returns all its
+/// tensors (for the optimiser state) and the step.
+fn read_checkpoint(
+    path: &Path,
+    stage: &str,
+    varmap: &VarMap,
+) -> Result<(HashMap<String, Tensor>, usize)> {
+    let bytes = std::fs::read(path).map_err(candle_core::Error::wrap)?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(candle_core::Error::wrap)?;
+    let m = meta.metadata().clone().unwrap_or_default();
+    if m.get("stage").map(String::as_str) != Some(stage) {
+        candle_core::bail!(
+            "{}: checkpoint of stage {:?}, not {stage}",
+            path.display(),
+            m.get("stage"),
+        );
+    }
+    let step: usize = m
+        .get("step")
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| candle_core::Error::msg("checkpoint has no step"))?;
+    let t = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+    {
+        let data = varmap.data().lock().expect("varmap lock");
+        for (k, v) in data.iter() {
+            let w = t
+                .get(&format!("w.{k}"))
+                .ok_or_else(|| candle_core::Error::msg(format!("checkpoint has no w.{k}")))?;
+            v.set(w)?;
+        }
+    }
+    Ok((t, step))
+}
+
+/// Trains the regression baseline ([`crate::baseline`]): one stage, `baseline`, with the SAGE
+/// decoder's loss and optimiser settings.
+pub struct RegressionTrainer {
+    /// The variables.
+    pub varmap: VarMap,
+    /// The network (sharing the variables).
+    pub model: crate::baseline::Regressor,
+    opt: AdamW,
+    /// Its schedule.
+    pub schedule: StageSchedule,
+    /// Base seed.
+    pub seed: u64,
+    /// Steps done.
+    pub step: usize,
+}
+
+/// The stage name of the regression baseline (checkpoints, logs).
+pub const REGRESSION_STAGE: &str = "baseline";
+
+impl RegressionTrainer {
+    /// A trainer with seeded random weights. The schedule's optimiser settings are the SAGE
+    /// decoder's (`StageSchedule::official(Stage::Decoder, ..)`).
+    pub fn new(
+        config: &crate::baseline::RegressionConfig,
+        schedule: StageSchedule,
+        seed: u64,
+    ) -> Result<Self> {
+        let (model, varmap) = crate::baseline::Regressor::random(config, seed, &Device::Cpu)?;
+        let vars: Vec<(String, candle_core::Var)> = varmap
+            .data()
+            .lock()
+            .expect("varmap lock")
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        let opt = AdamW::new(
+            vars,
+            AdamWConfig {
+                lr: schedule.lr,
+                beta1: 0.9,
+                beta2: schedule.beta2,
+                eps: 1e-8,
+                weight_decay: schedule.weight_decay,
+            },
+        )?;
+        Ok(Self {
+            varmap,
+            model,
+            opt,
+            schedule,
+            seed,
+            step: 0,
+        })
+    }
+
+    /// One optimiser step; returns the loss terms and how many variables got no gradient.
+    pub fn step(&mut self, sampler: &WindowSampler) -> Result<(Terms, usize)> {
+        let epoch = self.step / self.schedule.steps_per_epoch.max(1);
+        self.opt.config.lr = self.schedule.lr_at(epoch);
+        let seed = (self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (0xBA5E << 48))
+            ^ (self.step as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
+        let batch = sampler.batch(self.schedule.batch, seed, &Device::Cpu)?;
+        let b = batch.sparse.dim(0)?;
+        let pred = self.model.forward(&batch.sparse, true)?;
+        let target = stages::last_frame(&batch.rot6d)?.reshape((b, 132))?;
+        let (loss, terms) = stages::pose_loss(&pred, &target, &batch.pos_last)?;
+        let missing = self.opt.backward_step(&loss)?;
+        self.step += 1;
+        Ok((terms, missing))
+    }
+
+    /// Every variable's value.
+    pub fn tensors(&self) -> HashMap<String, Tensor> {
+        crate::io::varmap_tensors(&self.varmap)
+    }
+
+    /// Writes a checkpoint.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
+        let json = serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?;
+        let run = (REGRESSION_STAGE, self.step, self.seed, &self.schedule);
+        write_checkpoint(
+            path,
+            &self.tensors(),
+            &self.opt,
+            (crate::io::REGRESSION_KEY, json),
+            run,
+        )
+    }
+
+    /// Resumes from a checkpoint written by [`RegressionTrainer::save_checkpoint`].
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
+        let (t, step) = read_checkpoint(path, REGRESSION_STAGE, &self.varmap)?;
+        self.opt.load_state(&t, step as u64)?;
+        self.step = step;
         Ok(())
     }
 }

@@ -59,6 +59,12 @@ impl Stage {
         }
     }
 
+    /// Whether the stage exists for `cfg`: the lower-body stages do not when the model is not
+    /// disentangled (`SageConfig::disentangled = false`).
+    pub fn applies(self, cfg: &crate::SageConfig) -> bool {
+        cfg.disentangled || !matches!(self, Stage::VqVaeLower | Stage::DiffusionLower)
+    }
+
     /// Weight-name prefixes this stage trains.
     pub fn trains(self) -> &'static [&'static str] {
         match self {
@@ -87,8 +93,8 @@ fn joint_index(joints: &[usize], dev: &Device) -> Result<Tensor> {
     )
 }
 
-/// The last frame `(B, 22, 6)` of the batch's rotations.
-fn last_frame(rot6d: &Tensor) -> Result<Tensor> {
+/// The last frame `(B, 22, 6)` of `(B, T, 22, 6)` rotations.
+pub fn last_frame(rot6d: &Tensor) -> Result<Tensor> {
     let t = rot6d.dim(1)?;
     rot6d.narrow(1, t - 1, 1)?.squeeze(1)
 }
@@ -123,7 +129,7 @@ pub fn stage_loss(
     seed: u64,
 ) -> Result<(Tensor, Terms)> {
     match stage {
-        Stage::VqVaeUpper => vqvae_loss(model, Part::Upper, batch, seed),
+        Stage::VqVaeUpper => vqvae_loss(model, model.vqvae_upper.part(), batch, seed),
         Stage::VqVaeLower => vqvae_loss(model, Part::Lower, batch, seed),
         Stage::DiffusionUpper => diffusion_loss(model, false, batch, seed),
         Stage::DiffusionLower => diffusion_loss(model, true, batch, seed),
@@ -135,10 +141,10 @@ pub fn stage_loss(
 
 fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result<(Tensor, Terms)> {
     let dev = batch.sparse.device();
-    let vq = if part == Part::Upper {
-        &model.vqvae_upper
+    let vq = if part == Part::Lower {
+        lower_vq(model)?
     } else {
-        &model.vqvae_lower
+        &model.vqvae_upper
     };
     let joints = part.joints();
     let (b, t) = (batch.sparse.dim(0)?, batch.sparse.dim(1)?);
@@ -181,7 +187,7 @@ fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result
         ("vq", scalar(&q.loss)?),
         ("fk", scalar(&fk)?),
     ];
-    if part == Part::Upper {
+    if part != Part::Lower {
         // hands after aligning the predicted head (15) with the tracked head
         let head = batch.trackers_last.i((.., 0..1, ..))?; // (B, 1, 3)
         let shift = (head - pred_pos.narrow(1, 15, 1)?)?;
@@ -196,13 +202,27 @@ fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result
     Ok((total, terms))
 }
 
+fn lower_vq(model: &SageModel) -> Result<&crate::vqvae::VqVae> {
+    model
+        .vqvae_lower
+        .as_ref()
+        .ok_or_else(|| candle_core::Error::msg("a non-disentangled model has no lower VQ-VAE"))
+}
+
+fn lower_diffusion(model: &SageModel) -> Result<&crate::diffusion::LatentDiffusion> {
+    model.diffusion_lower.as_ref().ok_or_else(|| {
+        candle_core::Error::msg("a non-disentangled model has no lower diffusion model")
+    })
+}
+
 /// Quantised VQ latent `(B, T/2, latent)` of one part of the batch (frozen VQ-VAE, no masking).
 fn quantized_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
-    let (vq, part) = if lower {
-        (&model.vqvae_lower, Part::Lower)
+    let vq = if lower {
+        lower_vq(model)?
     } else {
-        (&model.vqvae_upper, Part::Upper)
+        &model.vqvae_upper
     };
+    let part = vq.part();
     let rot = batch
         .rot6d
         .index_select(&joint_index(part.joints(), batch.sparse.device())?, 2)?;
@@ -265,7 +285,7 @@ fn diffusion_loss(
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let z = target_latent(model, lower, batch)?;
     let diff = if lower {
-        &model.diffusion_lower
+        lower_diffusion(model)?
     } else {
         &model.diffusion_upper
     };
@@ -340,27 +360,28 @@ fn decoder_loss(
     let nu = (gaussian(&shape, &mut rng, dev)? * cfg.sampler.init_noise as f64)?;
     let nl = (gaussian(&shape, &mut rng, dev)? * cfg.sampler.init_noise as f64)?;
     let cu = model.diffusion_upper.condition(&batch.sparse)?;
-    let cl = model.diffusion_lower.condition(&batch.sparse)?;
-    let (up, lo) = if finetune {
-        let up = model.diffusion_upper.sample_with_grad(&nu, None, &cu)?;
-        let lo = model.diffusion_lower.sample_with_grad(
-            &nl,
-            model.config.stratified.then_some(&up),
-            &cl,
-        )?;
-        (up, lo)
+    let up = if finetune {
+        model.diffusion_upper.sample_with_grad(&nu, None, &cu)?
     } else {
-        let up = model.diffusion_upper.sample(&nu, None, &cu)?.detach();
-        let lo = model
-            .diffusion_lower
-            .sample(&nl, model.config.stratified.then_some(&up), &cl)?
-            .detach();
-        (up, lo)
+        model.diffusion_upper.sample(&nu, None, &cu)?.detach()
+    };
+    let lo = match &model.diffusion_lower {
+        Some(d) => {
+            let cl = d.condition(&batch.sparse)?;
+            let upper = model.config.stratified.then_some(&up);
+            Some(if finetune {
+                d.sample_with_grad(&nl, upper, &cl)?
+            } else {
+                d.sample(&nl, upper, &cl)?.detach()
+            })
+        }
+        None => None,
     };
     let [su, sl] = cfg.latent_scale;
+    let lo = lo.map(|l| l * sl as f64).transpose()?;
     let y = model
         .decoder
-        .forward(&(up * su as f64)?, &(lo * sl as f64)?, &batch.sparse, true)?;
+        .forward(&(up * su as f64)?, lo.as_ref(), &batch.sparse, true)?;
     let t = y.dim(1)?;
     let pred = y.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, 132)
     let target = last_frame(&batch.rot6d)?.reshape((b, 132))?;

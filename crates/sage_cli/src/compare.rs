@@ -1,0 +1,225 @@
+//! `sage compare`: one table for many trained models — the eight metrics clean and with the
+//! headset model, per-frame latency, parameters and training time — as Markdown and JSON, and
+//! a PNG of accuracy against latency.
+
+use crate::eval::{EvalModel, evaluate};
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use plotters::prelude::*;
+use sage_motion::dataset::{Dataset, Split, SplitManifest};
+use sage_motion::metrics::Metrics;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// `LABEL=RUN` where RUN is a training folder (its `weights.safetensors` and `*.done.json`)
+    /// or a weight file; append `#no-refiner` to evaluate a SAGE model without its refiner.
+    /// Repeat for every row.
+    #[arg(long = "entry", required = true)]
+    pub entries: Vec<String>,
+    /// Dataset (.sagedata).
+    #[arg(long, default_value = "data/cmu.sagedata")]
+    pub data: PathBuf,
+    /// Split manifest.
+    #[arg(long, default_value = "data/split.toml")]
+    pub split_file: PathBuf,
+    /// Sampling seed.
+    #[arg(long, default_value_t = 10)]
+    pub seed: u64,
+    /// Streaming frames timed per model (batch 1, one thread is what a game gets: set
+    /// RAYON_NUM_THREADS=1).
+    #[arg(long, default_value_t = 300)]
+    pub frames: usize,
+    /// Output prefix: writes PREFIX.md, PREFIX.json, PREFIX.png.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// One row.
+#[derive(serde::Serialize)]
+struct Row {
+    label: String,
+    weights: String,
+    refiner: bool,
+    clean: Metrics,
+    noisy: Metrics,
+    /// Median streaming latency per frame, ms (SAGE: the inference engine; the regression
+    /// baseline: candle modules).
+    latency_ms: f64,
+    /// Which implementation was timed.
+    latency_of: &'static str,
+    parameters: usize,
+    /// Sum of `seconds_this_run` of the run's `*.done.json` files, minutes (None: unknown).
+    training_min: Option<f64>,
+}
+
+fn training_minutes(dir: &Path) -> Option<f64> {
+    let mut total = 0.0;
+    let mut any = false;
+    for e in std::fs::read_dir(dir).ok()? {
+        let p = e.ok()?.path();
+        if p.to_string_lossy().ends_with(".done.json") {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&p).ok()?).ok()?;
+            total += v["seconds_this_run"].as_f64()?;
+            any = true;
+        }
+    }
+    any.then_some(total / 60.0)
+}
+
+fn latency(model: &EvalModel, frames: usize) -> Result<(f64, &'static str)> {
+    Ok(match model {
+        EvalModel::Sage(m) => (crate::bench::streaming_latency(m, frames)?.median, "engine"),
+        EvalModel::Regression(m) => (
+            crate::bench::regression_latency(m, frames)?.median,
+            "candle",
+        ),
+    })
+}
+
+fn parameters(model: &EvalModel) -> Result<usize> {
+    Ok(match model {
+        EvalModel::Sage(m) => sage_model::io::expected_tensors(&m.config)?
+            .iter()
+            .filter(|(k, _)| !k.starts_with("vqvae_"))
+            .map(|(_, s)| s.iter().product::<usize>())
+            .sum(),
+        EvalModel::Regression(m) => {
+            let (_, vm) =
+                sage_model::baseline::Regressor::random(&m.config, 1, &candle_core::Device::Cpu)?;
+            sage_model::baseline::parameter_count(&vm)
+        }
+    })
+}
+
+pub fn run(a: CompareArgs) -> Result<()> {
+    let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
+    let m = SplitManifest::from_path(&a.split_file).map_err(anyhow::Error::msg)?;
+    let clips = m.select(&d, Some(Split::Test));
+    let mut rows = Vec::new();
+    for e in &a.entries {
+        let Some((label, rest)) = e.split_once('=') else {
+            bail!("--entry takes LABEL=RUN, got `{e}`");
+        };
+        let (path, refiner) = match rest.strip_suffix("#no-refiner") {
+            Some(p) => (PathBuf::from(p), false),
+            None => (PathBuf::from(rest), true),
+        };
+        let (weights, dir) = if path.is_dir() {
+            (path.join("weights.safetensors"), Some(path.clone()))
+        } else {
+            (path.clone(), path.parent().map(Path::to_path_buf))
+        };
+        let model = EvalModel::load(&weights)?;
+        eprintln!("{label}: evaluating {}", weights.display());
+        let (_, clean) = evaluate(&model, &clips, false, refiner, a.seed)?;
+        let (_, noisy) = evaluate(&model, &clips, true, refiner, a.seed)?;
+        let (latency_ms, latency_of) = latency(&model, a.frames)?;
+        rows.push(Row {
+            label: label.to_string(),
+            weights: weights.display().to_string(),
+            refiner,
+            clean,
+            noisy,
+            latency_ms,
+            latency_of,
+            parameters: parameters(&model)?,
+            training_min: dir.as_deref().and_then(training_minutes),
+        });
+    }
+    let md = table(&rows);
+    println!("{md}");
+    std::fs::write(a.out.with_extension("md"), &md)?;
+    std::fs::write(
+        a.out.with_extension("json"),
+        serde_json::to_string_pretty(&rows)?,
+    )?;
+    chart(&rows, &a.out.with_extension("png"))?;
+    Ok(())
+}
+
+fn table(rows: &[Row]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| model | trackers | MPJRE (°) | MPJPE (cm) | MPJVE (cm/s) | Jitter | Hand PE | Upper PE | Lower PE | Root PE | latency (ms/frame) | parameters | training (min) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        for (which, m) in [("clean", &r.clean), ("headset noise", &r.noisy)] {
+            let _ = writeln!(
+                s,
+                "| {} | {which} | {} | {:.2} ({}) | {:.2} M | {} |",
+                r.label,
+                m.cells(),
+                r.latency_ms,
+                r.latency_of,
+                r.parameters as f64 / 1e6,
+                r.training_min
+                    .map(|t| format!("{t:.0}"))
+                    .unwrap_or_else(|| "—".into()),
+            );
+        }
+    }
+    if let Some(r) = rows.first() {
+        let _ = writeln!(s, "\nGround-truth jitter: {:.2}.", r.clean.gt_jitter);
+    }
+    s
+}
+
+fn chart(rows: &[Row], png: &Path) -> Result<()> {
+    crate::plot::init_font();
+    let xmax = rows.iter().map(|r| r.latency_ms).fold(0.0, f64::max) * 1.25 + 0.1;
+    let ys: Vec<f64> = rows
+        .iter()
+        .flat_map(|r| [r.clean.mpjpe, r.noisy.mpjpe])
+        .collect();
+    let ymin = ys.iter().copied().fold(f64::INFINITY, f64::min) * 0.9;
+    let ymax = ys.iter().copied().fold(0.0, f64::max) * 1.08;
+    let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut c = ChartBuilder::on(&root)
+        .caption(
+            "accuracy vs per-frame latency (test split, one thread)",
+            ("sans-serif", 20),
+        )
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0f64..xmax, ymin..ymax)?;
+    c.configure_mesh()
+        .x_desc("median latency per frame, ms (batch 1)")
+        .y_desc("MPJPE, cm (lower is better)")
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    for (i, r) in rows.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let (x, y0, y1) = (r.latency_ms, r.clean.mpjpe, r.noisy.mpjpe);
+        c.draw_series([PathElement::new(vec![(x, y0), (x, y1)], color.mix(0.5))])?;
+        c.draw_series([Circle::new((x, y0), 6, color.filled())])?
+            .label(r.label.clone())
+            .legend(move |(x, y)| Circle::new((x + 8, y), 5, color.filled()));
+        c.draw_series([Cross::new((x, y1), 6, color.stroke_width(2))])?;
+        c.draw_series([EmptyElement::at((x, y0))
+            + Text::new(
+                r.label.clone(),
+                (9, -4 - 14 * (i as i32 % 2)),
+                ("sans-serif", 12),
+            )])?;
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    root.draw(&Text::new(
+        "dot: clean trackers, cross: headset noise",
+        (20, 540),
+        ("sans-serif", 13).into_font(),
+    ))?;
+    root.present()?;
+    Ok(())
+}

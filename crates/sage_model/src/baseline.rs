@@ -1,0 +1,210 @@
+//! The regression baseline, AvatarPoser style (Jiang et al., ECCV 2022): a transformer encoder
+//! over the sparse-input window, read out at the last frame by two MLP heads (global orientation
+//! and body rotations) → 22 local 6D rotations. No latent spaces, no diffusion, no refiner.
+//!
+//! It takes the same input as SAGE (the `(T, 54)` window, canonicalised the same way), predicts
+//! the same output, and trains with the SAGE decoder's loss (6D rotations + head-aligned FK
+//! positions, [`crate::train::stages::pose_loss`]), so the comparison isolates the model. It
+//! exists to test the paper's claims (`docs/ablations.md`), not for the plugin.
+//!
+//! Layers: `embed` Linear(54 → width); a [`Stack`] (sinusoidal positions, pre-norm blocks,
+//! final norm and head); `reg_root` and `reg_body` [`Head`]s (width → width → 6 / 126) on the
+//! last frame. AvatarPoser itself feeds the window without positional encoding; ours adds it
+//! like every other transformer in this crate.
+
+use crate::config::{Canonicalization, StackConfig};
+use crate::estimator::PoseEstimate;
+use crate::nn::{Head, Linear, Stack, linear};
+use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use sage_motion::features::{FEATURE_DIM, SparseFeatures};
+use serde::{Deserialize, Serialize};
+
+/// Size of the regression baseline.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegressionConfig {
+    /// Preset name.
+    pub name: String,
+    /// Input window (frames).
+    pub window: usize,
+    /// The transformer.
+    pub stack: StackConfig,
+    /// Input canonicalisation (as [`crate::SageConfig::canonicalization`]).
+    pub canonicalization: Canonicalization,
+}
+
+/// Names of the regression presets.
+pub const REGRESSION_PRESETS: [&str; 2] = ["regression-64", "regression-128"];
+
+impl RegressionConfig {
+    /// A preset: `regression-64` (≈ 0.82 M parameters, the size of `cpu-64`'s inference
+    /// networks, 0.78 M) and `regression-128` (≈ 2.4 M, about `cpu-128`'s).
+    pub fn preset(name: &str) -> Option<Self> {
+        let (width, heads, layers) = match name {
+            "regression-64" => (128, 4, 4),
+            "regression-128" => (192, 4, 5),
+            _ => return None,
+        };
+        Some(Self {
+            name: name.into(),
+            window: 20,
+            stack: StackConfig {
+                width,
+                heads,
+                mlp: 4 * width,
+                layers,
+            },
+            canonicalization: Canonicalization::HeadRelativeYaw,
+        })
+    }
+
+    /// Checks the sizes.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.window < 1 {
+            return Err("window must be ≥ 1".into());
+        }
+        if self.stack.heads == 0 || !self.stack.width.is_multiple_of(self.stack.heads) {
+            return Err(format!(
+                "width {} not divisible by {} heads",
+                self.stack.width, self.stack.heads
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The regression network.
+#[derive(Clone, Debug)]
+pub struct Regressor {
+    embed: Linear,
+    stack: Stack,
+    reg_root: Head,
+    reg_body: Head,
+    /// Its config.
+    pub config: RegressionConfig,
+}
+
+impl Regressor {
+    /// Builds the network.
+    pub fn new(cfg: &RegressionConfig, vb: VarBuilder) -> Result<Self> {
+        let s = &cfg.stack;
+        Ok(Self {
+            embed: linear(FEATURE_DIM, s.width, vb.pp("embed"))?,
+            stack: Stack::new(
+                s.width,
+                s.heads,
+                s.mlp,
+                s.layers,
+                cfg.window,
+                vb.pp("stack"),
+            )?,
+            reg_root: Head::new(s.width, s.width, 6, vb.pp("reg_root"))?,
+            reg_body: Head::new(s.width, s.width, 126, vb.pp("reg_body"))?,
+            config: cfg.clone(),
+        })
+    }
+
+    /// A network with seeded random weights and the `VarMap` holding them.
+    pub fn random(cfg: &RegressionConfig, seed: u64, dev: &Device) -> Result<(Self, VarMap)> {
+        let varmap = VarMap::new();
+        Self::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, dev))?;
+        crate::model::seeded_init(&varmap, seed)?;
+        let m = Self::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, dev))?;
+        Ok((m, varmap))
+    }
+
+    /// Last-frame local 6D rotations `(B, 132)` (root, then joints 1–21) of windows
+    /// `sparse (B, T, 3, 18)` or `(B, T, 54)`.
+    pub fn forward(&self, sparse: &Tensor, train: bool) -> Result<Tensor> {
+        let (b, t) = (sparse.dim(0)?, sparse.dim(1)?);
+        let x = self.embed.forward(&sparse.reshape((b, t, FEATURE_DIM))?)?;
+        let x = self.stack.blocks(&x, train)?;
+        let x = self
+            .stack
+            .finish(&x.narrow(1, t - 1, 1)?.squeeze(1)?, train)?;
+        Tensor::cat(&[self.reg_root.forward(&x)?, self.reg_body.forward(&x)?], 1)
+    }
+}
+
+/// Offline inference of a whole feature sequence, `batch` windows at a time (windows built and
+/// canonicalised exactly as for SAGE, first frame repeated in front).
+pub fn estimate_clip_regression(
+    model: &Regressor,
+    features: &SparseFeatures,
+    batch: usize,
+) -> Result<Vec<PoseEstimate>> {
+    if features.data.iter().any(|v| !v.is_finite()) {
+        candle_core::bail!("non-finite features");
+    }
+    let cfg = &model.config;
+    let n = features.num_frames();
+    let mut out = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let b = batch.max(1).min(n - start);
+        let (windows, yaws) = crate::estimator::feature_windows(
+            cfg.window,
+            cfg.canonicalization,
+            features,
+            start..start + b,
+        );
+        let x = Tensor::from_vec(windows, (b, cfg.window, FEATURE_DIM), &Device::Cpu)?;
+        let y: Vec<f32> = model.forward(&x, false)?.flatten_all()?.to_vec1()?;
+        for i in 0..b {
+            let p = &y[i * 132..(i + 1) * 132];
+            out.push(crate::estimator::pose_from_output(p, p, yaws[i]));
+        }
+        start += b;
+    }
+    Ok(out)
+}
+
+/// Parameter count.
+pub fn parameter_count(varmap: &VarMap) -> usize {
+    varmap
+        .data()
+        .lock()
+        .expect("varmap lock")
+        .values()
+        .map(|v| v.as_tensor().elem_count())
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_sized_like_the_sage_presets() {
+        let (_, vm) = Regressor::random(
+            &RegressionConfig::preset("regression-64").unwrap(),
+            1,
+            &Device::Cpu,
+        )
+        .unwrap();
+        let n = parameter_count(&vm);
+        assert!((700_000..950_000).contains(&n), "{n}");
+        for p in REGRESSION_PRESETS {
+            RegressionConfig::preset(p).unwrap().validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn output_shape_and_determinism() {
+        let cfg = RegressionConfig::preset("regression-64").unwrap();
+        let (m, _) = Regressor::random(&cfg, 3, &Device::Cpu).unwrap();
+        let x = Tensor::ones((2, 20, 3, 18), DType::F32, &Device::Cpu).unwrap();
+        let y = m.forward(&x, false).unwrap();
+        assert_eq!(y.dims(), &[2, 132]);
+        let (m2, _) = Regressor::random(&cfg, 3, &Device::Cpu).unwrap();
+        let d = (y - m2.forward(&x, false).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert_eq!(d, 0.0);
+    }
+}
