@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod bench;
 mod compare;
 mod data;
+mod diagnose;
 mod eval;
 mod infer;
 mod plot;
@@ -43,6 +44,9 @@ enum Command {
     /// Compare trained models in one table (eight metrics clean and noisy, latency, parameters,
     /// training time) and an accuracy-vs-latency PNG.
     Compare(compare::CompareArgs),
+    /// Where a SAGE model loses accuracy: VQ-VAE ceiling, decoder on oracle latents, decoder on
+    /// sampled latents (and a regression baseline) on the same held-out windows.
+    Diagnose(diagnose::DiagnoseArgs),
 }
 
 fn main() -> Result<()> {
@@ -55,5 +59,6 @@ fn main() -> Result<()> {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Compare(a) => compare::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
     }
 }

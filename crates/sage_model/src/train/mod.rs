@@ -7,6 +7,7 @@
 //! optimiser state is checkpointed, so a resumed run continues exactly where it stopped.
 
 pub mod data;
+pub mod diagnose;
 pub mod fk;
 pub mod loss;
 pub mod optim;

@@ -216,7 +216,7 @@ fn lower_diffusion(model: &SageModel) -> Result<&crate::diffusion::LatentDiffusi
 }
 
 /// Quantised VQ latent `(B, T/2, latent)` of one part of the batch (frozen VQ-VAE, no masking).
-fn quantized_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
+pub fn quantized_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
     let vq = if lower {
         lower_vq(model)?
     } else {

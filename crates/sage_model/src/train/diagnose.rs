@@ -1,0 +1,129 @@
+//! Where a SAGE model loses accuracy: the same held-out windows decoded four ways, each scored by
+//! the mean joint position error of the last frame after aligning the heads (what the decoder
+//! loss optimises; close to MPJPE without the refiner).
+//!
+//! 1. **VQ-VAE reconstruction** — each part's VQ-VAE decodes its own quantised ground-truth
+//!    latent (the ceiling of the latent spaces; the VQ decoders are not used at inference).
+//! 2. **Decoder, oracle latents** — the full-body decoder on the quantised ground-truth latents
+//!    (what the model could do with perfect diffusion).
+//! 3. **Decoder, sampled latents** — the real pipeline (DDIM samples), no refiner.
+//!
+//! The difference 3 − 2 is what the latent diffusion costs; 2 is the decoder's own error.
+
+use super::data::Batch;
+use super::fk::{fk_positions, identity6d};
+use super::stages::quantized_latent;
+use crate::model::SageModel;
+use candle_core::{Result, Tensor};
+use sage_body::Skeleton;
+use sage_body::skeleton::LOWER_BODY;
+
+/// Mean position errors (cm) of one decoding, all joints and lower-body joints.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct PosError {
+    /// All 22 joints.
+    pub all_cm: f64,
+    /// The lower-body joints (`sage_body::skeleton::LOWER_BODY`).
+    pub lower_cm: f64,
+}
+
+/// The three decodings of [`diagnose`].
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Diagnosis {
+    /// VQ-VAE reconstruction of the ground truth.
+    pub vq_reconstruction: PosError,
+    /// Full-body decoder on the quantised ground-truth latents.
+    pub decoder_oracle_latents: PosError,
+    /// Full-body decoder on sampled latents (inference, no refiner).
+    pub decoder_sampled_latents: PosError,
+}
+
+/// Head-aligned last-frame position error of `pred (B, 22, 6)` against the batch's truth.
+pub fn position_error(pred: &Tensor, batch: &Batch) -> Result<PosError> {
+    let s = Skeleton::smpl_mean();
+    let p = fk_positions(pred, &s)?;
+    let align = |x: &Tensor| -> Result<Tensor> { x.broadcast_sub(&x.narrow(1, 15, 1)?) };
+    let d = (align(&p)? - align(&batch.pos_last)?)?
+        .sqr()?
+        .sum_keepdim(2)?
+        .sqrt()?; // (B, 22, 1)
+    let idx = Tensor::from_vec(
+        LOWER_BODY.iter().map(|&j| j as u32).collect::<Vec<_>>(),
+        LOWER_BODY.len(),
+        pred.device(),
+    )?;
+    let all = d.mean_all()?.to_scalar::<f32>()? as f64 * 100.0;
+    let lower = d.index_select(&idx, 1)?.mean_all()?.to_scalar::<f32>()? as f64 * 100.0;
+    Ok(PosError {
+        all_cm: all,
+        lower_cm: lower,
+    })
+}
+
+/// Runs the three decodings on `batch` (built without augmentation from held-out clips).
+pub fn diagnose(model: &SageModel, batch: &Batch, seed: u64) -> Result<Diagnosis> {
+    let cfg = &model.config;
+    let b = batch.sparse.dim(0)?;
+    let dev = batch.sparse.device();
+    // 1. each VQ-VAE on its own latent; joints of no part (none for SAGE's split) stay identity
+    let mut full = identity6d(dev)?
+        .reshape((1, 1, 6))?
+        .broadcast_as((b, sage_body::NUM_JOINTS, 6))?
+        .contiguous()?;
+    let mut parts = vec![(&model.vqvae_upper, false)];
+    if let Some(l) = &model.vqvae_lower {
+        parts.push((l, true));
+    }
+    let mut latents = Vec::new();
+    for (vq, lower) in parts {
+        let z = quantized_latent(model, lower, batch)?;
+        let rec = vq.decode(&z, false)?; // (B, T, J, 6)
+        let t = rec.dim(1)?;
+        let rec = rec.narrow(1, t - 1, 1)?.squeeze(1)?;
+        // scatter the part's joints into the full body (the root from the upper part)
+        let joints = vq.part().joints();
+        let mut cols: Vec<Tensor> = (0..sage_body::NUM_JOINTS)
+            .map(|j| full.narrow(1, j, 1))
+            .collect::<Result<_>>()?;
+        for (k, &j) in joints.iter().enumerate() {
+            if !(lower && j == 0) {
+                cols[j] = rec.narrow(1, k, 1)?;
+            }
+        }
+        full = Tensor::cat(&cols, 1)?;
+        latents.push(z);
+    }
+    let vq_reconstruction = position_error(&full, batch)?;
+    // 2. decoder on the oracle latents (the decoder takes quantised latents as they are: the
+    // diffusion space is latent / latent_scale, multiplied back before decoding)
+    let up = latents[0].clone();
+    let lo = latents.get(1).cloned();
+    let y = model
+        .decoder
+        .forward(&up, lo.as_ref(), &batch.sparse, false)?;
+    let t = y.dim(1)?;
+    let oracle = y
+        .narrow(1, t - 1, 1)?
+        .squeeze(1)?
+        .reshape((b, sage_body::NUM_JOINTS, 6))?;
+    let decoder_oracle_latents = position_error(&oracle, batch)?;
+    // 3. the real pipeline
+    let windows: Vec<f32> = batch.sparse.flatten_all()?.to_vec1()?;
+    let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+    let mut nu = Vec::with_capacity(b * half * lat);
+    let mut nl = Vec::with_capacity(b * half * lat);
+    for i in 0..b {
+        let (u, l) =
+            crate::estimator::window_noise(seed, i as u64, half, lat, cfg.sampler.init_noise);
+        nu.extend(u);
+        nl.extend(l);
+    }
+    let y = crate::estimator::reference_windows(model, &windows, b, &nu, &nl)?;
+    let sampled = Tensor::from_vec(y, (b, sage_body::NUM_JOINTS, 6), dev)?;
+    let decoder_sampled_latents = position_error(&sampled, batch)?;
+    Ok(Diagnosis {
+        vq_reconstruction,
+        decoder_oracle_latents,
+        decoder_sampled_latents,
+    })
+}
