@@ -241,3 +241,33 @@ fn regression_baseline_trains_resumes_and_round_trips() {
     std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
     assert!(sage_model::io::load_regression(&std::fs::read(&w).unwrap(), "w").is_err());
 }
+
+#[test]
+fn diagnosis_scores_the_truth_as_zero_and_runs_on_every_variant() {
+    use sage_model::train::diagnose::{diagnose, position_error};
+    let cfg = SageConfig::preset("tiny").unwrap();
+    let smp = WindowSampler::new(clips(), cfg.window, Augment::off(), cfg.canonicalization);
+    let b = smp.batch(16, 3, &candle_core::Device::Cpu).unwrap();
+    let truth = sage_model::train::stages::last_frame(&b.rot6d).unwrap();
+    let e = position_error(&truth, &b).unwrap();
+    assert!(e.all_cm < 1e-3 && e.lower_cm < 1e-3, "{e:?}");
+    let rest = sage_model::train::fk::identity6d(&candle_core::Device::Cpu)
+        .unwrap()
+        .reshape((1, 1, 6))
+        .unwrap()
+        .broadcast_as((16, 22, 6))
+        .unwrap()
+        .contiguous()
+        .unwrap();
+    let e = position_error(&rest, &b).unwrap();
+    assert!(e.all_cm > 1.0 && e.lower_cm > 1.0, "the rest pose is not the motion: {e:?}");
+    for disentangled in [true, false] {
+        let mut c = cfg.clone();
+        c.disentangled = disentangled;
+        let (m, _) = sage_model::SageModel::random(&c, 1, &candle_core::Device::Cpu).unwrap();
+        let d = diagnose(&m, &b, 1).unwrap();
+        for x in [d.vq_reconstruction, d.decoder_oracle_latents, d.decoder_sampled_latents] {
+            assert!(x.all_cm.is_finite() && x.all_cm > 0.0, "{d:?}");
+        }
+    }
+}
