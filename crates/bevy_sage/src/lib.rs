@@ -98,7 +98,7 @@ pub mod prelude {
 /// The shipped weights (cpu-64, trained on the CMU train split), compiled in.
 #[cfg(feature = "bundled-weights")]
 pub const BUNDLED_WEIGHTS: &[u8] =
-    include_bytes!("../../../assets/models/sage-cpu64-v0.safetensors");
+    include_bytes!("../../../assets/models/sage-cpu64-v1.safetensors");
 
 /// Where the plugin gets its weights.
 #[derive(Clone)]
@@ -131,7 +131,7 @@ impl ModelSource {
     pub fn name(&self) -> String {
         match self {
             #[cfg(feature = "bundled-weights")]
-            Self::Bundled => "bundled sage-cpu64-v0".into(),
+            Self::Bundled => "bundled sage-cpu64-v1".into(),
             Self::File(p) => p.display().to_string(),
             Self::Bytes(n, _) => n.clone(),
             Self::Loaded(m) => format!("loaded {}", m.config.name),
@@ -189,7 +189,7 @@ impl Default for SagePlugin {
             #[cfg(feature = "bundled-weights")]
             model: ModelSource::Bundled,
             #[cfg(not(feature = "bundled-weights"))]
-            model: ModelSource::File("assets/models/sage-cpu64-v0.safetensors".into()),
+            model: ModelSource::File("assets/models/sage-cpu64-v1.safetensors".into()),
             rate: 60.0,
             max_catch_up: 8,
             async_inference: false,

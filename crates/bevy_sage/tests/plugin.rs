@@ -28,7 +28,7 @@ fn asset(p: &str) -> std::path::PathBuf {
 fn model() -> Arc<FastModel> {
     static M: OnceLock<Arc<FastModel>> = OnceLock::new();
     M.get_or_init(|| {
-        Arc::new(sage_model::io::load_engine(asset("models/sage-cpu64-v0.safetensors")).unwrap())
+        Arc::new(sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap())
     })
     .clone()
 }
@@ -563,7 +563,7 @@ fn a_bad_weight_file_does_not_panic() {
     let dir = std::env::temp_dir().join(format!("bevy_sage_bad_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let truncated = dir.join("truncated.safetensors");
-    let bytes = std::fs::read(asset("models/sage-cpu64-v0.safetensors")).unwrap();
+    let bytes = std::fs::read(asset("models/sage-cpu64-v1.safetensors")).unwrap();
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     for (path, expect) in [
         (dir.join("missing.safetensors"), "missing.safetensors"),

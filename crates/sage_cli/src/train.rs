@@ -70,6 +70,11 @@ pub struct TrainArgs {
     /// skipped).
     #[arg(long)]
     pub no_disentanglement: bool,
+    /// Resize the full-body decoder to `WIDTH,LAYERS` (heads = WIDTH / 32): a deviation to test
+    /// whether decoder capacity limits accuracy (`docs/ablations.md`). Allowed while the decoder
+    /// is untrained; the VQ-VAEs and diffusion models do not depend on it.
+    #[arg(long, value_name = "WIDTH,LAYERS", value_delimiter = ',')]
+    pub decoder_size: Option<Vec<usize>>,
     /// Device: `cpu`, or `cuda` (GPU 0) in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -199,6 +204,36 @@ pub fn run(a: TrainArgs) -> Result<()> {
             );
         }
         cfg.stratified = false;
+    }
+    if let Some(v) = &a.decoder_size {
+        let [w, l] = v[..] else {
+            bail!("--decoder-size takes WIDTH,LAYERS, got {v:?}");
+        };
+        let (heads, mlp) = ((w / 32).max(1), 4 * w);
+        let want = (w, heads, mlp, l);
+        let d = &cfg.decoder.stack;
+        if (d.width, d.heads, d.mlp, d.layers) != want {
+            let decoder_trained = [Stage::Decoder, Stage::Finetune, Stage::Refiner]
+                .iter()
+                .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+            if decoder_trained {
+                bail!(
+                    "{}: the decoder is trained already; use a new --out for --decoder-size",
+                    a.out.display()
+                );
+            }
+            cfg.decoder.stack = sage_model::config::StackConfig {
+                width: w,
+                heads,
+                mlp,
+                layers: l,
+            };
+            cfg.name = format!("{}-dec{w}x{l}", cfg.name);
+            // the old (untrained) decoder's tensors no longer fit
+            if let Some((_, t)) = &mut current {
+                t.retain(|k, _| !k.starts_with("decoder."));
+            }
+        }
     }
     if a.no_disentanglement && cfg.disentangled {
         if current.is_some() {

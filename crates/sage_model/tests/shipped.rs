@@ -12,8 +12,8 @@ fn asset(p: &str) -> std::path::PathBuf {
 }
 
 #[test]
-fn shipped_v0_loads_and_tracks_a_held_out_walk() {
-    let model = sage_model::io::load_engine(asset("models/sage-cpu64-v0.safetensors")).unwrap();
+fn shipped_model_loads_and_tracks_a_held_out_walk() {
+    let model = sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap();
     assert_eq!(model.config.name, "cpu-64");
     // 12_01 (walk) is a test-split clip; its recording carries the ground truth
     let rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
@@ -31,6 +31,7 @@ fn shipped_v0_loads_and_tracks_a_held_out_walk() {
         60.0,
     );
     println!("12_01: {m:?}");
-    // measured when v0 was made: MPJPE 7.81 cm, Hand PE 5.45 cm; a regression guard with margin
-    assert!(m.mpjpe < 12.0 && m.hand_pe < 12.0, "{m:?}");
+    // measured when v1 was made: MPJPE 6.33 cm, Hand PE 3.32 cm (v0: 7.81 / 5.45); a regression
+    // guard with margin
+    assert!(m.mpjpe < 8.0 && m.hand_pe < 5.0, "{m:?}");
 }
