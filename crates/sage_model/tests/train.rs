@@ -260,13 +260,20 @@ fn diagnosis_scores_the_truth_as_zero_and_runs_on_every_variant() {
         .contiguous()
         .unwrap();
     let e = position_error(&rest, &b).unwrap();
-    assert!(e.all_cm > 1.0 && e.lower_cm > 1.0, "the rest pose is not the motion: {e:?}");
+    assert!(
+        e.all_cm > 1.0 && e.lower_cm > 1.0,
+        "the rest pose is not the motion: {e:?}"
+    );
     for disentangled in [true, false] {
         let mut c = cfg.clone();
         c.disentangled = disentangled;
         let (m, _) = sage_model::SageModel::random(&c, 1, &candle_core::Device::Cpu).unwrap();
         let d = diagnose(&m, &b, 1).unwrap();
-        for x in [d.vq_reconstruction, d.decoder_oracle_latents, d.decoder_sampled_latents] {
+        for x in [
+            d.vq_reconstruction,
+            d.decoder_oracle_latents,
+            d.decoder_sampled_latents,
+        ] {
             assert!(x.all_cm.is_finite() && x.all_cm > 0.0, "{d:?}");
         }
     }
