@@ -135,11 +135,32 @@ pub fn run(a: DiagnoseArgs) -> Result<()> {
     for (label, e) in &rows {
         println!("| {label} | {:.2} | {:.2} |", e.all_cm, e.lower_cm);
     }
+    let avg = |f: &dyn Fn(&Diagnosis) -> Option<f64>| -> Option<f64> {
+        let v: Vec<f64> = parts.iter().filter_map(f).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let table6 = avg(&|p| p.lower_vq_sampled_pelvis_cm);
+    let table6_oracle = avg(&|p| p.lower_vq_oracle_pelvis_cm);
+    if let (Some(v), Some(o)) = (table6, table6_oracle) {
+        println!(
+            "\npaper Table 6 protocol (lower latent decoded by the lower VQ-VAE, lower-body joints \
+             relative to the pelvis): sampled {v:.2} cm ({}), ground-truth latent {o:.2} cm",
+            if cfg.stratified {
+                "stratified"
+            } else {
+                "parallel"
+            }
+        );
+    }
     if let Some(j) = &a.json {
-        let v: serde_json::Map<String, serde_json::Value> = rows
+        let mut v: serde_json::Map<String, serde_json::Value> = rows
             .iter()
             .map(|(l, e)| Ok((l.to_string(), serde_json::to_value(e)?)))
             .collect::<Result<_>>()?;
+        v.insert(
+            "table6_lower_vq_sampled_pelvis_cm".into(),
+            serde_json::to_value(table6)?,
+        );
         std::fs::write(j, serde_json::to_string_pretty(&v)?)?;
     }
     Ok(())

@@ -27,9 +27,15 @@ pub struct PosError {
     pub lower_cm: f64,
 }
 
-/// The three decodings of [`diagnose`].
+/// The decodings of [`diagnose`].
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Diagnosis {
+    /// The paper's Table 6 protocol for stratified vs parallel diffusion: the sampled lower
+    /// latent decoded by the lower VQ-VAE, lower-body joints relative to the pelvis (root
+    /// orientation from the decoding), cm. `None` for a non-disentangled model.
+    pub lower_vq_sampled_pelvis_cm: Option<f64>,
+    /// The same with the quantised ground-truth lower latent (the VQ-VAE's own ceiling).
+    pub lower_vq_oracle_pelvis_cm: Option<f64>,
     /// VQ-VAE reconstruction of the ground truth.
     pub vq_reconstruction: PosError,
     /// Full-body decoder on the quantised ground-truth latents.
@@ -121,9 +127,50 @@ pub fn diagnose(model: &SageModel, batch: &Batch, seed: u64) -> Result<Diagnosis
     let y = crate::estimator::reference_windows(model, &windows, b, &nu, &nl)?;
     let sampled = Tensor::from_vec(y, (b, sage_body::NUM_JOINTS, 6), dev)?;
     let decoder_sampled_latents = position_error(&sampled, batch)?;
+    // 4. Table 6: the lower VQ-VAE decodes the sampled lower latent
+    let table6 = match (&model.vqvae_lower, &model.diffusion_lower) {
+        (Some(vq), Some(dl)) => {
+            let nu = Tensor::from_vec(nu.clone(), (b, half, lat), dev)?;
+            let nl = Tensor::from_vec(nl.clone(), (b, half, lat), dev)?;
+            let cu = model.diffusion_upper.condition(&batch.sparse)?;
+            let up = model.diffusion_upper.sample(&nu, None, &cu)?;
+            let cl = dl.condition(&batch.sparse)?;
+            let lo = dl.sample(&nl, cfg.stratified.then_some(&up), &cl)?;
+            let sampled = lower_pelvis_error(vq, &(lo * cfg.latent_scale[1] as f64)?, batch)?;
+            let oracle = lower_pelvis_error(vq, &quantized_latent(model, true, batch)?, batch)?;
+            Some((sampled, oracle))
+        }
+        _ => None,
+    };
+    let (lower_vq_sampled_pelvis_cm, lower_vq_oracle_pelvis_cm) = match table6 {
+        Some((s, o)) => (Some(s), Some(o)),
+        None => (None, None),
+    };
     Ok(Diagnosis {
+        lower_vq_sampled_pelvis_cm,
+        lower_vq_oracle_pelvis_cm,
         vq_reconstruction,
         decoder_oracle_latents,
         decoder_sampled_latents,
     })
+}
+
+/// Lower-body joint error relative to the pelvis (cm) of the lower VQ-VAE's decoding of `z`.
+fn lower_pelvis_error(vq: &crate::vqvae::VqVae, z: &Tensor, batch: &Batch) -> Result<f64> {
+    let dev = batch.sparse.device();
+    let rec = vq.decode(z, false)?;
+    let t = rec.dim(1)?;
+    let rec = rec.narrow(1, t - 1, 1)?.squeeze(1)?;
+    let full = super::stages::fill_identity(&rec, &LOWER_BODY)?;
+    let p = fk_positions(&full, &Skeleton::smpl_mean())?;
+    let idx = Tensor::from_vec(
+        LOWER_BODY.iter().map(|&j| j as u32).collect::<Vec<_>>(),
+        LOWER_BODY.len(),
+        dev,
+    )?;
+    let d = (p.index_select(&idx, 1)? - batch.pos_last.index_select(&idx, 1)?)?
+        .sqr()?
+        .sum_keepdim(2)?
+        .sqrt()?;
+    Ok(d.mean_all()?.to_scalar::<f32>()? as f64 * 100.0)
 }

@@ -99,8 +99,8 @@ pub fn last_frame(rot6d: &Tensor) -> Result<Tensor> {
     rot6d.narrow(1, t - 1, 1)?.squeeze(1)
 }
 
-/// Full-body `(B, 22, 6)` from a part's joints, identity elsewhere.
-fn fill_identity(part: &Tensor, joints: &[usize]) -> Result<Tensor> {
+/// Full-body `(B, 22, 6)` from a part's `(B, J, 6)` joints, identity rotations elsewhere.
+pub fn fill_identity(part: &Tensor, joints: &[usize]) -> Result<Tensor> {
     let b = part.dim(0)?;
     let id = identity6d(part.device())?
         .reshape((1, 1, 6))?
