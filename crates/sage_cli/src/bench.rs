@@ -136,11 +136,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         (None, None) => bail!("give --weights or --preset"),
     };
     let model = FastModel::new(&cfg, &tensors)?;
-    let params = sage_model::io::expected_tensors(&cfg)?
-        .iter()
-        .filter(|(k, _)| !k.starts_with("vqvae_"))
-        .map(|(_, s)| s.iter().product::<usize>())
-        .sum::<usize>();
+    let params = sage_model::io::inference_parameters(&cfg)?;
     println!(
         "{what}: {:.2} M inference parameters, {} denoiser evaluations per part, RAYON_NUM_THREADS={}",
         params as f64 / 1e6,
@@ -204,10 +200,9 @@ pub fn regression_latency(
 fn regression(model: &sage_model::baseline::Regressor, a: &BenchArgs, file: &str) -> Result<()> {
     let cfg = &model.config;
     let t = cfg.window;
-    let (_, vm) = sage_model::baseline::Regressor::random(cfg, 1, &candle_core::Device::Cpu)?;
     println!(
         "regression baseline {file}: {:.2} M parameters, candle modules, RAYON_NUM_THREADS={}",
-        sage_model::baseline::parameter_count(&vm) as f64 / 1e6,
+        cfg.parameters()? as f64 / 1e6,
         threads()
     );
     let l = regression_latency(model, a.frames)?;

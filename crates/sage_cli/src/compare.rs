@@ -81,16 +81,8 @@ fn latency(model: &EvalModel, frames: usize) -> Result<(f64, &'static str)> {
 
 fn parameters(model: &EvalModel) -> Result<usize> {
     Ok(match model {
-        EvalModel::Sage(m) => sage_model::io::expected_tensors(&m.config)?
-            .iter()
-            .filter(|(k, _)| !k.starts_with("vqvae_"))
-            .map(|(_, s)| s.iter().product::<usize>())
-            .sum(),
-        EvalModel::Regression(m) => {
-            let (_, vm) =
-                sage_model::baseline::Regressor::random(&m.config, 1, &candle_core::Device::Cpu)?;
-            sage_model::baseline::parameter_count(&vm)
-        }
+        EvalModel::Sage(m) => sage_model::io::inference_parameters(&m.config)?,
+        EvalModel::Regression(m) => m.config.parameters()?,
     })
 }
 

@@ -96,6 +96,18 @@ fn device(name: &str) -> Result<candle_core::Device> {
     }
 }
 
+fn parse_canonicalization(c: &str) -> Result<Canonicalization> {
+    serde_json::from_str(&format!("\"{c}\"")).with_context(|| format!("canonicalization `{c}`"))
+}
+
+fn augmentations(a: &TrainArgs) -> Augment {
+    if a.no_augment {
+        Augment::off()
+    } else {
+        Augment::default()
+    }
+}
+
 /// Default schedule of a stage: (epochs, steps per epoch, batch) at budget 1, the shipped
 /// model's schedule (`docs/training.md`). The decoder gets the most steps: the canonicalisation
 /// study found it the stage that limits accuracy at CPU budgets.
@@ -173,8 +185,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             .with_context(|| format!("unknown preset `{}`", a.preset))?,
     };
     if let Some(c) = &a.canonicalization {
-        let want: Canonicalization = serde_json::from_str(&format!("\"{c}\""))
-            .with_context(|| format!("canonicalization `{c}`"))?;
+        let want = parse_canonicalization(c)?;
         if current.is_some() && cfg.canonicalization != want {
             bail!(
                 "{} was trained with {:?}; use a new --out for {want:?}",
@@ -244,11 +255,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         cfg.disentangled = false;
     }
-    let augment = if a.no_augment {
-        Augment::off()
-    } else {
-        Augment::default()
-    };
+    let augment = augmentations(&a);
     let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);
     println!(
         "training `{}` ({:?}) on {} clips ({} windows per pass), augment {}, out {}",
@@ -491,15 +498,10 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
         })?
     };
     if let Some(c) = &a.canonicalization {
-        cfg.canonicalization = serde_json::from_str(&format!("\"{c}\""))
-            .with_context(|| format!("canonicalization `{c}`"))?;
+        cfg.canonicalization = parse_canonicalization(c)?;
     }
     let clips = train_data(&a.data, &a.split)?;
-    let augment = if a.no_augment {
-        Augment::off()
-    } else {
-        Augment::default()
-    };
+    let augment = augmentations(a);
     let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);
     let (e, s, b) = default_baseline_schedule();
     let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);

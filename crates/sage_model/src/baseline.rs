@@ -58,6 +58,16 @@ impl RegressionConfig {
         })
     }
 
+    /// Parameter count of this size.
+    pub fn parameters(&self) -> Result<usize> {
+        let varmap = VarMap::new();
+        Regressor::new(
+            self,
+            VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu),
+        )?;
+        Ok(parameter_count(&varmap))
+    }
+
     /// Checks the sizes.
     pub fn validate(&self) -> std::result::Result<(), String> {
         if self.window < 1 {

@@ -138,25 +138,35 @@ pub fn reference_windows(
     let sparse = Tensor::from_slice(windows, (b, t, 3, 18), dev)?;
     let nu = Tensor::from_slice(noise_u, (b, half, lat), dev)?;
     let nl = Tensor::from_slice(noise_l, (b, half, lat), dev)?;
-    let cu = model.diffusion_upper.condition(&sparse)?;
-    let upper = model.diffusion_upper.sample(&nu, None, &cu)?;
+    let (upper, lower) = sample_latents(model, &sparse, &nu, &nl)?;
+    model
+        .decoder
+        .forward_last(&upper, lower.as_ref(), &sparse)?
+        .flatten_all()?
+        .to_vec1()
+}
+
+/// Both sampled latents of windows `sparse (B, T, 3, 18)` from their initial noise, scaled by
+/// `SageConfig::latent_scale` (as the decoder takes them); the lower one is `None` for a
+/// non-disentangled model.
+pub fn sample_latents(
+    model: &SageModel,
+    sparse: &Tensor,
+    noise_u: &Tensor,
+    noise_l: &Tensor,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let cfg = &model.config;
+    let cu = model.diffusion_upper.condition(sparse)?;
+    let upper = model.diffusion_upper.sample(noise_u, None, &cu)?;
     let lower = match &model.diffusion_lower {
         Some(d) => {
-            let cl = d.condition(&sparse)?;
-            let lower = d.sample(&nl, cfg.stratified.then_some(&upper), &cl)?;
+            let cl = d.condition(sparse)?;
+            let lower = d.sample(noise_l, cfg.stratified.then_some(&upper), &cl)?;
             Some((lower * cfg.latent_scale[1] as f64)?)
         }
         None => None,
     };
-    model
-        .decoder
-        .forward_last(
-            &(upper * cfg.latent_scale[0] as f64)?,
-            lower.as_ref(),
-            &sparse,
-        )?
-        .flatten_all()?
-        .to_vec1()
+    Ok(((upper * cfg.latent_scale[0] as f64)?, lower))
 }
 
 fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {

@@ -597,6 +597,8 @@ struct Decoder {
     heads: usize,
     mlp: usize,
     cond_dim: usize,
+    /// Latents taken (`SageConfig::n_latents`: 2, or 1 when not disentangled).
+    n_latents: usize,
 }
 
 impl Decoder {
@@ -665,6 +667,7 @@ impl Decoder {
             heads: d.stack.heads,
             mlp: d.stack.mlp,
             cond_dim: d.cond_dim,
+            n_latents: cfg.n_latents(),
         })
     }
 
@@ -685,8 +688,8 @@ impl Decoder {
         let n = batch * l;
         self.cond
             .forward(sparse, batch, window, &mut ws.a, &mut ws.cond);
-        // `lo` is empty for a non-disentangled model (one latent)
-        let n_lat = if lo.is_empty() { 1 } else { 2 };
+        // `lo` is unused (empty) for a non-disentangled model
+        let n_lat = self.n_latents;
         let cin = self.cond_dim + n_lat * lat;
         ws.cat.resize(n * cin, 0.0);
         for r in 0..n {

@@ -212,6 +212,15 @@ pub fn varmap_tensors(varmap: &candle_nn::VarMap) -> HashMap<String, Tensor> {
         .collect()
 }
 
+/// Parameter count of the networks used at inference (everything but the VQ-VAEs).
+pub fn inference_parameters(cfg: &SageConfig) -> candle_core::Result<usize> {
+    Ok(expected_tensors(cfg)?
+        .iter()
+        .filter(|(k, _)| !k.starts_with("vqvae_"))
+        .map(|(_, s)| s.iter().product::<usize>())
+        .sum())
+}
+
 /// Reads the config of a weight file without building the model.
 pub fn read_config(bytes: &[u8], file: &str) -> Result<SageConfig, LoadError> {
     let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)

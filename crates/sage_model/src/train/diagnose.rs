@@ -113,8 +113,7 @@ pub fn diagnose(model: &SageModel, batch: &Batch, seed: u64) -> Result<Diagnosis
         .squeeze(1)?
         .reshape((b, sage_body::NUM_JOINTS, 6))?;
     let decoder_oracle_latents = position_error(&oracle, batch)?;
-    // 3. the real pipeline
-    let windows: Vec<f32> = batch.sparse.flatten_all()?.to_vec1()?;
+    // 3. the real pipeline (the latents sampled once, for 3 and 4)
     let (half, lat) = (cfg.window / 2, cfg.latent_dim);
     let mut nu = Vec::with_capacity(b * half * lat);
     let mut nl = Vec::with_capacity(b * half * lat);
@@ -124,22 +123,20 @@ pub fn diagnose(model: &SageModel, batch: &Batch, seed: u64) -> Result<Diagnosis
         nu.extend(u);
         nl.extend(l);
     }
-    let y = crate::estimator::reference_windows(model, &windows, b, &nu, &nl)?;
-    let sampled = Tensor::from_vec(y, (b, sage_body::NUM_JOINTS, 6), dev)?;
+    let nu = Tensor::from_vec(nu, (b, half, lat), dev)?;
+    let nl = Tensor::from_vec(nl, (b, half, lat), dev)?;
+    let (up, lo) = crate::estimator::sample_latents(model, &batch.sparse, &nu, &nl)?;
+    let sampled = model
+        .decoder
+        .forward_last(&up, lo.as_ref(), &batch.sparse)?
+        .reshape((b, sage_body::NUM_JOINTS, 6))?;
     let decoder_sampled_latents = position_error(&sampled, batch)?;
-    // 4. Table 6: the lower VQ-VAE decodes the sampled lower latent
-    let table6 = match (&model.vqvae_lower, &model.diffusion_lower) {
-        (Some(vq), Some(dl)) => {
-            let nu = Tensor::from_vec(nu.clone(), (b, half, lat), dev)?;
-            let nl = Tensor::from_vec(nl.clone(), (b, half, lat), dev)?;
-            let cu = model.diffusion_upper.condition(&batch.sparse)?;
-            let up = model.diffusion_upper.sample(&nu, None, &cu)?;
-            let cl = dl.condition(&batch.sparse)?;
-            let lo = dl.sample(&nl, cfg.stratified.then_some(&up), &cl)?;
-            let sampled = lower_pelvis_error(vq, &(lo * cfg.latent_scale[1] as f64)?, batch)?;
-            let oracle = lower_pelvis_error(vq, &quantized_latent(model, true, batch)?, batch)?;
-            Some((sampled, oracle))
-        }
+    // 4. Table 6: the lower VQ-VAE decodes the sampled and the ground-truth lower latent
+    let table6 = match (&model.vqvae_lower, &lo, latents.get(1)) {
+        (Some(vq), Some(lo), Some(truth)) => Some((
+            lower_pelvis_error(vq, lo, batch)?,
+            lower_pelvis_error(vq, truth, batch)?,
+        )),
         _ => None,
     };
     let (lower_vq_sampled_pelvis_cm, lower_vq_oracle_pelvis_cm) = match table6 {
