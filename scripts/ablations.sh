@@ -12,6 +12,15 @@ nodis)
   echo "=== nodis trained $(date)"
   ev $out; EXT=-norefiner ev $out --no-refiner
   echo "=== nodis done $(date)";;
+cvq)
+  # the official code's CVQ-VAE quantizer extras (dead-code re-initialisation, contrastive
+  # term), everything else the shipped run's
+  out=runs/cvq
+  echo "=== cvq start $(date)"
+  /usr/bin/time -v $S train all --preset cpu-64 --cvq --out $out --resume
+  echo "=== cvq trained $(date)"
+  ev $out; EXT=-norefiner ev $out --no-refiner
+  echo "=== cvq done $(date)";;
 parallel)
   out=runs/parallel
   until [ -f runs/ship/diffusion-upper.done.json ]; do sleep 30; done

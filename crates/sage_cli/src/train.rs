@@ -70,6 +70,11 @@ pub struct TrainArgs {
     /// skipped).
     #[arg(long)]
     pub no_disentanglement: bool,
+    /// Train the VQ-VAEs with the official code's CVQ-VAE extras (`VqVaeConfig::cvq`: online
+    /// re-initialisation of dead codes, contrastive term; recorded in the weights). On in the
+    /// `paper` preset; allowed while no VQ-VAE is trained.
+    #[arg(long)]
+    pub cvq: bool,
     /// Resize the full-body decoder to `WIDTH,LAYERS` (heads = WIDTH / 32): a deviation to test
     /// whether decoder capacity limits accuracy (`docs/ablations.md`). Allowed while the decoder
     /// is untrained; the VQ-VAEs and diffusion models do not depend on it.
@@ -254,6 +259,19 @@ pub fn run(a: TrainArgs) -> Result<()> {
             );
         }
         cfg.disentangled = false;
+    }
+    if a.cvq && !(cfg.vqvae_upper.cvq && cfg.vqvae_lower.cvq) {
+        let vq_trained = [Stage::VqVaeUpper, Stage::VqVaeLower]
+            .iter()
+            .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+        if vq_trained {
+            bail!(
+                "{}: a VQ-VAE is trained already without --cvq; use a new --out",
+                a.out.display()
+            );
+        }
+        cfg.vqvae_upper.cvq = true;
+        cfg.vqvae_lower.cvq = true;
     }
     let augment = augmentations(&a);
     let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);

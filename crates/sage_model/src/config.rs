@@ -26,6 +26,14 @@ pub struct VqVaeConfig {
     pub n_codebooks: usize,
     /// Codes per sub-codebook.
     pub codebook_size: usize,
+    /// The official code's CVQ-VAE training extras (training only; inference is unchanged): a
+    /// usage EMA per code (decay 0.99), every code pulled towards its closest encoder feature in
+    /// the batch with weight `exp(−usage · codes · 10 / (1 − 0.99) − 1e−3)` (a dead code jumps to
+    /// the data, a used one stays), and a contrastive cross-entropy term (temperature 0.07) on
+    /// sub-books 0 and 1 added to the quantizer loss. `false` in weight files written before it
+    /// existed (the shipped v1 was trained without it).
+    #[serde(default)]
+    pub cvq: bool,
 }
 
 /// One latent diffusion model (condition encoder + DiT denoiser).
@@ -165,6 +173,7 @@ impl SageConfig {
             decoder: stack(256, 4, 4),
             n_codebooks: 8,
             codebook_size: 64,
+            cvq: true,
         };
         let diff = DiffusionConfig {
             width: 512,
@@ -220,6 +229,7 @@ impl SageConfig {
             decoder: stack(w, heads, 2),
             n_codebooks: 8,
             codebook_size: 64,
+            cvq: false,
         };
         let diff = DiffusionConfig {
             width: w,

@@ -102,7 +102,8 @@ impl VqVae {
                 v.n_codebooks,
                 v.codebook_size,
                 vb.pp("quantizer"),
-            )?,
+            )?
+            .with_cvq(v.cvq),
             post_quant_emb: linear(cfg.latent_dim, w, vb.pp("post_quant_emb"))?,
             decoder: Stack::new(
                 w,
@@ -148,6 +149,12 @@ impl VqVae {
     /// Quantises a latent (straight-through).
     pub fn quantize(&self, z: &Tensor) -> Result<Quantized> {
         self.quantizer.forward(z)
+    }
+
+    /// [`VqVae::quantize`] for the VQ-VAE's own training stage (with the CVQ contrastive term
+    /// when the config asks for it).
+    pub fn quantize_train(&self, z: &Tensor) -> Result<Quantized> {
+        self.quantizer.forward_train(z)
     }
 
     /// 6D rotations `(B, 2L, J, 6)` of a latent `(B, L, latent)`.

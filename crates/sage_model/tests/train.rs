@@ -278,3 +278,62 @@ fn diagnosis_scores_the_truth_as_zero_and_runs_on_every_variant() {
         }
     }
 }
+
+#[test]
+fn cvq_training_moves_dead_codes_onto_the_data() {
+    // with the CVQ extras on, a few VQ-VAE steps bring the codes (initialised in ±1/64, far
+    // from most encoder features) next to the data: the mean distance from a code to its
+    // nearest encoder feature of a held-out batch drops
+    let code_to_data = |cvq: bool| {
+        let mut cfg = SageConfig::preset("tiny").unwrap();
+        cfg.vqvae_upper.cvq = cvq;
+        let smp = sampler(&cfg);
+        let mut t = trainer_for(&cfg, Stage::VqVaeUpper, None, 6);
+        for _ in 0..6 {
+            let (terms, missing) = t.step(&smp).unwrap();
+            assert_eq!(missing, 0);
+            assert!(terms.iter().all(|(_, v)| v.is_finite()));
+        }
+        let dev = candle_core::Device::Cpu;
+        let batch = smp.batch(64, 3, &dev).unwrap();
+        let vq = &t.model.vqvae_upper;
+        let joints: Vec<u32> = vq.part().joints().iter().map(|&j| j as u32).collect();
+        let rot = batch
+            .rot6d
+            .index_select(&Tensor::new(joints, &dev).unwrap(), 2)
+            .unwrap();
+        let q = vq
+            .quantize(&vq.encode(&rot, &batch.sparse, false).unwrap())
+            .unwrap();
+        let n = vq.quantizer.n_codebooks();
+        let chunk = cfg.latent_dim / n;
+        let mut sum = 0.0;
+        for k in 0..n {
+            let x = q.features.narrow(1, k * chunk, chunk).unwrap();
+            let e = vq.quantizer.codebook(k);
+            let d = x
+                .unsqueeze(0)
+                .unwrap()
+                .broadcast_sub(&e.unsqueeze(1).unwrap())
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum(2)
+                .unwrap(); // (codes, N)
+            sum += d
+                .min(1)
+                .unwrap()
+                .mean_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+        }
+        sum / n as f32
+    };
+    let (off, on) = (code_to_data(false), code_to_data(true));
+    eprintln!("code-to-data distance: {on} with CVQ, {off} without");
+    assert!(
+        on < 0.5 * off,
+        "code-to-data distance: {on} with CVQ, {off} without"
+    );
+}

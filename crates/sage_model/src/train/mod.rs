@@ -221,6 +221,7 @@ impl Trainer {
         let epoch = self.step / self.schedule.steps_per_epoch.max(1);
         self.opt.config.lr = self.schedule.lr_at(epoch);
         let seed = step_seed(self.seed, self.stage, self.step);
+        let mut codes = None;
         let (loss, terms) = if self.stage == Stage::Refiner {
             let engine = self.engine.as_ref().expect("refiner stage has an engine");
             let (windows, target) = sampler.sequence(self.schedule.batch, seed);
@@ -255,11 +256,43 @@ impl Trainer {
             stages::refiner_loss(&pred, &tgt)?
         } else {
             let batch = sampler.batch(self.schedule.batch, seed, &self.model.device)?;
-            stages::stage_loss(&self.model, self.stage, &batch, seed)?
+            let (loss, terms, c) = stages::stage_loss_codes(&self.model, self.stage, &batch, seed)?;
+            codes = c;
+            (loss, terms)
         };
         let missing = self.opt.backward_step(&loss)?;
+        if let Some(codes) = codes {
+            self.cvq_update(&codes)?;
+        }
         self.step += 1;
         Ok((terms, missing))
+    }
+
+    /// The CVQ code update of a VQ-VAE stage after its optimiser step (nothing when the
+    /// VQ-VAE's config has `cvq` off): the usage EMA and the codebooks are set in place.
+    fn cvq_update(&self, codes: &stages::VqCodes) -> Result<()> {
+        let (vq, prefix) = match self.stage {
+            Stage::VqVaeUpper => (&self.model.vqvae_upper, "vqvae_upper"),
+            Stage::VqVaeLower => match &self.model.vqvae_lower {
+                Some(v) => (v, "vqvae_lower"),
+                None => return Ok(()),
+            },
+            _ => return Ok(()),
+        };
+        if !vq.quantizer.cvq {
+            return Ok(());
+        }
+        let (prob, books) = vq.quantizer.cvq_update(&codes.features, &codes.indices)?;
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let var = |name: String| {
+            data.get(&name)
+                .ok_or_else(|| candle_core::Error::msg(format!("no variable {name}")))
+        };
+        var(format!("{prefix}.quantizer.embed_prob"))?.set(&prob)?;
+        for (k, b) in books.iter().enumerate() {
+            var(format!("{prefix}.quantizer.embeddings.{k}.weight"))?.set(b)?;
+        }
+        Ok(())
     }
 
     /// Every variable's value (for saving weights).

@@ -1,8 +1,10 @@
 //! The losses of every training stage, as the official code computes them (last frame only for
 //! the VQ-VAE and decoder stages).
 //!
-//! Deviations, all for the CPU budget: no dropout (the official blocks use 0.1), and no
-//! CVQ-VAE-style online re-initialisation of dead codes in the quantizer.
+//! Deviations, all for the CPU budget: no dropout (the official blocks use 0.1); the CVQ-VAE
+//! extras of the quantizer (contrastive term, online re-initialisation of dead codes) only with
+//! `VqVaeConfig::cvq` (on in the `paper` preset, off in the CPU presets the shipped v1 was
+//! trained with; `docs/ablations.md` measures both).
 
 use super::data::Batch;
 use super::fk::{fk_positions, identity6d};
@@ -128,18 +130,44 @@ pub fn stage_loss(
     batch: &Batch,
     seed: u64,
 ) -> Result<(Tensor, Terms)> {
+    stage_loss_codes(model, stage, batch, seed).map(|(l, t, _)| (l, t))
+}
+
+/// [`stage_loss`], plus the VQ-VAE stages' codes (for the CVQ update).
+pub fn stage_loss_codes(
+    model: &SageModel,
+    stage: Stage,
+    batch: &Batch,
+    seed: u64,
+) -> Result<(Tensor, Terms, Option<VqCodes>)> {
+    let vq = |part| vqvae_loss(model, part, batch, seed).map(|(l, t, c)| (l, t, Some(c)));
+    let other = |r: Result<(Tensor, Terms)>| r.map(|(l, t)| (l, t, None));
     match stage {
-        Stage::VqVaeUpper => vqvae_loss(model, model.vqvae_upper.part(), batch, seed),
-        Stage::VqVaeLower => vqvae_loss(model, Part::Lower, batch, seed),
-        Stage::DiffusionUpper => diffusion_loss(model, false, batch, seed),
-        Stage::DiffusionLower => diffusion_loss(model, true, batch, seed),
-        Stage::Decoder => decoder_loss(model, batch, seed, false),
-        Stage::Finetune => decoder_loss(model, batch, seed, true),
+        Stage::VqVaeUpper => vq(model.vqvae_upper.part()),
+        Stage::VqVaeLower => vq(Part::Lower),
+        Stage::DiffusionUpper => other(diffusion_loss(model, false, batch, seed)),
+        Stage::DiffusionLower => other(diffusion_loss(model, true, batch, seed)),
+        Stage::Decoder => other(decoder_loss(model, batch, seed, false)),
+        Stage::Finetune => other(decoder_loss(model, batch, seed, true)),
         Stage::Refiner => candle_core::bail!("the refiner trains on sequences: use refiner_loss"),
     }
 }
 
-fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result<(Tensor, Terms)> {
+/// A VQ-VAE step's codes: the encoder features and code indices (for the CVQ update).
+#[derive(Clone, Debug)]
+pub struct VqCodes {
+    /// Encoder features `(N, latent)`, detached.
+    pub features: Tensor,
+    /// Code indices `(N, n_codebooks)`.
+    pub indices: Tensor,
+}
+
+fn vqvae_loss(
+    model: &SageModel,
+    part: Part,
+    batch: &Batch,
+    seed: u64,
+) -> Result<(Tensor, Terms, VqCodes)> {
     let dev = batch.sparse.device();
     let vq = if part == Part::Lower {
         lower_vq(model)?
@@ -165,7 +193,11 @@ fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result
     let m = Tensor::from_vec(mask, (b, 1, j, 1), dev)?.broadcast_as((b, t, j, 6))?;
     let input = (target.broadcast_mul(&(1.0 - &m)?)? + (&m * 0.01)?)?;
     let z = vq.encode(&input, &batch.sparse, true)?;
-    let q = vq.quantize(&z)?;
+    let q = vq.quantize_train(&z)?;
+    let codes = VqCodes {
+        features: q.features.clone(),
+        indices: q.indices.flatten_to(1)?,
+    };
     let pred = vq.decode(&q.z_q, true)?; // (B, T, J, 6)
     let pred_last = pred.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, J, 6)
     let tgt_last = target.narrow(1, t - 1, 1)?.squeeze(1)?;
@@ -199,7 +231,7 @@ fn vqvae_loss(model: &SageModel, part: Part, batch: &Batch, seed: u64) -> Result
         terms.push(("hand", scalar(&hand)?));
     }
     terms.insert(0, ("total", scalar(&total)?));
-    Ok((total, terms))
+    Ok((total, terms, codes))
 }
 
 fn lower_vq(model: &SageModel) -> Result<&crate::vqvae::VqVae> {
