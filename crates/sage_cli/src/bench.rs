@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use sage_model::baseline::RegressionForward;
 use sage_model::config::SageConfig;
 use sage_model::estimator::{StreamState, reference_windows, step_batch};
 use sage_model::fast::{FastModel, Workspace};
@@ -111,7 +112,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let file = w.display().to_string();
         let bytes = std::fs::read(w).with_context(|| format!("reading {file}"))?;
         if sage_model::io::weight_kind(&bytes, &file)? == sage_model::io::WeightKind::Regression {
-            return regression(&sage_model::io::load_regression(&bytes, &file)?, &a, &file);
+            return regression(&bytes, &a, &file);
         }
     }
     let (cfg, tensors, what) = match (&a.weights, &a.preset) {
@@ -167,11 +168,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
 
 /// Streaming latency of the regression baseline at batch 1, ms per frame: candle modules (it
 /// has no hand-written engine), window assembly and canonicalisation included.
-pub fn regression_latency(
-    model: &sage_model::baseline::Regressor,
+pub fn regression_latency<M: RegressionForward + ?Sized>(
+    model: &M,
     frames: usize,
 ) -> Result<Latency> {
-    let cfg = &model.config;
+    let cfg = model.config();
     let t = cfg.window;
     let mut window: std::collections::VecDeque<[f32; FEATURE_DIM]> =
         std::iter::repeat_n(frame(0), t).collect();
@@ -180,8 +181,7 @@ pub fn regression_latency(
         window.push_back(frame(i));
         let mut w: Vec<f32> = window.iter().flatten().copied().collect();
         sage_model::input::canonicalize(&mut w, cfg.canonicalization);
-        let x = candle_core::Tensor::from_vec(w, (1, t, FEATURE_DIM), &candle_core::Device::Cpu)?;
-        model.forward(&x, false)?.to_vec2::<f32>()?;
+        model.last_frames(w, 1)?;
         Ok(())
     };
     for i in 0..20 {
@@ -196,33 +196,49 @@ pub fn regression_latency(
     Ok(stats(times))
 }
 
-/// `sage bench` of a regression-baseline weight file.
-fn regression(model: &sage_model::baseline::Regressor, a: &BenchArgs, file: &str) -> Result<()> {
-    let cfg = &model.config;
+/// `sage bench` of a regression-baseline weight file: its engine (as SAGE's), with `--reference`
+/// also the candle module.
+fn regression(bytes: &[u8], a: &BenchArgs, file: &str) -> Result<()> {
+    let engine = sage_model::io::load_regression_engine(bytes, file)?;
+    let cfg = &engine.config;
     let t = cfg.window;
     println!(
-        "regression baseline {file}: {:.2} M parameters, candle modules, RAYON_NUM_THREADS={}",
+        "regression baseline {file}: {:.2} M parameters, RAYON_NUM_THREADS={}",
         cfg.parameters()? as f64 / 1e6,
         threads()
     );
-    let l = regression_latency(model, a.frames)?;
-    println!(
-        "streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames)",
-        l.median, l.p99, l.mean, a.frames
-    );
-    for &b in &a.batch {
-        let x: Vec<f32> = (0..b * t).flat_map(frame).collect();
-        let x = candle_core::Tensor::from_vec(x, (b, t, FEATURE_DIM), &candle_core::Device::Cpu)?;
-        model.forward(&x, false)?;
-        let t0 = Instant::now();
-        for _ in 0..a.batch_steps {
-            model.forward(&x, false)?.to_vec2::<f32>()?;
-        }
-        let ms = t0.elapsed().as_secs_f64() * 1e3 / a.batch_steps as f64;
+    let candle = if a.reference {
+        Some(sage_model::io::load_regression(bytes, file)?)
+    } else {
+        None
+    };
+    let paths: [(&str, Option<&dyn RegressionForward>); 2] = [
+        ("engine", Some(&engine)),
+        (
+            "candle modules (reference)",
+            candle.as_ref().map(|c| c as _),
+        ),
+    ];
+    for (what, model) in paths {
+        let Some(model) = model else { continue };
+        let l = regression_latency(model, a.frames)?;
         println!(
-            "batch {b:>3}: {ms:.1} ms per step ({:.2} ms per avatar-frame)",
-            ms / b as f64
+            "{what}, streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames)",
+            l.median, l.p99, l.mean, a.frames
         );
+        for &b in &a.batch {
+            let x: Vec<f32> = (0..b * t).flat_map(frame).collect();
+            model.last_frames(x.clone(), b)?;
+            let t0 = Instant::now();
+            for _ in 0..a.batch_steps {
+                model.last_frames(x.clone(), b)?;
+            }
+            let ms = t0.elapsed().as_secs_f64() * 1e3 / a.batch_steps as f64;
+            println!(
+                "{what}, batch {b:>3}: {ms:.1} ms per step ({:.2} ms per avatar-frame)",
+                ms / b as f64
+            );
+        }
     }
     Ok(())
 }

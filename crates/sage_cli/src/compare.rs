@@ -73,8 +73,8 @@ fn latency(model: &EvalModel, frames: usize) -> Result<(f64, &'static str)> {
     Ok(match model {
         EvalModel::Sage(m) => (crate::bench::streaming_latency(m, frames)?.median, "engine"),
         EvalModel::Regression(m) => (
-            crate::bench::regression_latency(m, frames)?.median,
-            "candle",
+            crate::bench::regression_latency(m.as_ref(), frames)?.median,
+            "engine",
         ),
     })
 }

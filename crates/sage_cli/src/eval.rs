@@ -53,8 +53,8 @@ pub struct EvalArgs {
 pub enum EvalModel {
     /// SAGE.
     Sage(Box<sage_model::FastModel>),
-    /// The AvatarPoser-style regression baseline (no refiner).
-    Regression(Box<sage_model::baseline::Regressor>),
+    /// The AvatarPoser-style regression baseline (inference engine; no refiner).
+    Regression(Box<sage_model::fast::FastRegressor>),
 }
 
 impl EvalModel {
@@ -66,9 +66,9 @@ impl EvalModel {
             WeightKind::Sage => Self::Sage(Box::new(sage_model::io::load_engine_from_bytes(
                 &bytes, &file,
             )?)),
-            WeightKind::Regression => {
-                Self::Regression(Box::new(sage_model::io::load_regression(&bytes, &file)?))
-            }
+            WeightKind::Regression => Self::Regression(Box::new(
+                sage_model::io::load_regression_engine(&bytes, &file)?,
+            )),
         })
     }
 
@@ -89,7 +89,9 @@ impl EvalModel {
     ) -> Result<Vec<sage_model::PoseEstimate>> {
         Ok(match self {
             Self::Sage(m) => estimate_clip(m, f, seed, 256, refiner)?,
-            Self::Regression(m) => sage_model::baseline::estimate_clip_regression(m, f, 256)?,
+            Self::Regression(m) => {
+                sage_model::baseline::estimate_clip_regression(m.as_ref(), f, 256)?
+            }
         })
     }
 }

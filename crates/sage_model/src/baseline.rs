@@ -136,17 +136,51 @@ impl Regressor {
     }
 }
 
+/// A forward pass of the baseline: the candle [`Regressor`] or its engine
+/// ([`crate::fast::FastRegressor`]).
+pub trait RegressionForward {
+    /// The configuration.
+    fn config(&self) -> &RegressionConfig;
+    /// Last-frame outputs `(B, 132)` of `batch` canonicalised windows `(B, T, 54)`.
+    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>>;
+}
+
+impl RegressionForward for Regressor {
+    fn config(&self) -> &RegressionConfig {
+        &self.config
+    }
+
+    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>> {
+        let x = Tensor::from_vec(
+            windows,
+            (batch, self.config.window, FEATURE_DIM),
+            &Device::Cpu,
+        )?;
+        self.forward(&x, false)?.flatten_all()?.to_vec1()
+    }
+}
+
+impl RegressionForward for crate::fast::FastRegressor {
+    fn config(&self) -> &RegressionConfig {
+        &self.config
+    }
+
+    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>> {
+        Ok(self.forward_last(&windows, batch, &mut crate::fast::Workspace::default()))
+    }
+}
+
 /// Offline inference of a whole feature sequence, `batch` windows at a time (windows built and
 /// canonicalised exactly as for SAGE, first frame repeated in front).
-pub fn estimate_clip_regression(
-    model: &Regressor,
+pub fn estimate_clip_regression<M: RegressionForward + ?Sized>(
+    model: &M,
     features: &SparseFeatures,
     batch: usize,
 ) -> Result<Vec<PoseEstimate>> {
     if features.data.iter().any(|v| !v.is_finite()) {
         candle_core::bail!("non-finite features");
     }
-    let cfg = &model.config;
+    let cfg = model.config();
     let n = features.num_frames();
     let mut out = Vec::with_capacity(n);
     let mut start = 0;
@@ -158,8 +192,7 @@ pub fn estimate_clip_regression(
             features,
             start..start + b,
         );
-        let x = Tensor::from_vec(windows, (b, cfg.window, FEATURE_DIM), &Device::Cpu)?;
-        let y: Vec<f32> = model.forward(&x, false)?.flatten_all()?.to_vec1()?;
+        let y = model.last_frames(windows, b)?;
         for i in 0..b {
             let p = &y[i * 132..(i + 1) * 132];
             out.push(crate::estimator::pose_from_output(p, p, yaws[i]));
@@ -216,5 +249,36 @@ mod tests {
             .to_scalar::<f32>()
             .unwrap();
         assert_eq!(d, 0.0);
+    }
+
+    #[test]
+    fn engine_equals_the_candle_module() {
+        let cfg = RegressionConfig::preset("regression-64").unwrap();
+        let (m, vm) = Regressor::random(&cfg, 5, &Device::Cpu).unwrap();
+        let (b, t) = (3, cfg.window);
+        let x: Vec<f32> = (0..b * t * FEATURE_DIM)
+            .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * 0.8)
+            .collect();
+        let want: Vec<f32> = m
+            .forward(
+                &Tensor::from_vec(x.clone(), (b, t, FEATURE_DIM), &Device::Cpu).unwrap(),
+                false,
+            )
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let engine =
+            crate::fast::FastRegressor::new(&cfg, &crate::io::varmap_tensors(&vm)).unwrap();
+        let got = engine.forward_last(&x, b, &mut crate::fast::Workspace::default());
+        assert_eq!(got.len(), want.len());
+        let d = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(d <= 1e-4, "engine vs candle: {d}");
+        assert!(want.iter().any(|v| v.abs() > 1e-2), "a trivial output");
     }
 }

@@ -13,6 +13,7 @@ use crate::config::SageConfig;
 use crate::diffusion::timestep_embedding;
 use crate::schedule::Schedule;
 use candle_core::{Device, Result, Tensor};
+use sage_motion::features::FEATURE_DIM;
 use std::collections::HashMap;
 
 fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
@@ -606,41 +607,8 @@ impl Decoder {
         let d = &cfg.decoder;
         let w = d.stack.width;
         let s = "decoder.decoder_stacks.0.";
-        let pair = |n: &str| -> Result<(Vec<f32>, Vec<f32>)> {
-            Ok((
-                get(t, &format!("{n}.weight"))?,
-                get(t, &format!("{n}.bias"))?,
-            ))
-        };
-        let blocks = (0..d.stack.layers)
-            .map(|i| {
-                let b = format!("{s}blocks.{i}.");
-                let (q, k, v) = (
-                    pair(&format!("{b}attn.query"))?,
-                    pair(&format!("{b}attn.key"))?,
-                    pair(&format!("{b}attn.value"))?,
-                );
-                let (p, m0, m2) = (
-                    pair(&format!("{b}attn.proj"))?,
-                    pair(&format!("{b}mlp.0"))?,
-                    pair(&format!("{b}mlp.2"))?,
-                );
-                Ok(GptBlock {
-                    ln1: pair(&format!("{b}ln1"))?,
-                    ln2: pair(&format!("{b}ln2"))?,
-                    w: BlockWeights {
-                        qkv_w: [q.0, k.0, v.0].concat(),
-                        qkv_b: [q.1, k.1, v.1].concat(),
-                        proj_w: p.0,
-                        proj_b: p.1,
-                        fc1_w: m0.0,
-                        fc1_b: m0.1,
-                        fc2_w: m2.0,
-                        fc2_b: m2.1,
-                    },
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let pair = |n: &str| pair(t, n);
+        let blocks = gpt_blocks(t, s, d.stack.layers)?;
         let up = get(t, &format!("{s}up_conv.conv.weight"))?; // (in, out, 3)
         let mut up_last_w = vec![0.0; w * w];
         for i in 0..w {
@@ -716,13 +684,7 @@ impl Decoder {
             heads: self.heads,
             mlp: self.mlp,
         };
-        for blk in &self.blocks {
-            let norm = |buf: &mut [f32], sub: usize| {
-                let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
-                layer_norm(buf, w, 1e-5, Some((lw, lb)));
-            };
-            transformer_block(&blk.w, d, &norm, None, gelu_erf, ws);
-        }
+        gpt_stack(&self.blocks, d, ws);
         // the last output frame of the transposed conv = tap 2 of the last latent frame
         ws.n.resize(batch * w, 0.0);
         for b in 0..batch {
@@ -746,18 +708,156 @@ impl Decoder {
         );
         ws.n.resize(batch * w, 0.0);
         linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
-        let mut hid = vec![0.0; batch * w];
-        for (head, off, dim) in [(&self.root, 0usize, 6usize), (&self.body, 6, 126)] {
-            linear(&ws.n, batch, w, &head[0].0, Some(&head[0].1), w, &mut hid);
-            for v in hid.iter_mut() {
-                *v = v.max(0.0);
-            }
-            let mut y = vec![0.0; batch * dim];
-            linear(&hid, batch, w, &head[1].0, Some(&head[1].1), dim, &mut y);
-            for b in 0..batch {
-                out[b * 132 + off..b * 132 + off + dim].copy_from_slice(&y[b * dim..(b + 1) * dim]);
+        rotation_heads(&ws.n, batch, w, &self.root, &self.body, out);
+    }
+}
+
+/// `Linear → ReLU → Linear` weights (`.0` and `.2` as `(weight, bias)` pairs).
+type HeadWeights = [(Vec<f32>, Vec<f32>); 2];
+
+/// The root (6) and body (126) heads on `x (B, w)` into `out (B, 132)`.
+fn rotation_heads(
+    x: &[f32],
+    batch: usize,
+    w: usize,
+    root: &HeadWeights,
+    body: &HeadWeights,
+    out: &mut [f32],
+) {
+    let mut hid = vec![0.0; batch * w];
+    for (head, off, dim) in [(root, 0usize, 6usize), (body, 6, 126)] {
+        linear(x, batch, w, &head[0].0, Some(&head[0].1), w, &mut hid);
+        for v in hid.iter_mut() {
+            *v = v.max(0.0);
+        }
+        let mut y = vec![0.0; batch * dim];
+        linear(&hid, batch, w, &head[1].0, Some(&head[1].1), dim, &mut y);
+        for b in 0..batch {
+            out[b * 132 + off..b * 132 + off + dim].copy_from_slice(&y[b * dim..(b + 1) * dim]);
+        }
+    }
+}
+
+/// `(weight, bias)` of the layer `name`.
+fn pair(t: &HashMap<String, Tensor>, name: &str) -> Result<(Vec<f32>, Vec<f32>)> {
+    Ok((
+        get(t, &format!("{name}.weight"))?,
+        get(t, &format!("{name}.bias"))?,
+    ))
+}
+
+/// The minGPT blocks `{prefix}blocks.{i}.` of a [`crate::nn::Stack`].
+fn gpt_blocks(t: &HashMap<String, Tensor>, prefix: &str, layers: usize) -> Result<Vec<GptBlock>> {
+    (0..layers)
+        .map(|i| {
+            let b = format!("{prefix}blocks.{i}.");
+            let p = |n: &str| pair(t, &format!("{b}{n}"));
+            let (q, k, v) = (p("attn.query")?, p("attn.key")?, p("attn.value")?);
+            let (o, m0, m2) = (p("attn.proj")?, p("mlp.0")?, p("mlp.2")?);
+            Ok(GptBlock {
+                ln1: p("ln1")?,
+                ln2: p("ln2")?,
+                w: BlockWeights {
+                    qkv_w: [q.0, k.0, v.0].concat(),
+                    qkv_b: [q.1, k.1, v.1].concat(),
+                    proj_w: o.0,
+                    proj_b: o.1,
+                    fc1_w: m0.0,
+                    fc1_b: m0.1,
+                    fc2_w: m2.0,
+                    fc2_b: m2.1,
+                },
+            })
+        })
+        .collect()
+}
+
+/// Runs minGPT `blocks` on `ws.h` (`B·L × W`).
+fn gpt_stack(blocks: &[GptBlock], d: Dims, ws: &mut Workspace) {
+    for blk in blocks {
+        let norm = |buf: &mut [f32], sub: usize| {
+            let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
+            layer_norm(buf, d.width, 1e-5, Some((lw, lb)));
+        };
+        transformer_block(&blk.w, d, &norm, None, gelu_erf, ws);
+    }
+}
+
+/// The inference engine of the regression baseline ([`crate::baseline::Regressor`]): the same
+/// forward pass on plain buffers, only the last frame read out (tested equal to the candle
+/// module to ≤ 1e-4), so its latency compares with SAGE's engine like for like.
+#[derive(Clone, Debug)]
+pub struct FastRegressor {
+    /// The configuration.
+    pub config: crate::baseline::RegressionConfig,
+    embed: (Vec<f32>, Vec<f32>),
+    pos: Vec<f32>,
+    blocks: Vec<GptBlock>,
+    ln_f: (Vec<f32>, Vec<f32>),
+    head: Vec<f32>,
+    root: HeadWeights,
+    body: HeadWeights,
+}
+
+impl FastRegressor {
+    /// Copies the weights (named as the [`crate::baseline::Regressor`]'s variables).
+    pub fn new(
+        config: &crate::baseline::RegressionConfig,
+        t: &HashMap<String, Tensor>,
+    ) -> Result<Self> {
+        let s = &config.stack;
+        Ok(Self {
+            config: config.clone(),
+            embed: pair(t, "embed")?,
+            pos: crate::nn::sinusoidal_positions(config.window, s.width, &Device::Cpu)?
+                .flatten_all()?
+                .to_vec1()?,
+            blocks: gpt_blocks(t, "stack.", s.layers)?,
+            ln_f: pair(t, "stack.ln_f")?,
+            head: get(t, "stack.head.weight")?,
+            root: [pair(t, "reg_root.0")?, pair(t, "reg_root.2")?],
+            body: [pair(t, "reg_body.0")?, pair(t, "reg_body.2")?],
+        })
+    }
+
+    /// Last-frame local 6D rotations `(B, 132)` of `B` windows `(B, T, 54)` (already
+    /// canonicalised).
+    pub fn forward_last(&self, windows: &[f32], batch: usize, ws: &mut Workspace) -> Vec<f32> {
+        let (t, w) = (self.config.window, self.config.stack.width);
+        let n = batch * t;
+        ws.h.resize(n * w, 0.0);
+        linear(
+            windows,
+            n,
+            FEATURE_DIM,
+            &self.embed.0,
+            Some(&self.embed.1),
+            w,
+            &mut ws.h,
+        );
+        for (r, row) in ws.h.chunks_exact_mut(w).enumerate() {
+            for (v, p) in row.iter_mut().zip(&self.pos[(r % t) * w..][..w]) {
+                *v += p;
             }
         }
+        let d = Dims {
+            batch,
+            len: t,
+            width: w,
+            heads: self.config.stack.heads,
+            mlp: self.config.stack.mlp,
+        };
+        gpt_stack(&self.blocks, d, ws);
+        ws.tmp.resize(batch * w, 0.0);
+        for b in 0..batch {
+            ws.tmp[b * w..(b + 1) * w].copy_from_slice(&ws.h[(b * t + t - 1) * w..(b * t + t) * w]);
+        }
+        layer_norm(&mut ws.tmp, w, 1e-5, Some((&self.ln_f.0, &self.ln_f.1)));
+        ws.n.resize(batch * w, 0.0);
+        linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
+        let mut out = vec![0.0; batch * 132];
+        rotation_heads(&ws.n, batch, w, &self.root, &self.body, &mut out);
+        out
     }
 }
 

@@ -185,6 +185,28 @@ pub fn save_regression(
 
 /// Loads a regression-baseline weight file (every tensor the config needs must be there).
 pub fn load_regression(bytes: &[u8], file: &str) -> Result<crate::baseline::Regressor, LoadError> {
+    let (cfg, t) = regression_parts(bytes, file)?;
+    let vb = VarBuilder::from_tensors(t, DType::F32, &Device::Cpu);
+    crate::baseline::Regressor::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))
+}
+
+/// [`load_regression`] into the baseline's inference engine (what `sage eval`, `sage bench` and
+/// `sage compare` run).
+pub fn load_regression_engine(
+    bytes: &[u8],
+    file: &str,
+) -> Result<crate::fast::FastRegressor, LoadError> {
+    let (cfg, t) = regression_parts(bytes, file)?;
+    // build the candle module first: it checks every tensor's shape
+    let vb = VarBuilder::from_tensors(t.clone(), DType::F32, &Device::Cpu);
+    crate::baseline::Regressor::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))?;
+    crate::fast::FastRegressor::new(&cfg, &t).map_err(|e| LoadError::Candle(file.into(), e))
+}
+
+fn regression_parts(
+    bytes: &[u8],
+    file: &str,
+) -> Result<(crate::baseline::RegressionConfig, HashMap<String, Tensor>), LoadError> {
     let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
     let m = meta.metadata().clone().unwrap_or_default();
@@ -197,8 +219,7 @@ pub fn load_regression(bytes: &[u8], file: &str) -> Result<crate::baseline::Regr
         .map_err(|e| LoadError::Config(file.into(), format!("invalid config: {e}")))?;
     let t = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)
         .map_err(|e| LoadError::Candle(file.into(), e))?;
-    let vb = VarBuilder::from_tensors(t, DType::F32, &Device::Cpu);
-    crate::baseline::Regressor::new(&cfg, vb).map_err(|e| LoadError::Candle(file.into(), e))
+    Ok((cfg, t))
 }
 
 /// The values of every variable of a `VarMap`.
