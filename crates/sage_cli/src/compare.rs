@@ -44,8 +44,7 @@ struct Row {
     refiner: bool,
     clean: Metrics,
     noisy: Metrics,
-    /// Median streaming latency per frame, ms (SAGE: the inference engine; the regression
-    /// baseline: candle modules).
+    /// Median streaming latency per frame, ms (the inference engine of either kind).
     latency_ms: f64,
     /// Which implementation was timed.
     latency_of: &'static str,
@@ -161,57 +160,131 @@ fn table(rows: &[Row]) -> String {
     s
 }
 
+/// Tableau's ten colours (distinct on white), then repeating.
+fn colour(i: usize) -> RGBAColor {
+    const C: [(u8, u8, u8); 10] = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+    ];
+    let (r, g, b) = C[i % C.len()];
+    RGBColor(r, g, b).to_rgba()
+}
+
+/// Two panels (MPJPE, Lower PE) against latency on a log axis; each model a numbered colour,
+/// dot = clean trackers, cross = headset noise; the key on the right.
 fn chart(rows: &[Row], png: &Path) -> Result<()> {
     crate::plot::init_font();
-    let xmax = rows.iter().map(|r| r.latency_ms).fold(0.0, f64::max) * 1.25 + 0.1;
-    let ys: Vec<f64> = rows
-        .iter()
-        .flat_map(|r| [r.clean.mpjpe, r.noisy.mpjpe])
-        .collect();
-    let ymin = ys.iter().copied().fold(f64::INFINITY, f64::min) * 0.9;
-    let ymax = ys.iter().copied().fold(0.0, f64::max) * 1.08;
-    let root = BitMapBackend::new(png, (900, 560)).into_drawing_area();
+    let lat = |r: &Row| r.latency_ms.max(0.01);
+    let xmin = rows.iter().map(lat).fold(f64::INFINITY, f64::min) / 1.6;
+    let xmax = rows.iter().map(lat).fold(0.0, f64::max) * 1.6;
+    let ticks: Vec<f64> = [
+        0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0,
+    ]
+    .into_iter()
+    .filter(|t| (xmin..=xmax).contains(t))
+    .collect();
+    let root = BitMapBackend::new(png, (1280, 600)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut c = ChartBuilder::on(&root)
-        .caption(
-            "accuracy vs per-frame latency (test split, one thread)",
-            ("sans-serif", 20),
-        )
-        .margin(14)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0f64..xmax, ymin..ymax)?;
-    c.configure_mesh()
-        .x_desc("median latency per frame, ms (batch 1)")
-        .y_desc("MPJPE, cm (lower is better)")
-        .label_style(("sans-serif", 13))
-        .draw()?;
-    for (i, r) in rows.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
-        let (x, y0, y1) = (r.latency_ms, r.clean.mpjpe, r.noisy.mpjpe);
-        c.draw_series([PathElement::new(vec![(x, y0), (x, y1)], color.mix(0.5))])?;
-        c.draw_series([Circle::new((x, y0), 6, color.filled())])?
-            .label(r.label.clone())
-            .legend(move |(x, y)| Circle::new((x + 8, y), 5, color.filled()));
-        c.draw_series([Cross::new((x, y1), 6, color.stroke_width(2))])?;
-        c.draw_series([EmptyElement::at((x, y0))
-            + Text::new(
-                r.label.clone(),
-                (9, -4 - 14 * (i as i32 % 2)),
-                ("sans-serif", 12),
-            )])?;
+    let (plots, key) = root.split_horizontally(900);
+    let (left, right) = plots.split_horizontally(450);
+    type Pick = fn(&Metrics) -> f64;
+    let panels: [(&_, &str, Pick); 2] = [
+        (&left, "MPJPE, cm", |m| m.mpjpe),
+        (&right, "Lower PE, cm", |m| m.lower_pe),
+    ];
+    for (area, what, pick) in panels {
+        let ys: Vec<f64> = rows
+            .iter()
+            .flat_map(|r| [pick(&r.clean), pick(&r.noisy)])
+            .collect();
+        let ymin = ys.iter().copied().fold(f64::INFINITY, f64::min) * 0.93;
+        let ymax = ys.iter().copied().fold(0.0, f64::max) * 1.05;
+        let mut c = ChartBuilder::on(area)
+            .caption(format!("{what} vs latency"), ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(
+                (xmin..xmax).log_scale().with_key_points(ticks.clone()),
+                ymin..ymax,
+            )?;
+        c.configure_mesh()
+            .x_desc("median ms per frame, batch 1, one thread (log)")
+            .x_label_formatter(&|v| format!("{v}"))
+            .y_desc(format!("{what} (lower is better)"))
+            .label_style(("sans-serif", 12))
+            .draw()?;
+        for (i, r) in rows.iter().enumerate() {
+            let color = colour(i);
+            let (x, y0, y1) = (lat(r), pick(&r.clean), pick(&r.noisy));
+            c.draw_series([PathElement::new(vec![(x, y0), (x, y1)], color.mix(0.5))])?;
+            c.draw_series([Circle::new((x, y0), 5, color.filled())])?;
+            c.draw_series([Cross::new((x, y1), 5, color.stroke_width(2))])?;
+            c.draw_series([EmptyElement::at((x, y0))
+                + Text::new(format!("{}", i + 1), (7, -6), ("sans-serif", 13))])?;
+        }
     }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
-    root.draw(&Text::new(
+    key.draw(&Text::new(
         "dot: clean trackers, cross: headset noise",
-        (20, 540),
+        (10, 24),
         ("sans-serif", 13).into_font(),
     ))?;
+    for (i, r) in rows.iter().enumerate() {
+        let color = colour(i);
+        let y = 56 + 24 * i as i32;
+        key.draw(&Circle::new((16, y), 5, color.filled()))?;
+        key.draw(&Text::new(
+            format!("{}  {}", i + 1, r.label),
+            (28, y - 7),
+            ("sans-serif", 13).into_font(),
+        ))?;
+    }
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_chart_renders_every_row() {
+        let row = |i: usize| {
+            let m = Metrics {
+                mpjpe: 6.0 + i as f64,
+                lower_pe: 12.0 + i as f64,
+                ..Default::default()
+            };
+            Row {
+                label: format!("model {i}"),
+                weights: String::new(),
+                refiner: true,
+                clean: m,
+                noisy: Metrics {
+                    mpjpe: m.mpjpe + 0.2,
+                    lower_pe: m.lower_pe + 0.1,
+                    ..m
+                },
+                latency_ms: 0.3 * (i + 1) as f64,
+                latency_of: "engine",
+                parameters: 1000,
+                training_min: None,
+            }
+        };
+        let rows: Vec<Row> = (0..12).map(row).collect();
+        let png = std::env::temp_dir().join(format!("sage-chart-{}.png", std::process::id()));
+        chart(&rows, &png).unwrap();
+        let bytes = std::fs::read(&png).unwrap();
+        std::fs::remove_file(&png).ok();
+        assert_eq!(&bytes[1..4], b"PNG");
+        assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+    }
 }
