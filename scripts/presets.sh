@@ -5,17 +5,21 @@
 #                           size differs from the shipped cpu-64; the `tiny` preset itself keeps
 #                           the world frame)
 # every stage resumes from its checkpoint; the evaluations run when all stages are done
-cd "$(dirname "$0")/.."
-S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
-export RAYON_NUM_THREADS=1
-ev() { out=$1; shift; for n in "" "--noise"; do $S eval --weights $out/weights.safetensors --split test $n "$@" --json $out/eval${n:+-noise}$EXT.json; done; }
-case $1 in
-cpu-128) out=runs/cpu128; extra=();;
-tiny) out=runs/tiny; extra=(--canonicalization head-relative-yaw);;
-*) echo "usage: presets.sh cpu-128|tiny"; exit 2;;
-esac
-echo "=== $1 start $(date)"
-/usr/bin/time -v $S train all --preset $1 "${extra[@]}" --out $out --resume || exit 1
-echo "=== $1 trained $(date)"
-ev $out; EXT=-norefiner ev $out --no-refiner
-echo "=== $1 done $(date)"
+# (the body is one function, read whole before it runs: editing this file during a run is safe)
+main() {
+  cd "$(dirname "$0")/.."
+  S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
+  export RAYON_NUM_THREADS=1
+  ev() { out=$1; shift; for n in "" "--noise"; do $S eval --weights $out/weights.safetensors --split test $n "$@" --json $out/eval${n:+-noise}$EXT.json; done; }
+  case $1 in
+  cpu-128) out=runs/cpu128; extra=();;
+  tiny) out=runs/tiny; extra=(--canonicalization head-relative-yaw);;
+  *) echo "usage: presets.sh cpu-128|tiny"; exit 2;;
+  esac
+  echo "=== $1 start $(date)"
+  /usr/bin/time -v $S train all --preset $1 "${extra[@]}" --out $out --resume || exit 1
+  echo "=== $1 trained $(date)"
+  ev $out; EXT=-norefiner ev $out --no-refiner
+  echo "=== $1 done $(date)"
+}
+main "$@"; exit

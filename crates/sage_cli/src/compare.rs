@@ -16,8 +16,12 @@ pub struct CompareArgs {
     /// `LABEL=RUN` where RUN is a training folder (its `weights.safetensors` and `*.done.json`)
     /// or a weight file; append `#no-refiner` to evaluate a SAGE model without its refiner.
     /// Repeat for every row.
-    #[arg(long = "entry", required = true)]
+    #[arg(long = "entry", required_unless_present = "from_json")]
     pub entries: Vec<String>,
+    /// Redraw the table and chart from an earlier run's `PREFIX.json` instead of evaluating
+    /// (nothing is re-measured).
+    #[arg(long, conflicts_with = "entries")]
+    pub from_json: Option<PathBuf>,
     /// Dataset (.sagedata).
     #[arg(long, default_value = "data/cmu.sagedata")]
     pub data: PathBuf,
@@ -37,7 +41,7 @@ pub struct CompareArgs {
 }
 
 /// One row.
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Row {
     label: String,
     weights: String,
@@ -47,7 +51,7 @@ struct Row {
     /// Median streaming latency per frame, ms (the inference engine of either kind).
     latency_ms: f64,
     /// Which implementation was timed.
-    latency_of: &'static str,
+    latency_of: String,
     parameters: usize,
     /// Sum of `seconds_this_run` of the run's `*.done.json` files, minutes (None: unknown).
     training_min: Option<f64>,
@@ -68,12 +72,15 @@ fn training_minutes(dir: &Path) -> Option<f64> {
     any.then_some(total / 60.0)
 }
 
-fn latency(model: &EvalModel, frames: usize) -> Result<(f64, &'static str)> {
+fn latency(model: &EvalModel, frames: usize) -> Result<(f64, String)> {
     Ok(match model {
-        EvalModel::Sage(m) => (crate::bench::streaming_latency(m, frames)?.median, "engine"),
+        EvalModel::Sage(m) => (
+            crate::bench::streaming_latency(m, frames)?.median,
+            "engine".into(),
+        ),
         EvalModel::Regression(m) => (
             crate::bench::regression_latency(m.as_ref(), frames)?.median,
-            "engine",
+            "engine".into(),
         ),
     })
 }
@@ -86,6 +93,29 @@ fn parameters(model: &EvalModel) -> Result<usize> {
 }
 
 pub fn run(a: CompareArgs) -> Result<()> {
+    let rows = match &a.from_json {
+        Some(j) => serde_json::from_str(
+            &std::fs::read_to_string(j).with_context(|| format!("reading {}", j.display()))?,
+        )
+        .with_context(|| format!("{}: not a `sage compare` JSON", j.display()))?,
+        None => measure(&a)?,
+    };
+    let md = table(&rows);
+    println!("{md}");
+    std::fs::write(a.out.with_extension("md"), &md)?;
+    if a.from_json.is_none() {
+        // (a redraw leaves the measured JSON as it is)
+        std::fs::write(
+            a.out.with_extension("json"),
+            serde_json::to_string_pretty(&rows)?,
+        )?;
+    }
+    chart(&rows, &a.out.with_extension("png"))?;
+    Ok(())
+}
+
+/// Evaluates and times every entry.
+fn measure(a: &CompareArgs) -> Result<Vec<Row>> {
     let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
     let m = SplitManifest::from_path(&a.split_file).map_err(anyhow::Error::msg)?;
     let clips = m.select(&d, Some(Split::Test));
@@ -120,15 +150,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
             training_min: dir.as_deref().and_then(training_minutes),
         });
     }
-    let md = table(&rows);
-    println!("{md}");
-    std::fs::write(a.out.with_extension("md"), &md)?;
-    std::fs::write(
-        a.out.with_extension("json"),
-        serde_json::to_string_pretty(&rows)?,
-    )?;
-    chart(&rows, &a.out.with_extension("png"))?;
-    Ok(())
+    Ok(rows)
 }
 
 fn table(rows: &[Row]) -> String {
@@ -274,7 +296,7 @@ mod tests {
                     ..m
                 },
                 latency_ms: 0.3 * (i + 1) as f64,
-                latency_of: "engine",
+                latency_of: "engine".into(),
                 parameters: 1000,
                 training_min: None,
             }
