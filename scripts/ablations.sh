@@ -2,10 +2,7 @@
 # issue-5 ablations at the shipped schedule, one thread each
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
-  cd "$(dirname "$0")/.."
-  S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
-  export RAYON_NUM_THREADS=1
-  ev() { out=$1; shift; for n in "" "--noise"; do $S eval --weights $out/weights.safetensors --split test $n "$@" --json $out/eval${n:+-noise}$EXT.json; done; }
+  . "$(dirname "$0")/common.sh"
   case $1 in
   nodis)
     out=runs/nodis
@@ -36,6 +33,7 @@ main() {
     echo "=== parallel trained $(date)"
     ev $out; EXT=-norefiner ev $out --no-refiner
     echo "=== parallel done $(date)";;
+  *) echo "usage: ablations.sh nodis|cvq|parallel"; exit 2;;
   esac
 }
 main "$@"; exit

@@ -7,10 +7,7 @@
 # every stage resumes from its checkpoint; the evaluations run when all stages are done
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
-  cd "$(dirname "$0")/.."
-  S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
-  export RAYON_NUM_THREADS=1
-  ev() { out=$1; shift; for n in "" "--noise"; do $S eval --weights $out/weights.safetensors --split test $n "$@" --json $out/eval${n:+-noise}$EXT.json; done; }
+  . "$(dirname "$0")/common.sh"
   case $1 in
   cpu-128) out=runs/cpu128; extra=();;
   tiny) out=runs/tiny; extra=(--canonicalization head-relative-yaw);;
