@@ -121,20 +121,43 @@ fn a_few_steps_lower_the_loss() {
 #[test]
 fn resume_continues_bit_for_bit() {
     let cfg = SageConfig::preset("tiny").unwrap();
-    let smp = sampler(&cfg);
-    let mut straight = trainer(Stage::DiffusionUpper, None, 6);
+    let (ck, _) = resumes_exactly(&cfg, Stage::DiffusionUpper);
+    // a checkpoint of another stage is refused
+    let mut other = trainer(Stage::Decoder, None, 6);
+    assert!(
+        other
+            .load_checkpoint(ck.path().join("c.safetensors").as_path())
+            .is_err()
+    );
+    // with the CVQ extras the usage EMA and the moved codes are in the checkpoint too
+    let mut cvq = cfg.clone();
+    cvq.vqvae_upper.cvq = true;
+    let (_, t) = resumes_exactly(&cvq, Stage::VqVaeUpper);
+    let usage = t["vqvae_upper.quantizer.embed_prob"]
+        .sum_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(usage > 0.0, "the usage EMA was not updated");
+}
+
+/// Trains `stage` 6 steps straight and 3 + checkpoint + resume + 3; asserts every tensor is
+/// identical. Returns the folder holding the checkpoint `c.safetensors` and the final tensors.
+fn resumes_exactly(cfg: &SageConfig, stage: Stage) -> (tempfile::TempDir, HashMap<String, Tensor>) {
+    let smp = sampler(cfg);
+    let mut straight = trainer_for(cfg, stage, None, 6);
     for _ in 0..6 {
         straight.step(&smp).unwrap();
     }
     let dir = tempfile::tempdir().unwrap();
     let ck = dir.path().join("c.safetensors");
-    let mut first = trainer(Stage::DiffusionUpper, None, 6);
+    let mut first = trainer_for(cfg, stage, None, 6);
     for _ in 0..3 {
         first.step(&smp).unwrap();
     }
     first.save_checkpoint(&ck).unwrap();
     drop(first);
-    let mut resumed = trainer(Stage::DiffusionUpper, None, 6);
+    let mut resumed = trainer_for(cfg, stage, None, 6);
     resumed.load_checkpoint(&ck).unwrap();
     assert_eq!(resumed.step, 3);
     for _ in 0..3 {
@@ -146,9 +169,7 @@ fn resume_continues_bit_for_bit() {
         let y: Vec<f32> = b[k].flatten_all().unwrap().to_vec1().unwrap();
         assert!(x == y, "{k} differs after resume");
     }
-    // a checkpoint of another stage is refused
-    let mut other = trainer(Stage::Decoder, None, 6);
-    assert!(other.load_checkpoint(&ck).is_err());
+    (dir, a)
 }
 
 #[test]
