@@ -5,9 +5,7 @@
 # shipped finetune and refiner schedules
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
-  cd "$(dirname "$0")/.."
-  S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
-  export RAYON_NUM_THREADS=1
+  . "$(dirname "$0")/common.sh"
   out=runs/bigdec
   until [ -f runs/ship/decoder.done.json ]; do sleep 10; done
   if [ ! -d $out ]; then
@@ -20,8 +18,7 @@ main() {
   $S train finetune --out $out --resume
   $S train refiner --out $out --resume
   echo "=== trained $(date)"
-  for n in "" "--noise"; do $S eval --weights $out/weights.safetensors --split test $n --json $out/eval${n:+-noise}.json; done
-  $S eval --weights $out/weights.safetensors --split test --no-refiner --json $out/eval-norefiner.json
+  ev $out; EXT=-norefiner ev $out --no-refiner
   echo "=== done $(date)"
 }
 main "$@"; exit

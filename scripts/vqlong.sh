@@ -3,9 +3,7 @@
 # (16 epochs × 250 × 128; the learning-rate milestones at the same fractions), then their
 # reconstruction ceiling (`sage diagnose`, first row) on the 2048 test windows
 main() {
-  cd "$(dirname "$0")/.." || exit 1
-  local S=${SAGE:-sage}   # the sage binary (cargo build --release -p sage_cli)
-  export RAYON_NUM_THREADS=1
+  . "$(dirname "$0")/common.sh"
   local out=runs/vqlong
   echo "=== vqlong start $(date)"
   $S train vqvae-upper --preset cpu-64 --cvq --epochs 16 --out $out --resume || exit 1

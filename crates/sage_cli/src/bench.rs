@@ -176,12 +176,13 @@ pub fn regression_latency<M: RegressionForward + ?Sized>(
     let t = cfg.window;
     let mut window: std::collections::VecDeque<[f32; FEATURE_DIM]> =
         std::iter::repeat_n(frame(0), t).collect();
+    let mut ws = sage_model::fast::Workspace::default();
     let mut step = |i: usize| -> Result<()> {
         window.pop_front();
         window.push_back(frame(i));
         let mut w: Vec<f32> = window.iter().flatten().copied().collect();
         sage_model::input::canonicalize(&mut w, cfg.canonicalization);
-        model.last_frames(w, 1)?;
+        model.last_frames(&w, 1, &mut ws)?;
         Ok(())
     };
     for i in 0..20 {
@@ -228,10 +229,11 @@ fn regression(bytes: &[u8], a: &BenchArgs, file: &str) -> Result<()> {
         );
         for &b in &a.batch {
             let x: Vec<f32> = (0..b * t).flat_map(frame).collect();
-            model.last_frames(x.clone(), b)?;
+            let mut ws = sage_model::fast::Workspace::default();
+            model.last_frames(&x, b, &mut ws)?;
             let t0 = Instant::now();
             for _ in 0..a.batch_steps {
-                model.last_frames(x.clone(), b)?;
+                model.last_frames(&x, b, &mut ws)?;
             }
             let ms = t0.elapsed().as_secs_f64() * 1e3 / a.batch_steps as f64;
             println!(

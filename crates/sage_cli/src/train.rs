@@ -164,6 +164,13 @@ pub fn train_data(data: &Path, split: &Path) -> Result<Vec<sage_motion::Clip>> {
         .collect())
 }
 
+/// Whether any of `stages` has finished in the run folder `out` (its `<stage>.done.json`).
+fn any_done(out: &Path, stages: &[Stage]) -> bool {
+    stages
+        .iter()
+        .any(|s| out.join(format!("{}.done.json", s.name())).exists())
+}
+
 pub fn run(a: TrainArgs) -> Result<()> {
     if a.stage == "plot" {
         // redraw every stage's loss curve from its CSV
@@ -203,14 +210,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
     // the lower diffusion and everything after it depend on `stratified`: it may change while
     // none of them is trained (so a parallel ablation can start from a stratified run's VQ-VAEs
     // and upper diffusion, which do not depend on it)
-    let lower_trained = [
-        Stage::DiffusionLower,
-        Stage::Decoder,
-        Stage::Finetune,
-        Stage::Refiner,
-    ]
-    .iter()
-    .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+    let lower_trained = any_done(
+        &a.out,
+        &[
+            Stage::DiffusionLower,
+            Stage::Decoder,
+            Stage::Finetune,
+            Stage::Refiner,
+        ],
+    );
     if a.parallel_diffusion && cfg.stratified {
         if lower_trained {
             bail!(
@@ -229,9 +237,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
         let want = (w, heads, mlp, l);
         let d = &cfg.decoder.stack;
         if (d.width, d.heads, d.mlp, d.layers) != want {
-            let decoder_trained = [Stage::Decoder, Stage::Finetune, Stage::Refiner]
-                .iter()
-                .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+            let decoder_trained =
+                any_done(&a.out, &[Stage::Decoder, Stage::Finetune, Stage::Refiner]);
             if decoder_trained {
                 bail!(
                     "{}: the decoder is trained already; use a new --out for --decoder-size",
@@ -261,9 +268,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         cfg.disentangled = false;
     }
     if a.cvq && !(cfg.vqvae_upper.cvq && cfg.vqvae_lower.cvq) {
-        let vq_trained = [Stage::VqVaeUpper, Stage::VqVaeLower]
-            .iter()
-            .any(|s| a.out.join(format!("{}.done.json", s.name())).exists());
+        let vq_trained = any_done(&a.out, &[Stage::VqVaeUpper, Stage::VqVaeLower]);
         if vq_trained {
             bail!(
                 "{}: a VQ-VAE is trained already without --cvq; use a new --out",

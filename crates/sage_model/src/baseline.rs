@@ -141,8 +141,14 @@ impl Regressor {
 pub trait RegressionForward {
     /// The configuration.
     fn config(&self) -> &RegressionConfig;
-    /// Last-frame outputs `(B, 132)` of `batch` canonicalised windows `(B, T, 54)`.
-    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>>;
+    /// Last-frame outputs `(B, 132)` of `batch` canonicalised windows `(B, T, 54)`; `ws` is the
+    /// engine's reusable workspace (unused by the candle module).
+    fn last_frames(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        ws: &mut crate::fast::Workspace,
+    ) -> Result<Vec<f32>>;
 }
 
 impl RegressionForward for Regressor {
@@ -150,12 +156,14 @@ impl RegressionForward for Regressor {
         &self.config
     }
 
-    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>> {
-        let x = Tensor::from_vec(
-            windows,
-            (batch, self.config.window, FEATURE_DIM),
-            &Device::Cpu,
-        )?;
+    fn last_frames(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        _: &mut crate::fast::Workspace,
+    ) -> Result<Vec<f32>> {
+        let shape = (batch, self.config.window, FEATURE_DIM);
+        let x = Tensor::from_slice(windows, shape, &Device::Cpu)?;
         self.forward(&x, false)?.flatten_all()?.to_vec1()
     }
 }
@@ -165,8 +173,13 @@ impl RegressionForward for crate::fast::FastRegressor {
         &self.config
     }
 
-    fn last_frames(&self, windows: Vec<f32>, batch: usize) -> Result<Vec<f32>> {
-        Ok(self.forward_last(&windows, batch, &mut crate::fast::Workspace::default()))
+    fn last_frames(
+        &self,
+        windows: &[f32],
+        batch: usize,
+        ws: &mut crate::fast::Workspace,
+    ) -> Result<Vec<f32>> {
+        Ok(self.forward_last(windows, batch, ws))
     }
 }
 
@@ -182,6 +195,7 @@ pub fn estimate_clip_regression<M: RegressionForward + ?Sized>(
     }
     let cfg = model.config();
     let n = features.num_frames();
+    let mut ws = crate::fast::Workspace::default();
     let mut out = Vec::with_capacity(n);
     let mut start = 0;
     while start < n {
@@ -192,7 +206,7 @@ pub fn estimate_clip_regression<M: RegressionForward + ?Sized>(
             features,
             start..start + b,
         );
-        let y = model.last_frames(windows, b)?;
+        let y = model.last_frames(&windows, b, &mut ws)?;
         for i in 0..b {
             let p = &y[i * 132..(i + 1) * 132];
             out.push(crate::estimator::pose_from_output(p, p, yaws[i]));
