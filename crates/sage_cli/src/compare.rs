@@ -22,6 +22,11 @@ pub struct CompareArgs {
     /// (nothing is re-measured).
     #[arg(long, conflicts_with = "entries")]
     pub from_json: Option<PathBuf>,
+    /// Measure only the given entries and merge them into an earlier run's `PREFIX.json`: a
+    /// row with the same label is replaced in place, a new label is appended, the other rows
+    /// are kept as they were measured.
+    #[arg(long, conflicts_with = "from_json", requires = "entries")]
+    pub update: Option<PathBuf>,
     /// Dataset (.sagedata).
     #[arg(long, default_value = "data/cmu.sagedata")]
     pub data: PathBuf,
@@ -93,12 +98,10 @@ fn parameters(model: &EvalModel) -> Result<usize> {
 }
 
 pub fn run(a: CompareArgs) -> Result<()> {
-    let rows = match &a.from_json {
-        Some(j) => serde_json::from_str(
-            &std::fs::read_to_string(j).with_context(|| format!("reading {}", j.display()))?,
-        )
-        .with_context(|| format!("{}: not a `sage compare` JSON", j.display()))?,
-        None => measure(&a)?,
+    let rows = match (&a.from_json, &a.update) {
+        (Some(j), _) => read_rows(j)?,
+        (None, Some(j)) => merge(read_rows(j)?, measure(&a)?),
+        (None, None) => measure(&a)?,
     };
     let md = table(&rows);
     println!("{md}");
@@ -112,6 +115,24 @@ pub fn run(a: CompareArgs) -> Result<()> {
     }
     chart(&rows, &a.out.with_extension("png"))?;
     Ok(())
+}
+
+fn read_rows(j: &Path) -> Result<Vec<Row>> {
+    serde_json::from_str(
+        &std::fs::read_to_string(j).with_context(|| format!("reading {}", j.display()))?,
+    )
+    .with_context(|| format!("{}: not a `sage compare` JSON", j.display()))
+}
+
+/// `old` with each of `new` replacing the row of the same label, or appended.
+fn merge(mut old: Vec<Row>, new: Vec<Row>) -> Vec<Row> {
+    for r in new {
+        match old.iter_mut().find(|o| o.label == r.label) {
+            Some(o) => *o = r,
+            None => old.push(r),
+        }
+    }
+    old
 }
 
 /// Evaluates and times every entry.
@@ -277,30 +298,31 @@ fn chart(rows: &[Row], png: &Path) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn row(i: usize) -> Row {
+        let m = Metrics {
+            mpjpe: 6.0 + i as f64,
+            lower_pe: 12.0 + i as f64,
+            ..Default::default()
+        };
+        Row {
+            label: format!("model {i}"),
+            weights: String::new(),
+            refiner: true,
+            clean: m,
+            noisy: Metrics {
+                mpjpe: m.mpjpe + 0.2,
+                lower_pe: m.lower_pe + 0.1,
+                ..m
+            },
+            latency_ms: 0.3 * (i + 1) as f64,
+            latency_of: "engine".into(),
+            parameters: 1000,
+            training_min: None,
+        }
+    }
+
     #[test]
     fn the_chart_renders_every_row() {
-        let row = |i: usize| {
-            let m = Metrics {
-                mpjpe: 6.0 + i as f64,
-                lower_pe: 12.0 + i as f64,
-                ..Default::default()
-            };
-            Row {
-                label: format!("model {i}"),
-                weights: String::new(),
-                refiner: true,
-                clean: m,
-                noisy: Metrics {
-                    mpjpe: m.mpjpe + 0.2,
-                    lower_pe: m.lower_pe + 0.1,
-                    ..m
-                },
-                latency_ms: 0.3 * (i + 1) as f64,
-                latency_of: "engine".into(),
-                parameters: 1000,
-                training_min: None,
-            }
-        };
         let rows: Vec<Row> = (0..12).map(row).collect();
         let png = std::env::temp_dir().join(format!("sage-chart-{}.png", std::process::id()));
         chart(&rows, &png).unwrap();
@@ -308,5 +330,16 @@ mod tests {
         std::fs::remove_file(&png).ok();
         assert_eq!(&bytes[1..4], b"PNG");
         assert!(bytes.len() > 10_000, "{} bytes", bytes.len());
+    }
+
+    #[test]
+    fn an_update_replaces_rows_in_place_and_appends_new_labels() {
+        let mut again = row(1);
+        again.latency_ms = 9.0;
+        let merged = merge((0..3).map(row).collect(), vec![again, row(7)]);
+        let labels: Vec<&str> = merged.iter().map(|r| r.label.as_str()).collect();
+        assert_eq!(labels, ["model 0", "model 1", "model 2", "model 7"]);
+        assert_eq!(merged[1].latency_ms, 9.0);
+        assert_eq!(merged[0].latency_ms, row(0).latency_ms);
     }
 }

@@ -80,6 +80,12 @@ pub struct TrainArgs {
     /// is untrained; the VQ-VAEs and diffusion models do not depend on it.
     #[arg(long, value_name = "WIDTH,LAYERS", value_delimiter = ',')]
     pub decoder_size: Option<Vec<usize>>,
+    /// Start the stage from freshly initialised parameters instead of the ones already in
+    /// `weights.safetensors`, to train a stage again with another schedule (with `--resume`,
+    /// the stage's own checkpoint still takes precedence). Not for `finetune`, which
+    /// continues trained stages by definition.
+    #[arg(long)]
+    pub fresh: bool,
     /// Device: `cpu`, or `cuda` (GPU 0) in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -124,6 +130,12 @@ fn default_schedule(stage: Stage) -> (usize, usize, usize) {
         Stage::Finetune => (3, 150, 32),
         Stage::Refiner => (4, 120, 300),
     }
+}
+
+/// Removes the parameters `stage` trains from `weights` (`--fresh`: the trainer then
+/// initialises them as for a new model).
+fn drop_stage_parameters(weights: &mut HashMap<String, candle_core::Tensor>, stage: Stage) {
+    weights.retain(|k, _| !stage.trains().iter().any(|p| k.starts_with(p)));
 }
 
 fn parse_stage(s: &str) -> Result<Vec<Stage>> {
@@ -311,6 +323,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 done.display()
             );
             continue;
+        }
+        if a.fresh {
+            if stage == Stage::Finetune {
+                bail!("--fresh does not apply to finetune (it continues the trained stages)");
+            }
+            if let Some((_, t)) = &mut current {
+                drop_stage_parameters(t, stage);
+            }
         }
         let (e, s, b) = default_schedule(stage);
         let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
@@ -567,4 +587,33 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
 /// thread is about the shipped SAGE schedule's (`docs/ablations.md`).
 fn default_baseline_schedule() -> (usize, usize, usize) {
     (8, 1000, 64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fresh_drops_only_the_stage_s_own_parameters() {
+        let t = candle_core::Tensor::zeros(1, candle_core::DType::F32, &candle_core::Device::Cpu)
+            .unwrap();
+        let names = [
+            "vqvae_upper.enc.w",
+            "diffusion_upper.blocks.0.w",
+            "diffusion_lower.blocks.0.w",
+            "decoder.head.w",
+        ];
+        let mut w: HashMap<String, _> = names.iter().map(|n| (n.to_string(), t.clone())).collect();
+        drop_stage_parameters(&mut w, Stage::DiffusionUpper);
+        let mut left: Vec<&str> = w.keys().map(String::as_str).collect();
+        left.sort();
+        assert_eq!(
+            left,
+            [
+                "decoder.head.w",
+                "diffusion_lower.blocks.0.w",
+                "vqvae_upper.enc.w"
+            ]
+        );
+    }
 }
