@@ -203,9 +203,9 @@ fn table(rows: &[Row]) -> String {
     s
 }
 
-/// Tableau's ten colours (distinct on white), then repeating.
+/// Tableau's twenty colours: the ten strong ones, then their light partners, then repeating.
 fn colour(i: usize) -> RGBAColor {
-    const C: [(u8, u8, u8); 10] = [
+    const C: [(u8, u8, u8); 20] = [
         (31, 119, 180),
         (255, 127, 14),
         (44, 160, 44),
@@ -216,6 +216,16 @@ fn colour(i: usize) -> RGBAColor {
         (127, 127, 127),
         (188, 189, 34),
         (23, 190, 207),
+        (174, 199, 232),
+        (255, 187, 120),
+        (152, 223, 138),
+        (255, 152, 150),
+        (197, 176, 213),
+        (196, 156, 148),
+        (247, 182, 210),
+        (199, 199, 199),
+        (219, 219, 141),
+        (158, 218, 229),
     ];
     let (r, g, b) = C[i % C.len()];
     RGBColor(r, g, b).to_rgba()
@@ -234,7 +244,10 @@ fn chart(rows: &[Row], png: &Path) -> Result<()> {
     .into_iter()
     .filter(|t| (xmin..=xmax).contains(t))
     .collect();
-    let root = BitMapBackend::new(png, (1280, 600)).into_drawing_area();
+    // the key is as wide as its longest label (~7.5 px per character at 13 px)
+    let longest = rows.iter().map(|r| r.label.chars().count()).max().unwrap_or(0);
+    let key_width = (40 + longest as u32 * 15 / 2).max(380);
+    let root = BitMapBackend::new(png, (900 + key_width, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let (plots, key) = root.split_horizontally(900);
     let (left, right) = plots.split_horizontally(450);
