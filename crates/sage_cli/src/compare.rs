@@ -245,7 +245,11 @@ fn chart(rows: &[Row], png: &Path) -> Result<()> {
     .filter(|t| (xmin..=xmax).contains(t))
     .collect();
     // the key is as wide as its longest label (~7.5 px per character at 13 px)
-    let longest = rows.iter().map(|r| r.label.chars().count()).max().unwrap_or(0);
+    let longest = rows
+        .iter()
+        .map(|r| r.label.chars().count())
+        .max()
+        .unwrap_or(0);
     let key_width = (40 + longest as u32 * 15 / 2).max(380);
     let root = BitMapBackend::new(png, (900 + key_width, 600)).into_drawing_area();
     root.fill(&WHITE)?;
