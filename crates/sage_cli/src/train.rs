@@ -201,6 +201,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
         return run_baseline(&a);
     }
     let stages = parse_stage(&a.stage)?;
+    if a.fresh && stages.contains(&Stage::Finetune) {
+        bail!(
+            "--fresh does not apply to finetune (it continues the trained stages); name one stage"
+        );
+    }
     let clips = train_data(&a.data, &a.split)?;
     let mut current = load_weights(&a.out)?;
     let mut cfg = match &current {
@@ -324,13 +329,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
             );
             continue;
         }
-        if a.fresh {
-            if stage == Stage::Finetune {
-                bail!("--fresh does not apply to finetune (it continues the trained stages)");
-            }
-            if let Some((_, t)) = &mut current {
-                drop_stage_parameters(t, stage);
-            }
+        if let (true, Some((_, t))) = (a.fresh, &mut current) {
+            drop_stage_parameters(t, stage);
         }
         let (e, s, b) = default_schedule(stage);
         let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
