@@ -8,11 +8,13 @@
 //! * [`body`] — the SMPL-22 skeleton, rotations, forward kinematics, the Bevy ↔ model frames;
 //! * [`motion`] — BVH / AMASS import, clips, datasets, tracker features and recordings, metrics;
 //! * [`model`] — the networks, the CPU inference engine, the streaming estimator, training;
+//! * [`solve`] — the solve stage: hands on the trackers, feet planted (IK, contacts, ground);
 //! * [`plugin`] (feature `plugin`, on by default) — the Bevy plugin.
 
 pub use sage_body as body;
 pub use sage_model as model;
 pub use sage_motion as motion;
+pub use sage_solve as solve;
 
 #[cfg(feature = "plugin")]
 pub use bevy_sage as plugin;
@@ -23,5 +25,6 @@ pub mod prelude {
     pub use bevy_sage::prelude::*;
     pub use sage_body::{Joint, NUM_JOINTS, Skeleton};
     pub use sage_model::{Estimator, FastModel};
+    pub use sage_solve::{SolveSettings, Solver};
     pub use sage_motion::{Clip, features::SparseFeatures, recording::Recording};
 }

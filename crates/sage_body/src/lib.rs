@@ -9,7 +9,10 @@
 //! * [`fk`]: forward kinematics from local rotations and a root translation to global rotations
 //!   and joint positions, for a frame or a clip, with the rest offsets as a parameter;
 //! * [`frames`]: the one conversion between the Bevy frame (Y up) and the model frame (Z up, as
-//!   AMASS). Every I/O boundary calls it; nothing re-derives it.
+//!   AMASS). Every I/O boundary calls it; nothing re-derives it;
+//! * [`ik`], [`contact`], [`ground`], [`filter`]: the primitives of the solve stage (analytic
+//!   two-bone IK, foot contact and locking, the ground under the feet, the One-Euro filter),
+//!   pure functions on world-space chains, used by `sage_solve`.
 //!
 //! Conventions (see the repository's `README.md`): metres, right-handed frames, the rest pose is a
 //! T-pose with identity local rotations, offsets are in SMPL's own Y-up body frame
@@ -19,8 +22,12 @@
 // Joint-indexed math (parents, offsets, per-joint arrays) reads better with explicit indices.
 #![allow(clippy::needless_range_loop)]
 
+pub mod contact;
+pub mod filter;
 pub mod fk;
 pub mod frames;
+pub mod ground;
+pub mod ik;
 pub mod rotation;
 pub mod skeleton;
 

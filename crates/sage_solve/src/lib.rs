@@ -1,0 +1,443 @@
+//! # sage_solve
+//!
+//! The solve stage between the model and the skeleton. **The trackers are the truth for what
+//! they track; the model is the best source for what they don't.** Given a model pose (local
+//! rotations and a pelvis position on the rig that is shown) and the tracker targets, a
+//! [`Solver`] puts
+//!
+//! * each **wrist** on its tracker-derived wrist pose (position and rotation) with
+//!   shoulder–elbow–wrist IK, the model's own elbow as the pole hint, and an optional collar
+//!   (clavicle) assist for reaches beyond the arm;
+//! * the **head** at the head tracker's rotation;
+//! * each **foot** on the ground: contact is detected on the model's toe joint (height above the
+//!   [`Ground`] and horizontal speed, with hysteresis), a foot in contact is locked where it was
+//!   planted (eased in and out), and hip–knee–ankle IK takes the ankle there with the model's
+//!   knee as the pole and the model's foot orientation; the pelvis is lowered (at most
+//!   [`SolveSettings::max_pelvis_drop`]) when a locked foot is out of the leg's reach; a foot is
+//!   never below the ground.
+//!
+//! Every part can be switched off and weighted; an optional One-Euro filter smooths the output.
+//! The solve works in a Y-up world frame (the Bevy frame) on local rotations whose joint 0 is
+//! the pelvis's global rotation in that frame, as `sage_body::forward_kinematics` takes them.
+//! The Bevy plugin runs it on every model step of every avatar (`SageSystems::Solve`), and
+//! `sage eval --solve` runs the same code on the evaluation clips.
+
+#![warn(missing_docs)]
+#![allow(clippy::needless_range_loop)]
+
+use glam::{Quat, Vec3};
+use sage_body::contact::{ContactDetector, ContactThresholds, FootLock, LockParams};
+use sage_body::filter::{OneEuroParams, OneEuroQuat, OneEuroVec3};
+use sage_body::ground::Ground;
+use sage_body::ik::{Chain, IkTarget, TwoBoneSettings, exact_reach, solve_two_bone};
+use sage_body::skeleton::PARENTS;
+use sage_body::{Joint, NUM_JOINTS, Skeleton, forward_kinematics, global_to_local};
+use serde::{Deserialize, Serialize};
+
+/// Joints of one arm: collar, shoulder, elbow, wrist.
+pub const ARMS: [[Joint; 4]; 2] = [
+    [
+        Joint::LeftCollar,
+        Joint::LeftShoulder,
+        Joint::LeftElbow,
+        Joint::LeftWrist,
+    ],
+    [
+        Joint::RightCollar,
+        Joint::RightShoulder,
+        Joint::RightElbow,
+        Joint::RightWrist,
+    ],
+];
+
+/// Joints of one leg: hip, knee, ankle, toe (SMPL "foot").
+pub const LEGS: [[Joint; 4]; 2] = [
+    [
+        Joint::LeftHip,
+        Joint::LeftKnee,
+        Joint::LeftAnkle,
+        Joint::LeftFoot,
+    ],
+    [
+        Joint::RightHip,
+        Joint::RightKnee,
+        Joint::RightAnkle,
+        Joint::RightFoot,
+    ],
+];
+
+/// What the solve does. Defaults: hands on, head rotation on, feet on, filter off.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SolveSettings {
+    /// Arm IK to the wrist trackers.
+    pub hands: bool,
+    /// Weight of the arm IK, 0–1 (multiplied by each hand's own tracking weight).
+    pub hand_weight: f32,
+    /// The wrist takes the tracker's rotation (else only its position).
+    pub hand_rotation: bool,
+    /// Rotate the collar towards a target beyond the arm's reach.
+    pub collar_assist: bool,
+    /// Largest collar turn of the assist, radians.
+    pub max_collar_angle: f32,
+    /// The head joint takes the head tracker's rotation.
+    pub head_rotation: bool,
+    /// Foot contact, locking and leg IK.
+    pub feet: bool,
+    /// Weight of the leg IK, 0–1.
+    pub foot_weight: f32,
+    /// Largest pelvis drop (metres at the model's size) to keep locked feet in reach.
+    pub max_pelvis_drop: f32,
+    /// Reach limit of the arms.
+    pub arm_ik: TwoBoneSettings,
+    /// Reach limit of the legs.
+    pub leg_ik: TwoBoneSettings,
+    /// Foot contact thresholds.
+    pub contact: ContactThresholds,
+    /// Foot locking.
+    pub lock: LockParams,
+    /// One-Euro output smoothing of the pelvis and every local rotation (`None`: off).
+    pub filter: Option<OneEuroParams>,
+}
+
+impl Default for SolveSettings {
+    fn default() -> Self {
+        Self {
+            hands: true,
+            hand_weight: 1.0,
+            hand_rotation: true,
+            collar_assist: true,
+            max_collar_angle: 25f32.to_radians(),
+            head_rotation: true,
+            feet: true,
+            foot_weight: 1.0,
+            max_pelvis_drop: 0.08,
+            arm_ik: TwoBoneSettings { soft: 0.99 },
+            leg_ik: TwoBoneSettings { soft: 0.985 },
+            contact: ContactThresholds::default(),
+            lock: LockParams::default(),
+            filter: None,
+        }
+    }
+}
+
+impl SolveSettings {
+    /// Everything off: the solve returns the model pose unchanged.
+    pub fn off() -> Self {
+        Self {
+            hands: false,
+            head_rotation: false,
+            feet: false,
+            filter: None,
+            ..Self::default()
+        }
+    }
+}
+
+/// A tracker-derived target of a wrist or the head.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointTarget {
+    /// World position of the joint.
+    pub position: Vec3,
+    /// Global rotation of the joint (Y-up world).
+    pub rotation: Quat,
+    /// How much to follow it, 0–1 (a hand whose tracking is lost eases to 0).
+    pub weight: f32,
+}
+
+/// How far the rig's foot joints sit above its soles at rest (scaled with the rig).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FootClearance {
+    /// Toe (SMPL "foot") joints above the sole, metres.
+    pub toe: f32,
+    /// Ankle joints above the sole, metres.
+    pub ankle: f32,
+}
+
+/// One model pose to solve.
+#[derive(Clone, Copy, Debug)]
+pub struct SolveInput<'a> {
+    /// The rig the pose is shown on, already scaled to the user.
+    pub skeleton: &'a Skeleton,
+    /// The rig's scale relative to the model's size (for contact thresholds and limits).
+    pub scale: f32,
+    /// The model's local rotations; joint 0 is the pelvis's global rotation (Y-up world).
+    pub local: [Quat; NUM_JOINTS],
+    /// The model's pelvis position (world).
+    pub pelvis: Vec3,
+    /// Head tracker target (rotation used; position already met by the pelvis placement).
+    pub head: Option<JointTarget>,
+    /// Wrist targets, left and right.
+    pub wrists: [Option<JointTarget>; 2],
+    /// The rig's foot clearances (scaled).
+    pub feet: FootClearance,
+    /// Seconds since the previous pose of this stream.
+    pub dt: f32,
+}
+
+/// A solved pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SolvedPose {
+    /// Local rotations (joint 0 global).
+    pub local: [Quat; NUM_JOINTS],
+    /// Pelvis position.
+    pub pelvis: Vec3,
+    /// Global rotations.
+    pub global: [Quat; NUM_JOINTS],
+    /// Joint positions.
+    pub positions: [Vec3; NUM_JOINTS],
+    /// Contact state of the left and right foot.
+    pub contact: [bool; 2],
+    /// How far the pelvis was lowered for the feet (metres).
+    pub pelvis_drop: f32,
+}
+
+/// The solve's state for one stream (one avatar): foot contacts, locks and filters.
+#[derive(Clone, Debug, Default)]
+pub struct Solver {
+    contacts: [ContactDetector; 2],
+    locks: [FootLock; 2],
+    pelvis_filter: OneEuroVec3,
+    rot_filters: Vec<OneEuroQuat>,
+}
+
+/// Descendants of each joint, including itself (for moving a subtree).
+fn subtree(j: usize) -> impl Iterator<Item = usize> {
+    (j..NUM_JOINTS).filter(move |&k| {
+        let mut c = Some(k);
+        while let Some(x) = c {
+            if x == j {
+                return true;
+            }
+            c = PARENTS[x];
+        }
+        false
+    })
+}
+
+/// Turns joint `j`'s subtree by the world rotation `q` about joint `j`'s position.
+fn turn_subtree(g: &mut [Quat; NUM_JOINTS], p: &mut [Vec3; NUM_JOINTS], j: usize, q: Quat) {
+    let c = p[j];
+    for k in subtree(j) {
+        g[k] = (q * g[k]).normalize();
+        p[k] = c + q * (p[k] - c);
+    }
+}
+
+fn finite_pose(local: &[Quat; NUM_JOINTS], pelvis: Vec3) -> bool {
+    pelvis.is_finite() && local.iter().all(|q| q.is_finite())
+}
+
+impl Solver {
+    /// A new stream.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Forgets contacts, locks and filter history (a restart, a teleport).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Contact state of the left and right foot after the last solve.
+    pub fn contacts(&self) -> [bool; 2] {
+        [self.contacts[0].in_contact, self.contacts[1].in_contact]
+    }
+
+    /// Solves one pose (see the crate docs). Non-finite input comes back unchanged.
+    pub fn solve(
+        &mut self,
+        input: &SolveInput,
+        ground: &dyn Ground,
+        s: &SolveSettings,
+    ) -> SolvedPose {
+        let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
+        let mut g = fk.global_rotations;
+        let mut p = fk.positions;
+        let mut pelvis = input.pelvis;
+        let mut pelvis_drop = 0.0;
+        if !finite_pose(&input.local, input.pelvis) {
+            return SolvedPose {
+                local: input.local,
+                pelvis,
+                global: g,
+                positions: p,
+                contact: self.contacts(),
+                pelvis_drop,
+            };
+        }
+        let scale = if input.scale > 1e-3 { input.scale } else { 1.0 };
+        let dt = if input.dt.is_finite() && input.dt > 0.0 {
+            input.dt
+        } else {
+            0.0
+        };
+
+        // feet: contacts, locks, targets
+        if s.feet && s.foot_weight > 0.0 {
+            let mut ankle_targets = [Vec3::ZERO; 2];
+            for (side, leg) in LEGS.iter().enumerate() {
+                let [_, _, ankle, toe] = leg.map(|j| j.index());
+                let ground_toe = ground.height(p[toe].x, p[toe].z);
+                let h = p[toe].y - ground_toe - input.feet.toe;
+                let contact = self.contacts[side].update(p[toe], h, dt, scale, &s.contact);
+                let plant = Vec3::new(p[toe].x, ground_toe + input.feet.toe, p[toe].z);
+                let locked = self.locks[side].update(contact, p[toe], plant, dt, scale, &s.lock);
+                let mut toe_t = p[toe].lerp(locked, s.foot_weight.clamp(0.0, 1.0));
+                toe_t.y = toe_t.y.max(ground.height(toe_t.x, toe_t.z) + input.feet.toe);
+                // the model's foot orientation: the ankle sits where it does relative to the toe
+                let mut ankle_t = toe_t + (p[ankle] - p[toe]);
+                let lift = (ground.height(ankle_t.x, ankle_t.z) + input.feet.ankle - ankle_t.y)
+                    .max(0.0);
+                ankle_t.y += lift;
+                ankle_targets[side] = ankle_t;
+            }
+            // lower the pelvis if a target is out of the leg's exact reach
+            let mut drop = 0.0f32;
+            for (side, leg) in LEGS.iter().enumerate() {
+                let [hip, knee, ankle, _] = leg.map(|j| j.index());
+                let reach = exact_reach(
+                    p[knee].distance(p[hip]),
+                    p[ankle].distance(p[knee]),
+                    s.leg_ik.soft,
+                ) - 1e-4;
+                let v = p[hip] - ankle_targets[side];
+                let horiz2 = v.x * v.x + v.z * v.z;
+                if v.length() > reach {
+                    let need = if reach * reach > horiz2 {
+                        v.y - (reach * reach - horiz2).sqrt()
+                    } else {
+                        f32::INFINITY
+                    };
+                    drop = drop.max(need);
+                }
+            }
+            let drop = drop.clamp(0.0, s.max_pelvis_drop * scale);
+            if drop > 0.0 {
+                pelvis.y -= drop;
+                for x in p.iter_mut() {
+                    x.y -= drop;
+                }
+                pelvis_drop = drop;
+            }
+            for (side, leg) in LEGS.iter().enumerate() {
+                let [hip, knee, ankle, toe] = leg.map(|j| j.index());
+                let chain = Chain {
+                    rotations: [g[hip], g[knee], g[ankle]],
+                    positions: [p[hip], p[knee], p[ankle]],
+                };
+                // the knee's forward direction keeps a straight leg's knee pointing forward
+                let hint = p[knee] + g[knee] * Vec3::Z * (0.1 * scale);
+                let out = solve_two_bone(
+                    &chain,
+                    &IkTarget {
+                        position: ankle_targets[side],
+                        rotation: Some(g[ankle]),
+                        hint: Some(hint),
+                    },
+                    &s.leg_ik,
+                );
+                [g[hip], g[knee], g[ankle]] = out.rotations;
+                [p[hip], p[knee], p[ankle]] = out.positions;
+                p[toe] = p[ankle] + g[ankle] * input.skeleton.offsets[toe];
+                g[toe] = g[ankle] * input.local[toe];
+            }
+        }
+
+        // head rotation
+        if s.head_rotation
+            && let Some(h) = input.head.filter(|h| h.rotation.is_finite() && h.weight > 0.0)
+        {
+            let j = Joint::Head.index();
+            g[j] = g[j]
+                .slerp(h.rotation.normalize(), h.weight.clamp(0.0, 1.0))
+                .normalize();
+        }
+
+        // arms
+        if s.hands && s.hand_weight > 0.0 {
+            for (side, arm) in ARMS.iter().enumerate() {
+                let Some(t) = input.wrists[side].filter(|t| {
+                    t.position.is_finite() && t.rotation.is_finite() && t.weight > 0.0
+                }) else {
+                    continue;
+                };
+                let [collar, shoulder, elbow, wrist] = arm.map(|j| j.index());
+                let w = (t.weight * s.hand_weight).clamp(0.0, 1.0);
+                let target = p[wrist].lerp(t.position, w);
+                let upper = p[elbow].distance(p[shoulder]);
+                let fore = p[wrist].distance(p[elbow]);
+                let reach = exact_reach(upper, fore, s.arm_ik.soft) - 1e-4;
+                if s.collar_assist && p[shoulder].distance(target) > reach {
+                    let c = p[collar];
+                    let full = sage_body::rotation::swing_between(p[shoulder] - c, target - c);
+                    let (axis, angle) = full.to_axis_angle();
+                    let max = angle.min(s.max_collar_angle);
+                    if axis.is_finite() && max > 1e-6 {
+                        let dist = |a: f32| {
+                            (c + Quat::from_axis_angle(axis, a) * (p[shoulder] - c))
+                                .distance(target)
+                        };
+                        // the smallest turn that brings the target into reach (bisection)
+                        let (mut lo, mut hi) = (0.0f32, max);
+                        if dist(hi) > reach {
+                            lo = hi;
+                        }
+                        for _ in 0..20 {
+                            if hi - lo < 1e-5 {
+                                break;
+                            }
+                            let mid = 0.5 * (lo + hi);
+                            if dist(mid) > reach {
+                                lo = mid;
+                            } else {
+                                hi = mid;
+                            }
+                        }
+                        turn_subtree(&mut g, &mut p, collar, Quat::from_axis_angle(axis, hi));
+                    }
+                }
+                let rotation = if s.hand_rotation {
+                    g[wrist].slerp(t.rotation.normalize(), w).normalize()
+                } else {
+                    g[wrist]
+                };
+                let chain = Chain {
+                    rotations: [g[shoulder], g[elbow], g[wrist]],
+                    positions: [p[shoulder], p[elbow], p[wrist]],
+                };
+                let out = solve_two_bone(
+                    &chain,
+                    &IkTarget {
+                        position: target,
+                        rotation: Some(rotation),
+                        hint: Some(p[elbow]),
+                    },
+                    &s.arm_ik,
+                );
+                [g[shoulder], g[elbow], g[wrist]] = out.rotations;
+                [p[shoulder], p[elbow], p[wrist]] = out.positions;
+            }
+        }
+
+        let mut local = global_to_local(&g);
+        if let Some(f) = &s.filter {
+            pelvis = self.pelvis_filter.filter(pelvis, dt, f);
+            self.rot_filters.resize(NUM_JOINTS, OneEuroQuat::default());
+            for j in 0..NUM_JOINTS {
+                local[j] = self.rot_filters[j].filter(local[j], dt, f);
+            }
+            let fk = forward_kinematics(input.skeleton, &local, pelvis);
+            g = fk.global_rotations;
+            p = fk.positions;
+        }
+        SolvedPose {
+            local,
+            pelvis,
+            global: g,
+            positions: p,
+            contact: self.contacts(),
+            pelvis_drop,
+        }
+    }
+}
