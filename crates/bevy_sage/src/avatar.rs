@@ -6,7 +6,9 @@ use bevy::prelude::*;
 use sage_body::skeleton::JOINT_NAMES;
 use sage_body::{NUM_JOINTS, Skeleton};
 use sage_model::StreamState;
+use sage_solve::{SolveSettings, Solver};
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 /// How the user's size is known.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -59,6 +61,78 @@ pub struct SageAvatar {
     pub ease_for: f32,
     /// The rig the joints use (rest offsets); the mannequin's by default.
     pub rig: Skeleton,
+    /// The solve stage ([`crate::SageSystems::Solve`]): hands on the trackers, feet planted.
+    /// [`SolveSettings::off`] shows the model's pose as it is.
+    pub solve: SolveSettings,
+    /// What happens while one hand's tracker is lost (the head and the other hand still
+    /// tracked).
+    pub hand_loss: HandLoss,
+}
+
+/// The per-hand tracking-loss policy: the body keeps going on the head and the other hand.
+///
+/// A lost hand is fed to the model extrapolated from its last velocity for
+/// `extrapolate_for` seconds, then eased over `relax_for` seconds to a relaxed place beside the
+/// hip, relative to the head (the neutral pose's wrist, turned with the head's yaw, scaled to
+/// the user). That arm's IK weight eases to 0 over `ease_out` seconds (the model's own arm is
+/// shown); when the hand returns, both the model's input and the IK weight ease back over
+/// `ease_in` seconds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandLoss {
+    /// Seconds of extrapolation from the last velocity.
+    pub extrapolate_for: f32,
+    /// Seconds of the ease to the relaxed place.
+    pub relax_for: f32,
+    /// Seconds for the arm's IK weight to go to 0 after a loss.
+    pub ease_out: f32,
+    /// Seconds for the input and IK weight to come back after the hand returns.
+    pub ease_in: f32,
+}
+
+impl Default for HandLoss {
+    fn default() -> Self {
+        Self {
+            extrapolate_for: 0.15,
+            relax_for: 0.6,
+            ease_out: 0.3,
+            ease_in: 0.3,
+        }
+    }
+}
+
+/// The ground an avatar's feet stand on in the solve stage (a component on the avatar; without
+/// it, a flat floor at [`SageAvatar::floor_height`]).
+///
+/// To use the game's physics, update it every frame in a system ordered
+/// `.before(SageSystems::Solve)`: cast a ray down under each foot of the avatar's last
+/// [`BodyPose`] (`pose.positions[Joint::LeftFoot as usize]`, …) and write one
+/// [`sage_body::ground::GroundPiece`] per hit (a small square around the hit point with the
+/// hit's normal) into `SolveGround::Planes`; or give an `Arc` of your own
+/// [`sage_body::ground::Ground`] implementation.
+#[derive(Component, Clone)]
+pub enum SolveGround {
+    /// Planar pieces over a base floor.
+    Planes(sage_body::ground::PlanarGround),
+    /// Any ground.
+    Custom(Arc<dyn sage_body::ground::Ground + Send + Sync>),
+}
+
+impl std::fmt::Debug for SolveGround {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Planes(p) => write!(f, "Planes({} pieces)", p.pieces.len()),
+            Self::Custom(_) => write!(f, "Custom"),
+        }
+    }
+}
+
+impl sage_body::ground::Ground for SolveGround {
+    fn sample(&self, x: f32, z: f32) -> sage_body::ground::GroundSample {
+        match self {
+            Self::Planes(p) => p.sample(x, z),
+            Self::Custom(g) => g.sample(x, z),
+        }
+    }
 }
 
 impl Default for SageAvatar {
@@ -74,6 +148,8 @@ impl Default for SageAvatar {
             hold_for: 0.5,
             ease_for: 1.0,
             rig: mannequin_skeleton(),
+            solve: SolveSettings::default(),
+            hand_loss: HandLoss::default(),
         }
     }
 }
@@ -102,6 +178,11 @@ impl SageAvatar {
     /// Sets the floor height.
     pub fn with_floor(mut self, y: f32) -> Self {
         self.floor_height = y;
+        self
+    }
+    /// Sets the solve stage's settings ([`SolveSettings::off`] turns it off).
+    pub fn with_solve(mut self, solve: SolveSettings) -> Self {
+        self.solve = solve;
         self
     }
 }
@@ -136,8 +217,29 @@ pub struct BodyPose {
     pub global_rotations: [Quat; NUM_JOINTS],
     /// Joint positions on the avatar's rig (scaled to the user), Bevy world frame.
     pub positions: [Vec3; NUM_JOINTS],
+    /// The model's pose before the solve stage (local rotations as above): what
+    /// `local_rotations` would be with [`SolveSettings::off`].
+    pub raw_local_rotations: [Quat; NUM_JOINTS],
+    /// Joint positions of the model's pose before the solve stage.
+    pub raw_positions: [Vec3; NUM_JOINTS],
+    /// Whether the solve stage has the left and right foot in contact (planted).
+    pub foot_contact: [bool; 2],
+    /// How far the solve stage lowered the pelvis to keep planted feet in reach (metres; the
+    /// head is that much below the head tracker).
+    pub pelvis_drop: f32,
     /// The model's raw output of this step (model frame, canonical 6D), if it came from the model.
     pub estimate: Option<sage_model::PoseEstimate>,
+}
+
+impl BodyPose {
+    /// World position of a joint.
+    pub fn position(&self, joint: sage_body::Joint) -> Vec3 {
+        self.positions[joint.index()]
+    }
+    /// Global rotation of a joint.
+    pub fn rotation(&self, joint: sage_body::Joint) -> Quat {
+        self.global_rotations[joint.index()]
+    }
 }
 
 impl Default for BodyPose {
@@ -149,6 +251,10 @@ impl Default for BodyPose {
             local_rotations: [Quat::IDENTITY; NUM_JOINTS],
             global_rotations: [Quat::IDENTITY; NUM_JOINTS],
             positions: [Vec3::ZERO; NUM_JOINTS],
+            raw_local_rotations: [Quat::IDENTITY; NUM_JOINTS],
+            raw_positions: [Vec3::ZERO; NUM_JOINTS],
+            foot_contact: [false; 2],
+            pelvis_drop: 0.0,
             estimate: None,
         }
     }
@@ -210,6 +316,82 @@ pub struct AvatarRuntime {
     pub steps: u64,
     /// Model steps skipped to catch up after a hitch.
     pub skipped: u64,
+    /// The solve stage's state (contacts, locks, filters).
+    pub(crate) solver: Solver,
+    /// Time of the last solved step.
+    pub(crate) last_solve: Option<f64>,
+    /// Per-hand tracking (left, right).
+    pub(crate) hands: [HandTrack; 2],
+    /// Trackers reported lost (by role index) and not yet back.
+    pub(crate) reported: [bool; 3],
+}
+
+impl AvatarRuntime {
+    /// The arms' IK weights now (left, right): 1 while tracked, easing to 0 while a hand is
+    /// lost (see [`HandLoss`]).
+    pub fn hand_weights(&self, now: f64, p: &HandLoss) -> [f32; 2] {
+        [self.hands[0].weight(now, p), self.hands[1].weight(now, p)]
+    }
+    /// Whether each hand (left, right) is lost now.
+    pub fn hands_lost(&self) -> [bool; 2] {
+        [self.hands[0].lost.is_some(), self.hands[1].lost.is_some()]
+    }
+}
+
+/// Tracking of one hand (see [`HandLoss`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct HandTrack {
+    /// When the hand was lost (while lost), and its IK weight then.
+    pub lost: Option<(f64, f32)>,
+    /// When it came back (while easing back), the pose fed to the model then, and the weight.
+    pub back: Option<(f64, (Vec3, Quat), f32)>,
+    /// The last two real poses fed to the model: `(time, position, rotation)`.
+    pub last: [Option<(f64, Vec3, Quat)>; 2],
+}
+
+impl HandTrack {
+    /// The arm's IK weight at `t`.
+    pub fn weight(&self, t: f64, p: &HandLoss) -> f32 {
+        let ss = |u: f32| {
+            let u = u.clamp(0.0, 1.0);
+            u * u * (3.0 - 2.0 * u)
+        };
+        if let Some((since, w0)) = self.lost {
+            w0 * (1.0 - ss((t - since) as f32 / p.ease_out.max(1e-3)))
+        } else if let Some((since, _, w0)) = self.back {
+            w0 + (1.0 - w0) * ss((t - since) as f32 / p.ease_in.max(1e-3))
+        } else {
+            1.0
+        }
+    }
+
+    /// Remembers a real pose fed to the model.
+    pub fn push(&mut self, t: f64, pos: Vec3, rot: Quat) {
+        if self.last[1].is_none_or(|l| t > l.0) {
+            self.last = [self.last[1], Some((t, pos, rot))];
+        }
+    }
+
+    /// The pose to feed the model at `t` while lost: the last pose extrapolated, then eased to
+    /// `relaxed`.
+    pub fn synthesize(&self, t: f64, relaxed: (Vec3, Quat), p: &HandLoss) -> (Vec3, Quat) {
+        let Some((t1, p1, q1)) = self.last[1] else {
+            return relaxed;
+        };
+        let vel = match self.last[0] {
+            Some((t0, p0, _)) if t1 > t0 => ((p1 - p0) / (t1 - t0) as f32).clamp_length_max(3.0),
+            _ => Vec3::ZERO,
+        };
+        let since = self.lost.map_or(t1, |l| l.0.min(t1.max(l.0)));
+        let e = (t - since).max(0.0) as f32;
+        let extrap = p1 + vel * ((t - t1).max(0.0) as f32).min(p.extrapolate_for);
+        let u = ((e - p.extrapolate_for) / p.relax_for.max(1e-3)).clamp(0.0, 1.0);
+        let u = u * u * (3.0 - 2.0 * u);
+        (
+            extrap.lerp(relaxed.0, u),
+            q1.normalize().slerp(relaxed.1, u).normalize(),
+        )
+    }
 }
 
 impl AvatarRuntime {

@@ -37,8 +37,12 @@
 //! 3. [`SageSystems::Lower`] samples the lower-body latents conditioned on them.
 //! 4. [`SageSystems::Decode`] decodes both latents to 22 joint rotations.
 //! 5. [`SageSystems::Refine`] runs the GRU refiner, carrying each avatar's state.
-//! 6. [`SageSystems::Apply`] updates [`BodyPose`], places the pelvis so the estimated head meets
-//!    the tracked head, keeps the feet above the floor, interpolates between model steps for the
+//! 6. [`SageSystems::Solve`] places each new pose on the avatar's rig (scaled to the user) so
+//!    the estimated head meets the tracked head, then runs the solve stage (`sage_solve`, per
+//!    [`SageAvatar::solve`]): wrists on their trackers by arm IK, the head at the tracker's
+//!    rotation, feet planted on the ground ([`SolveGround`]) by contact detection, foot locks
+//!    and leg IK. The raw pose stays in [`BodyPose`] beside the solved one.
+//! 7. [`SageSystems::Apply`] updates [`BodyPose`], interpolates between model steps for the
 //!    frame's time, and writes the joints' `Transform`s (propagated in `PostUpdate`).
 //!
 //! Order your systems that move trackers `.before(SageSystems::Gather)` and systems that read
@@ -66,9 +70,10 @@ pub mod tracker;
 pub use debug::{SageDebugPlugin, SageGizmos};
 
 pub use avatar::{
-    AvatarEntities, AvatarJoint, AvatarRuntime, AvatarSkeleton, BodyPose, HeadHeight, PoseSource,
-    SageAvatar, SpawnSageAvatar, TrackingStatus, neutral_pose,
+    AvatarEntities, AvatarJoint, AvatarRuntime, AvatarSkeleton, BodyPose, HandLoss, HeadHeight,
+    PoseSource, SageAvatar, SolveGround, SpawnSageAvatar, TrackingStatus, neutral_pose,
 };
+pub use sage_solve::{SolveSettings, Solver};
 #[cfg(feature = "mannequin")]
 pub use mannequin_mesh::{MannequinMesh, SageMannequin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
@@ -90,8 +95,8 @@ pub mod prelude {
     pub use crate::{
         BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated, PoseKind,
         Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageModel, SagePlugin,
-        SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker, TrackerOffset,
-        TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
+        SageSystems, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording, StopRecording,
+        Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
     };
 }
 
@@ -245,6 +250,9 @@ pub enum SageSystems {
     Decode,
     /// GRU refiner.
     Refine,
+    /// Place each new pose on the avatar's rig and run the solve stage (hands on the trackers,
+    /// feet planted).
+    Solve,
     /// Write [`BodyPose`] and the joints' transforms.
     Apply,
 }
@@ -259,7 +267,9 @@ pub struct PoseEstimated {
     pub pose: BodyPose,
 }
 
-/// Tracking of an avatar was lost (a tracker missing, stale, non-finite or frozen).
+/// Tracking of an avatar was lost (a tracker missing, stale, non-finite or frozen). A lost head
+/// takes the whole body to the hold-then-neutral policy; a lost hand only that arm (see
+/// [`HandLoss`]).
 #[derive(Message, Clone, Debug, PartialEq)]
 pub struct TrackingLost {
     /// The avatar.
@@ -268,7 +278,7 @@ pub struct TrackingLost {
     pub trackers: Vec<TrackerRole>,
 }
 
-/// Tracking of an avatar is back (all three trackers valid again).
+/// Tracking of an avatar is back (all three trackers valid again, after a [`TrackingLost`]).
 #[derive(Message, Clone, Debug, PartialEq)]
 pub struct TrackingRestored {
     /// The avatar.
@@ -358,6 +368,7 @@ impl Plugin for SagePlugin {
                 SageSystems::Lower,
                 SageSystems::Decode,
                 SageSystems::Refine,
+                SageSystems::Solve,
                 SageSystems::Apply,
             )
                 .chain(),
@@ -386,6 +397,7 @@ impl Plugin for SagePlugin {
                 systems::refine
                     .run_if(systems::inline)
                     .in_set(SageSystems::Refine),
+                systems::solve.in_set(SageSystems::Solve),
                 systems::apply.in_set(SageSystems::Apply),
             ),
         );

@@ -1,8 +1,8 @@
 //! The staged systems of [`crate::SageSystems`].
 
 use crate::avatar::{
-    AvatarJoint, AvatarRuntime, BodyPose, HeadHeight, PoseSource, SageAvatar, TimedPose,
-    TrackingStatus, neutral_pose,
+    AvatarJoint, AvatarRuntime, BodyPose, HeadHeight, PoseSource, SageAvatar, SolveGround,
+    TimedPose, TrackingStatus, neutral_pose,
 };
 use crate::mannequin::{ANKLE_CLEARANCE, TOE_CLEARANCE};
 use crate::tracker::{Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource};
@@ -16,9 +16,11 @@ use bevy::prelude::*;
 use bevy::tasks::{AsyncComputeTaskPool, Task, block_on};
 use bevy::transform::helper::TransformHelper;
 use sage_body::{
-    NUM_JOINTS, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics, model_to_bevy_rot,
+    Joint, NUM_JOINTS, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
+    model_to_bevy_rot,
 };
 use sage_model::estimator::{PreparedStep, StreamState, pose_from_output, refine_batch};
+use sage_solve::{FootClearance, JointTarget, SolveInput};
 use sage_model::fast::Workspace;
 use sage_motion::features::TrackerFrame;
 use std::time::Instant;
@@ -32,8 +34,27 @@ pub(crate) struct Job {
     yaw: f32,
     /// Tracked head joint at the step's time (Bevy world).
     head: Vec3,
+    /// The joint poses fed to the model at the step's time (head, left wrist, right wrist;
+    /// Bevy world; a lost hand's synthesized pose): the solve stage's targets.
+    trackers: [(Vec3, Quat); 3],
+    /// The arms' IK weights at the step's time (a lost hand eases to 0).
+    hand_weight: [f32; 2],
     /// The avatar's n-th step this frame (the refiner runs round by round).
     round: usize,
+}
+
+/// One model step's pose after the solve stage.
+#[derive(Clone, Debug)]
+pub(crate) struct StepPose {
+    est: sage_model::PoseEstimate,
+    local: [Quat; NUM_JOINTS],
+    global: [Quat; NUM_JOINTS],
+    positions: [Vec3; NUM_JOINTS],
+    pelvis: Vec3,
+    raw_local: [Quat; NUM_JOINTS],
+    raw_positions: [Vec3; NUM_JOINTS],
+    contact: [bool; 2],
+    pelvis_drop: f32,
 }
 
 /// The model steps of this frame, passed from stage to stage, and timing counters.
@@ -45,6 +66,8 @@ pub struct StepBatch {
     lower: Vec<f32>,
     unrefined: Vec<f32>,
     refined: Vec<f32>,
+    /// The solved pose of every job (`None`: its avatar is gone).
+    poses: Vec<Option<StepPose>>,
     ws: Workspace,
     /// Model steps run this frame (all avatars).
     pub steps: usize,
@@ -68,6 +91,7 @@ impl StepBatch {
         self.lower.clear();
         self.unrefined.clear();
         self.refined.clear();
+        self.poses.clear();
         self.steps = 0;
         self.model_seconds = 0.0;
         self.plugin_seconds = 0.0;
@@ -99,7 +123,42 @@ impl AvatarRuntime {
         if let Some(s) = self.stream.as_mut() {
             s.reset();
         }
+        self.solver.reset();
+        self.last_solve = None;
     }
+}
+
+/// The neutral pose's wrists relative to the head joint, facing +Z, on the model's skeleton:
+/// `(offset, wrist rotation)` for the left and right hand (the relaxed place of a lost hand).
+fn relaxed_hands() -> [(Vec3, Quat); 2] {
+    static R: std::sync::OnceLock<[(Vec3, Quat); 2]> = std::sync::OnceLock::new();
+    *R.get_or_init(|| {
+        let f = forward_kinematics(
+            &sage_body::Skeleton::smpl_mean(),
+            &neutral_pose(Quat::IDENTITY),
+            Vec3::ZERO,
+        );
+        let head = f.positions[sage_body::Joint::Head.index()];
+        [sage_body::Joint::LeftWrist, sage_body::Joint::RightWrist]
+            .map(|j| (f.positions[j.index()] - head, f.global_rotations[j.index()]))
+    })
+}
+
+/// The relaxed place of hand `k` for a head pose, at the user's size `size` (user / model).
+fn relaxed_hand(k: usize, head: (Vec3, Quat), size: f32) -> (Vec3, Quat) {
+    let fwd = head.1 * Vec3::Z;
+    let yaw = if fwd.x.abs() + fwd.z.abs() > 1e-4 {
+        Quat::from_rotation_y(fwd.x.atan2(fwd.z))
+    } else {
+        Quat::IDENTITY
+    };
+    let (off, rot) = relaxed_hands()[k];
+    (head.0 + yaw * off * size, (yaw * rot).normalize())
+}
+
+fn ease(u: f32) -> f32 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
 }
 
 fn median(v: &mut [f32]) -> f32 {
@@ -164,21 +223,36 @@ pub(crate) fn gather(
                 bad.push(role);
             }
         }
-        if !bad.is_empty() {
+        // messages: each bad tracker reported once; restored when all are good again
+        let newly: Vec<TrackerRole> = bad
+            .iter()
+            .copied()
+            .filter(|r| !rt.reported[r.index()])
+            .collect();
+        if !newly.is_empty() {
+            for r in &newly {
+                rt.reported[r.index()] = true;
+            }
+            lost_w.write(TrackingLost {
+                avatar,
+                trackers: newly,
+            });
+        }
+        if bad.is_empty() && rt.reported.iter().any(|r| *r) {
+            rt.reported = [false; 3];
+            restored_w.write(TrackingRestored { avatar });
+        }
+        if bad.contains(&TrackerRole::Head) {
+            // a lost head: the whole body holds, then eases to neutral
             if rt.status == TrackingStatus::Tracking {
                 rt.status = TrackingStatus::Lost { since: now };
                 rt.held = rt.history.back().copied();
                 rt.restart();
-                lost_w.write(TrackingLost {
-                    avatar,
-                    trackers: bad,
-                });
             }
             continue;
         }
         match rt.status {
             TrackingStatus::Lost { .. } => {
-                restored_w.write(TrackingRestored { avatar });
                 // blend from what is shown now into the new estimates
                 rt.held = None;
                 let shown = rt.last_shown;
@@ -193,14 +267,40 @@ pub(crate) fn gather(
             TrackingStatus::Tracking => {}
         }
         let samples = |role: TrackerRole| {
-            let e = slots[role.index()].expect("checked above");
-            trackers.get(e).expect("checked above")
+            slots[role.index()].and_then(|e| trackers.get(e).ok())
         };
+        // only called for trackers that passed the check (they have samples)
         let joint_pose = |role: TrackerRole, t: f64| -> (Vec3, Quat) {
-            let (_, tr, s) = samples(role);
-            let (p, q) = s.sample_at(t).expect("has samples");
-            tr.offset.apply(p, q)
+            match samples(role).and_then(|(_, tr, s)| Some((tr, s.sample_at(t)?))) {
+                Some((tr, (p, q))) => tr.offset.apply(p, q),
+                None => (Vec3::ZERO, Quat::IDENTITY),
+            }
         };
+        // hands: lost ones are synthesized (see `HandLoss`)
+        let hl = settings_a.hand_loss;
+        let size = 1.0 / rt.input_scale();
+        for (k, role) in [TrackerRole::LeftHand, TrackerRole::RightHand]
+            .into_iter()
+            .enumerate()
+        {
+            let hand_bad = bad.contains(&role);
+            let h = &mut rt.hands[k];
+            if hand_bad && h.lost.is_none() {
+                h.lost = Some((now, h.weight(now, &hl)));
+                h.back = None;
+            } else if !hand_bad && h.lost.is_some() {
+                let head = joint_pose(TrackerRole::Head, now);
+                let fed = h.synthesize(now, relaxed_hand(k, head, size), &hl);
+                let w = h.weight(now, &hl);
+                h.lost = None;
+                h.back = Some((now, fed, w));
+                h.last = [None, None];
+            } else if let Some((since, _, _)) = h.back
+                && now - since > hl.ease_in as f64
+            {
+                h.back = None;
+            }
+        }
         // calibration
         match settings_a.head_height {
             HeadHeight::Given(h) => rt.user_head_height = Some(h),
@@ -241,10 +341,22 @@ pub(crate) fn gather(
             continue;
         };
         let cfg = &model.0.config;
+        // the model waits for the head, and for a hand only while its samples keep coming
+        // (a hand silent for more than two model steps is extrapolated until it counts as
+        // lost, instead of stalling the whole body)
+        let newest = |r: TrackerRole| samples(r).and_then(|(_, _, s)| s.latest()).map(|l| l.time);
         let latest = TrackerRole::ALL
             .iter()
-            .map(|&r| samples(r).2.latest().expect("has samples").time)
-            .fold(f64::INFINITY, f64::min);
+            .filter(|r| !bad.contains(r))
+            .filter_map(|&r| newest(r))
+            .filter(|&t| t >= now - 2.0 * dt - 1e-9)
+            .fold(f64::INFINITY, f64::min)
+            .min(newest(TrackerRole::Head).unwrap_or(f64::INFINITY));
+        let hand_newest = [TrackerRole::LeftHand, TrackerRole::RightHand]
+            .map(|r| newest(r).unwrap_or(f64::NEG_INFINITY));
+        if !latest.is_finite() {
+            continue;
+        }
         let t0 = *rt.t0.get_or_insert(latest);
         let scale = rt.input_scale();
         let floor = settings_a.floor_height;
@@ -263,7 +375,23 @@ pub(crate) fn gather(
         let mut round = 0;
         for (n, &tick) in due.iter().enumerate() {
             let t = t0 + tick as f64 * dt;
-            let poses = TrackerRole::ALL.map(|r| joint_pose(r, t));
+            let mut poses = TrackerRole::ALL.map(|r| joint_pose(r, t));
+            let mut hand_weight = [1.0f32; 2];
+            for k in 0..2 {
+                let h = &mut rt.hands[k];
+                if h.lost.is_some() || t > hand_newest[k] + 1e-9 {
+                    // lost, or silent past its newest sample: extrapolated
+                    poses[k + 1] = h.synthesize(t, relaxed_hand(k, poses[0], size), &hl);
+                } else {
+                    let real = poses[k + 1];
+                    h.push(t, real.0, real.1);
+                    if let Some((since, fed, _)) = h.back {
+                        let u = ease((t - since) as f32 / hl.ease_in.max(1e-3));
+                        poses[k + 1] = (fed.0.lerp(real.0, u), fed.1.slerp(real.1, u).normalize());
+                    }
+                }
+                hand_weight[k] = h.weight(t, &hl);
+            }
             let frame = TrackerFrame {
                 rotations: poses.map(|(_, q)| bevy_to_model_rot(q)),
                 positions: poses.map(|(p, _)| bevy_to_model_pos(p - Vec3::Y * floor) * scale),
@@ -289,6 +417,8 @@ pub(crate) fn gather(
                     time: t,
                     yaw: prepared.yaw,
                     head: poses[0].0,
+                    trackers: poses,
+                    hand_weight,
                     round,
                 },
                 prepared,
@@ -530,7 +660,102 @@ fn keep_above_floor(a: &SageAvatar, scale: f32, rel: &[Vec3; NUM_JOINTS], pelvis
     }
 }
 
-/// Stage 6: update [`BodyPose`], then write every avatar's joints for this frame's time.
+/// Stage 6: place every new pose on its avatar's scaled rig (the estimated head meets the tracked
+/// head) and run the solve stage on it.
+pub(crate) fn solve(
+    settings: Res<SageSettings>,
+    mut batch: ResMut<StepBatch>,
+    mut avatars: Query<(&SageAvatar, &mut AvatarRuntime, Option<&SolveGround>)>,
+) {
+    let start = Instant::now();
+    let b = &mut *batch;
+    b.poses.clear();
+    for (i, job) in b.jobs.iter().enumerate() {
+        let Ok((a, mut rt, ground)) = avatars.get_mut(job.avatar) else {
+            b.poses.push(None);
+            continue;
+        };
+        if b.refined.len() < (i + 1) * 132 || b.unrefined.len() < (i + 1) * 132 {
+            b.poses.push(None);
+            continue;
+        }
+        let est = pose_from_output(
+            &b.refined[i * 132..(i + 1) * 132],
+            &b.unrefined[i * 132..(i + 1) * 132],
+            job.yaw,
+        );
+        let mut local = est.local_rotations;
+        local[0] = model_to_bevy_rot(local[0]);
+        let scale = avatar_scale(a, &rt);
+        // the estimated head meets the tracked head
+        let (global, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
+        let at_head = job.head - rel[Joint::Head.index()];
+        let raw_pelvis = keep_above_floor(a, scale, &rel, at_head);
+        let raw_positions = rel.map(|p| p + raw_pelvis);
+        let s = &a.solve;
+        let on = s.hands || s.feet || s.head_rotation || s.filter.is_some();
+        let pose = if on {
+            let rig = a.rig.scaled(scale);
+            let dt = rt
+                .last_solve
+                .map_or(1.0 / settings.rate as f32, |t| (job.time - t) as f32);
+            rt.last_solve = Some(job.time);
+            let target = |k: usize, weight: f32| JointTarget {
+                position: job.trackers[k].0,
+                rotation: job.trackers[k].1,
+                weight,
+            };
+            let input = SolveInput {
+                skeleton: &rig,
+                scale: scale * rig_head_height(&a.rig) / model_head_height(),
+                local,
+                pelvis: if s.feet { at_head } else { raw_pelvis },
+                head: Some(target(0, 1.0)),
+                wrists: [target(1, job.hand_weight[0]), target(2, job.hand_weight[1])].map(Some),
+                feet: FootClearance {
+                    toe: TOE_CLEARANCE * scale,
+                    ankle: ANKLE_CLEARANCE * scale,
+                },
+                dt,
+            };
+            let flat = sage_body::ground::FlatGround {
+                height: a.floor_height,
+            };
+            let g: &dyn sage_body::ground::Ground = match ground {
+                Some(g) => g,
+                None => &flat,
+            };
+            let out = rt.solver.solve(&input, g, s);
+            StepPose {
+                est,
+                local: out.local,
+                global: out.global,
+                positions: out.positions,
+                pelvis: out.pelvis,
+                raw_local: local,
+                raw_positions,
+                contact: out.contact,
+                pelvis_drop: out.pelvis_drop,
+            }
+        } else {
+            StepPose {
+                est,
+                local,
+                global,
+                positions: raw_positions,
+                pelvis: raw_pelvis,
+                raw_local: local,
+                raw_positions,
+                contact: [false; 2],
+                pelvis_drop: 0.0,
+            }
+        };
+        b.poses.push(Some(pose));
+    }
+    batch.plugin_time(start);
+}
+
+/// Stage 7: update [`BodyPose`], then write every avatar's joints for this frame's time.
 #[allow(clippy::type_complexity)]
 pub(crate) fn apply(
     time: Res<Time>,
@@ -544,36 +769,37 @@ pub(crate) fn apply(
         Option<&GlobalTransform>,
     )>,
     mut joints: Query<(&AvatarJoint, &mut Transform)>,
+    trackers: Query<(Entity, &Tracker, &TrackerSamples)>,
     mut estimated: MessageWriter<PoseEstimated>,
 ) {
     let start = Instant::now();
     let now = time.elapsed_secs_f64();
     let dt = 1.0 / settings.rate;
+    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
+    for (e, t, _) in &trackers {
+        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+    }
     let b = &*batch;
-    for (i, job) in b.jobs.iter().enumerate() {
-        let Ok((_, a, mut rt, mut body, _)) = avatars.get_mut(job.avatar) else {
+    for (job, pose) in b.jobs.iter().zip(&b.poses) {
+        let Some(pose) = pose else { continue };
+        let Ok((_, _, mut rt, mut body, _)) = avatars.get_mut(job.avatar) else {
             continue;
         };
-        let est = pose_from_output(
-            &b.refined[i * 132..(i + 1) * 132],
-            &b.unrefined[i * 132..(i + 1) * 132],
-            job.yaw,
-        );
-        let mut local = est.local_rotations;
-        local[0] = model_to_bevy_rot(local[0]);
-        let scale = avatar_scale(a, &rt);
-        // the estimated head meets the tracked head
-        let (global, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
-        let pelvis = keep_above_floor(a, scale, &rel, job.head - rel[15]);
-        let positions = rel.map(|p| p + pelvis);
         *body = BodyPose {
             tick: job.tick,
             time: job.time,
             source: PoseSource::Estimated,
-            local_rotations: local,
-            global_rotations: global,
-            positions,
-            estimate: Some(est),
+            local_rotations: pose.local,
+            global_rotations: pose.global,
+            positions: pose.positions,
+            raw_local_rotations: pose.raw_local,
+            raw_positions: pose.raw_positions,
+            foot_contact: pose.contact,
+            pelvis_drop: pose.pelvis_drop,
+            estimate: Some(pose.est.clone()),
         };
         estimated.write(PoseEstimated {
             avatar: job.avatar,
@@ -581,8 +807,8 @@ pub(crate) fn apply(
         });
         rt.history.push_back(TimedPose {
             time: job.time,
-            pelvis,
-            local,
+            pelvis: pose.pelvis,
+            local: pose.local,
         });
         while rt.history.len() > 3 {
             rt.history.pop_front();
@@ -630,11 +856,60 @@ pub(crate) fn apply(
                 let Some(last) = rt.history.back().copied() else {
                     continue;
                 };
-                if a.interpolate {
+                let mut pose = if a.interpolate {
                     interpolate(&rt.history, now - dt).unwrap_or(last)
                 } else {
                     last
+                };
+                // the display pass: hands and head at the trackers' poses of this frame
+                if a.interpolate
+                    && (a.solve.hands || a.solve.head_rotation)
+                    && rt.status == TrackingStatus::Tracking
+                {
+                    let slots = roles.get(&e).copied().unwrap_or_default();
+                    let at = |k: usize| {
+                        let (_, tr, s) = trackers.get(slots[k]?).ok()?;
+                        let (p, q) = s.sample_at(now)?;
+                        Some(tr.offset.apply(p, q))
+                    };
+                    let weights = rt.hand_weights(now, &a.hand_loss);
+                    let lost = rt.hands_lost();
+                    let target = |k: usize, w: f32| {
+                        at(k).map(|(position, rotation)| JointTarget {
+                            position,
+                            rotation,
+                            weight: w,
+                        })
+                    };
+                    let input = SolveInput {
+                        skeleton: &a.rig.scaled(scale),
+                        scale,
+                        local: pose.local,
+                        pelvis: pose.pelvis,
+                        head: target(0, 1.0),
+                        wrists: [0, 1].map(|k| {
+                            if lost[k] {
+                                None
+                            } else {
+                                target(k + 1, weights[k])
+                            }
+                        }),
+                        feet: FootClearance {
+                            toe: TOE_CLEARANCE * scale,
+                            ankle: ANKLE_CLEARANCE * scale,
+                        },
+                        dt: dt as f32,
+                    };
+                    let display = sage_solve::SolveSettings {
+                        feet: false,
+                        filter: None,
+                        ..a.solve
+                    };
+                    let flat = sage_body::ground::FlatGround::default();
+                    let out = sage_solve::Solver::new().solve(&input, &flat, &display);
+                    pose.local = out.local;
                 }
+                pose
             }
         };
         rt.last_shown = Some(pose);

@@ -69,10 +69,15 @@ fn avatar_settings(seed: u64) -> SageAvatar {
 
 /// Spawns an avatar fed by a recording player (not looping); returns (avatar, player).
 fn spawn_played(app: &mut App, rec: Arc<Recording>, seed: u64) -> (Entity, Entity) {
+    spawn_played_with(app, rec, avatar_settings(seed))
+}
+
+/// [`spawn_played`] with given avatar settings.
+fn spawn_played_with(app: &mut App, rec: Arc<Recording>, settings: SageAvatar) -> (Entity, Entity) {
     let (a, p) = app
         .world_mut()
         .run_system_once(move |mut commands: Commands| {
-            let a = commands.spawn_sage_avatar(avatar_settings(seed)).root;
+            let a = commands.spawn_sage_avatar(settings.clone()).root;
             let p = spawn_playback_trackers(&mut commands, a, rec.clone());
             (a, p)
         })
@@ -122,17 +127,26 @@ fn max_quat_diff(a: &[Quat], b: &[Quat]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// With the solve stage off, the plugin shows exactly the model's pose (what it did before the
+/// solve stage existed); with it on, `BodyPose::raw_local_rotations` still are the model's.
 #[test]
 fn recording_through_trackers_equals_the_estimator_and_fk() {
     let rec = recording("12_01", 150);
     let mut app = app(60.0);
-    let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+    let (avatar, _) = spawn_played_with(
+        &mut app,
+        rec.clone(),
+        avatar_settings(10).with_solve(SolveSettings::off()),
+    );
+    let mut app_on = self::app(60.0);
+    let (avatar_on, _) = spawn_played(&mut app_on, rec.clone(), 10);
     let reference = reference(&rec, 10);
     let rig = mannequin_skeleton();
     let scale = bevy_sage::model_head_height() / bevy_sage::rig_head_height(&rig);
     let mut checked = 0;
     for _ in 0..150 {
         app.update();
+        app_on.update();
         let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
         if body.source != PoseSource::Estimated {
             continue;
@@ -143,6 +157,11 @@ fn recording_through_trackers_equals_the_estimator_and_fk() {
         want[0] = model_to_bevy_rot(want[0]);
         let d = max_quat_diff(&body.local_rotations, &want);
         assert!(d < 1e-4, "tick {}: {d}", body.tick);
+        assert_eq!(body.local_rotations, body.raw_local_rotations);
+        let on = app_on.world().get::<BodyPose>(avatar_on).unwrap();
+        assert_eq!(on.tick, body.tick);
+        let d = max_quat_diff(&on.raw_local_rotations, &want);
+        assert!(d < 1e-4, "solve on, raw pose, tick {}: {d}", body.tick);
         // joint entities: global rotations and positions = sage_body FK on the mannequin rig
         let fk = forward_kinematics(
             &rig.scaled(scale),
@@ -201,7 +220,7 @@ fn shipped_weights_track_as_well_as_offline_eval() {
     let plugin: Vec<[Quat; NUM_JOINTS]> = poses[1..]
         .iter()
         .map(|b| {
-            let mut l = b.local_rotations;
+            let mut l = b.raw_local_rotations;
             l[0] = bevy_to_model_rot(l[0]);
             l
         })
@@ -296,10 +315,18 @@ fn render_rate_does_not_change_model_rate_poses() {
     for (name, other) in [("144", &r144), ("30", &r30)] {
         for (tick, p) in other {
             let q = &r60[tick];
-            let d = max_quat_diff(&p.local_rotations, &q.local_rotations);
+            // the model's poses: batching two steps changes only float rounding
+            let d = max_quat_diff(&p.raw_local_rotations, &q.raw_local_rotations);
             assert!(d < 1e-4, "{name} Hz tick {tick}: {d}");
             for j in 0..NUM_JOINTS {
-                assert!(p.positions[j].distance(q.positions[j]) < 1e-4);
+                assert!(p.raw_positions[j].distance(q.raw_positions[j]) < 1e-4);
+            }
+            // the solved poses: the IK's acos near full extension can grow that rounding
+            // (measured worst 4.9e-4 rad on 05_09 at 30 Hz)
+            let d = max_quat_diff(&p.local_rotations, &q.local_rotations);
+            assert!(d < 2e-3, "{name} Hz tick {tick}, solved: {d}");
+            for j in 0..NUM_JOINTS {
+                assert!(p.positions[j].distance(q.positions[j]) < 1e-3);
             }
         }
     }
@@ -409,8 +436,9 @@ fn transform_sampled_trackers_at_30_hz_stay_close_to_60_hz() {
     assert!(mean < 0.005 && worst < 0.02, "mean {mean} worst {worst}");
 }
 
+/// A lost head takes the whole body: hold, ease to neutral, recover.
 #[test]
-fn tracker_loss_holds_eases_to_neutral_and_recovers() {
+fn head_loss_holds_eases_to_neutral_and_recovers() {
     let rec = recording("12_01", 400);
     let mut app = app(60.0);
     let (avatar, trackers) = spawn_followed(&mut app, rec.clone());
@@ -421,10 +449,10 @@ fn tracker_loss_holds_eases_to_neutral_and_recovers() {
         app.world().get::<BodyPose>(avatar).unwrap().source,
         PoseSource::Estimated
     );
-    // the left hand sends NaN from now on
-    app.world_mut().entity_mut(trackers[1]).remove::<Follow>();
+    // the head sends NaN from now on
+    app.world_mut().entity_mut(trackers[0]).remove::<Follow>();
     app.world_mut()
-        .get_mut::<Transform>(trackers[1])
+        .get_mut::<Transform>(trackers[0])
         .unwrap()
         .translation = Vec3::NAN;
     let mut lost = Vec::new();
@@ -437,7 +465,7 @@ fn tracker_loss_holds_eases_to_neutral_and_recovers() {
     }
     assert_eq!(lost.len(), 1, "{lost:?}");
     assert_eq!(lost[0].avatar, avatar);
-    assert_eq!(lost[0].trackers, vec![TrackerRole::LeftHand]);
+    assert_eq!(lost[0].trackers, vec![TrackerRole::Head]);
     assert!(sources.contains(&PoseSource::Holding));
     // after hold (0.5 s) + ease (1 s) the pose is the neutral one
     let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
@@ -445,10 +473,10 @@ fn tracker_loss_holds_eases_to_neutral_and_recovers() {
     let neutral = bevy_sage::neutral_pose(body.local_rotations[0]);
     assert!(max_quat_diff(&body.local_rotations[1..], &neutral[1..]) < 1e-3);
     assert!(body.positions.iter().all(|p| p.is_finite()));
-    // the hand comes back
-    app.world_mut().entity_mut(trackers[1]).insert(Follow {
+    // the head comes back
+    app.world_mut().entity_mut(trackers[0]).insert(Follow {
         rec: rec.clone(),
-        k: 1,
+        k: 0,
     });
     let mut restored = 0;
     let mut cursor = Default::default();
@@ -540,10 +568,12 @@ fn standing_calibration_scales_input_and_avatar() {
         .get::<bevy_sage::TrackerSamples>(head_tracker)
         .unwrap();
     let head = samples.sample_at(body.time).unwrap().0;
+    // (the solve stage may lower the body by `pelvis_drop` to keep a planted foot in reach)
     assert!(
-        body.positions[15].distance(head) < 1e-3,
-        "{} {head}",
-        body.positions[15]
+        body.positions[15].distance(head) < 1e-3 + body.pelvis_drop,
+        "{} {head} drop {}",
+        body.positions[15],
+        body.pelvis_drop
     );
     // and its feet are not under the floor
     assert!(body.positions.iter().all(|p| p.y > -1e-4));
@@ -681,4 +711,197 @@ fn recording_the_trackers_writes_what_they_were_fed() {
         }
     }
     let _ = std::fs::remove_file(&path);
+}
+
+/// The tracked wrist joint poses at a time (recordings are joint poses: no offset).
+fn tracked_wrists(app: &App, player: Entity, t: f64) -> [(Vec3, Quat); 2] {
+    let trackers = app
+        .world()
+        .get::<bevy_sage::RecordingPlayer>(player)
+        .unwrap()
+        .trackers;
+    [1, 2].map(|k| {
+        app.world()
+            .get::<bevy_sage::TrackerSamples>(trackers[k])
+            .unwrap()
+            .sample_at(t)
+            .unwrap()
+    })
+}
+
+/// Both wrists on their trackers at every model step (≤ 1 mm, ≤ 0.5°), on the mannequin at the
+/// model's size and for a user 1.2 × the model's size (calibrated), and the joint entities show
+/// it.
+#[test]
+fn wrists_are_on_their_trackers_every_step() {
+    for user in [1.0f32, 1.2] {
+        let mut r = (*recording("12_01", 240)).clone();
+        for f in &mut r.frames {
+            for p in &mut f.poses {
+                p.position *= user;
+            }
+        }
+        let rec = Arc::new(r);
+        let mut app = app(60.0);
+        let settings = if user == 1.0 {
+            avatar_settings(10)
+        } else {
+            avatar_settings(10).with_head_height(HeadHeight::Calibrate { seconds: 0.5 })
+        };
+        let (avatar, player) = spawn_played_with(&mut app, rec.clone(), settings);
+        let (mut checked, mut worst_p, mut worst_r, mut first_step) = (0, 0.0f32, 0.0f32, 0.0f32);
+        let mut last_tick = None;
+        for _ in 0..240 {
+            app.update();
+            let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
+            if body.source != PoseSource::Estimated || last_tick == Some(body.tick) {
+                continue;
+            }
+            last_tick = Some(body.tick);
+            let calibrated = app
+                .world()
+                .get::<bevy_sage::AvatarRuntime>(avatar)
+                .unwrap()
+                .user_head_height
+                .is_some();
+            if user != 1.0 && !calibrated {
+                continue;
+            }
+            let w = tracked_wrists(&app, player, body.time);
+            for k in 0..2 {
+                    let e = body.positions[20 + k].distance(w[k].0);
+                // The first step of a stream (no motion history yet) can lean the model's torso
+                // so far that a tracker is beyond arm + collar (12_01: 3.3 cm short); the solve
+                // has no spine assist, so that step only has to come close.
+                if body.tick == 0 {
+                    first_step = first_step.max(e);
+                    continue;
+                }
+                worst_p = worst_p.max(e);
+                worst_r = worst_r.max(max_quat_diff(
+                    &[body.global_rotations[20 + k]],
+                    &[w[k].1.normalize()],
+                ));
+            }
+            assert!(body.positions.iter().all(|p| p.is_finite() && p.y > -1e-4));
+            checked += 1;
+        }
+        println!(
+            "user ×{user}: {checked} steps, worst wrist {worst_p} m, {worst_r} rad; first step {first_step} m"
+        );
+        assert!(first_step < 0.05, "first step {first_step}");
+        assert!(checked > 150, "{checked}");
+        assert!(worst_p <= 1e-3, "user ×{user}: worst wrist position error {worst_p} m");
+        assert!(
+            worst_r <= 0.5f32.to_radians(),
+            "user ×{user}: worst wrist rotation error {worst_r} rad"
+        );
+        // the joint entities (no interpolation) show the solved pose
+        let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        app.update();
+        let mut q = app.world_mut().query::<(&AvatarJoint, &GlobalTransform)>();
+        let shown: Vec<(usize, Vec3)> = q
+            .iter(app.world())
+            .map(|(j, g)| (j.joint, g.translation()))
+            .collect();
+        let now = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        for (j, pos) in shown {
+            // transforms propagate in PostUpdate of the same frame as `now`
+            assert!(
+                pos.distance(now.positions[j]) < 1e-3,
+                "joint {j}: shown {pos}, pose {} (tick {} -> {})",
+                now.positions[j],
+                body.tick,
+                now.tick
+            );
+        }
+    }
+}
+
+/// One hand lost while walking: the body keeps going, that arm blends to the model's arm
+/// without a jump and back when the hand returns; no NaN.
+#[test]
+fn one_hand_lost_while_walking_keeps_the_body_going() {
+    let rec = recording("12_01", 400);
+    let mut app = app(60.0);
+    let (avatar, trackers) = spawn_followed(&mut app, rec.clone());
+    for _ in 0..60 {
+        app.update();
+    }
+    app.world_mut().entity_mut(trackers[1]).remove::<Follow>();
+    app.world_mut()
+        .get_mut::<Transform>(trackers[1])
+        .unwrap()
+        .translation = Vec3::NAN;
+    let mut lost = Vec::new();
+    let mut cursor = Default::default();
+    let mut poses: Vec<BodyPose> = Vec::new();
+    for _ in 0..150 {
+        app.update();
+        lost.extend(drain::<TrackingLost>(&app, &mut cursor));
+        let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        assert_eq!(b.source, PoseSource::Estimated, "the body keeps being estimated");
+        assert!(b.positions.iter().all(|p| p.is_finite()));
+        assert!(b.local_rotations.iter().all(|q| q.is_finite()));
+        poses.push(b);
+    }
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert_eq!(lost[0].trackers, vec![TrackerRole::LeftHand]);
+    // the pelvis and the ankles keep walking
+    let (first, last) = (&poses[0], &poses[poses.len() - 1]);
+    for j in [0, 7, 8] {
+        let d = first.positions[j].distance(last.positions[j]);
+        assert!(d > 0.5, "joint {j} moved only {d} m in 2.5 s of walking");
+    }
+    // the left arm: no jump between steps, and in the end the model's own arm
+    let mut worst_step = 0.0f32;
+    for w in poses.windows(2) {
+        worst_step = worst_step.max(w[1].positions[20].distance(w[0].positions[20]));
+    }
+    println!("left wrist, largest per-frame move while lost: {worst_step} m");
+    assert!(worst_step < 0.08, "left wrist jumped {worst_step} m in a frame");
+    for j in [16, 18, 20] {
+        assert!(
+            max_quat_diff(&[last.local_rotations[j]], &[last.raw_local_rotations[j]]) < 1e-4,
+            "joint {j} is the model's"
+        );
+    }
+    // the right hand stays on its tracker
+    let t = last.time;
+    let right = {
+        let s = app
+            .world()
+            .get::<bevy_sage::TrackerSamples>(trackers[2])
+            .unwrap();
+        s.sample_at(t).unwrap().0
+    };
+    assert!(last.positions[21].distance(right) < 1e-3);
+    // the hand comes back: restored, and after the ease the wrist is on it again
+    app.world_mut().entity_mut(trackers[1]).insert(Follow {
+        rec: rec.clone(),
+        k: 1,
+    });
+    let mut restored = 0;
+    let mut cursor = Default::default();
+    let mut prev = last.positions[20];
+    let mut worst_back = 0.0f32;
+    for _ in 0..60 {
+        app.update();
+        restored += drain::<TrackingRestored>(&app, &mut cursor).len();
+        let b = app.world().get::<BodyPose>(avatar).unwrap();
+        worst_back = worst_back.max(b.positions[20].distance(prev));
+        prev = b.positions[20];
+    }
+    assert_eq!(restored, 1);
+    println!("left wrist, largest per-frame move while coming back: {worst_back} m");
+    assert!(worst_back < 0.08, "left wrist jumped {worst_back} m coming back");
+    let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
+    let left = app
+        .world()
+        .get::<bevy_sage::TrackerSamples>(trackers[1])
+        .unwrap()
+        .sample_at(b.time)
+        .unwrap()
+        .0;
+    assert!(b.positions[20].distance(left) < 1e-3, "{}", b.positions[20].distance(left));
 }

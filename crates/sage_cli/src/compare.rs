@@ -51,6 +51,9 @@ struct Row {
     label: String,
     weights: String,
     refiner: bool,
+    /// Scored after the solve stage (`#solve`).
+    #[serde(default)]
+    solve: bool,
     clean: Metrics,
     noisy: Metrics,
     /// Median streaming latency per frame, ms (the inference engine of either kind).
@@ -145,10 +148,20 @@ fn measure(a: &CompareArgs) -> Result<Vec<Row>> {
         let Some((label, rest)) = e.split_once('=') else {
             bail!("--entry takes LABEL=RUN, got `{e}`");
         };
-        let (path, refiner) = match rest.strip_suffix("#no-refiner") {
-            Some(p) => (PathBuf::from(p), false),
-            None => (PathBuf::from(rest), true),
-        };
+        // suffixes in any order: #no-refiner, #solve
+        let mut path = rest;
+        let (mut refiner, mut solve) = (true, false);
+        loop {
+            if let Some(p) = path.strip_suffix("#no-refiner") {
+                (path, refiner) = (p, false);
+            } else if let Some(p) = path.strip_suffix("#solve") {
+                (path, solve) = (p, true);
+            } else {
+                break;
+            }
+        }
+        let path = PathBuf::from(path);
+        let settings = solve.then(sage_solve::SolveSettings::default);
         let (weights, dir) = if path.is_dir() {
             (path.join("weights.safetensors"), Some(path.clone()))
         } else {
@@ -156,13 +169,14 @@ fn measure(a: &CompareArgs) -> Result<Vec<Row>> {
         };
         let model = EvalModel::load(&weights)?;
         eprintln!("{label}: evaluating {}", weights.display());
-        let (_, clean) = evaluate(&model, &clips, false, refiner, a.seed)?;
-        let (_, noisy) = evaluate(&model, &clips, true, refiner, a.seed)?;
+        let (_, clean) = evaluate(&model, &clips, false, refiner, a.seed, settings.as_ref())?;
+        let (_, noisy) = evaluate(&model, &clips, true, refiner, a.seed, settings.as_ref())?;
         let (latency_ms, latency_of) = latency(&model, a.frames)?;
         rows.push(Row {
             label: label.to_string(),
             weights: weights.display().to_string(),
             refiner,
+            solve,
             clean,
             noisy,
             latency_ms,
@@ -199,6 +213,23 @@ fn table(rows: &[Row]) -> String {
     }
     if let Some(r) = rows.first() {
         let _ = writeln!(s, "\nGround-truth jitter: {:.2}.", r.clean.gt_jitter);
+    }
+    // the solve metrics (rows measured before they existed read 0 and are left out)
+    let measured: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.solve || r.clean.tracker_error > 0.0)
+        .collect();
+    if !measured.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n| model | trackers | tracker error (cm) | foot skate (cm/s) | GT foot skate (cm/s) | ground penetration (cm) | max (cm) |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+        for r in measured {
+            for (which, m) in [("clean", &r.clean), ("headset noise", &r.noisy)] {
+                let _ = writeln!(s, "| {} | {which} | {} |", r.label, m.solve_cells());
+            }
+        }
     }
     s
 }
@@ -325,6 +356,7 @@ mod tests {
             label: format!("model {i}"),
             weights: String::new(),
             refiner: true,
+            solve: false,
             clean: m,
             noisy: Metrics {
                 mpjpe: m.mpjpe + 0.2,

@@ -22,6 +22,9 @@ pub enum DataCommand {
     Split(SplitArgs),
     /// Retarget quality over a tree of BVH: bone-direction and leaf-orientation errors, PNGs.
     RetargetReport(ReportArgs),
+    /// Foot-contact statistics of the ground truth (toe and ankle heights, toe speeds): where
+    /// the floor is and the contact thresholds the solve stage and the metrics use.
+    Contacts(StatsArgs),
 }
 
 #[derive(Args)]
@@ -123,7 +126,82 @@ pub fn run(cmd: DataCommand) -> Result<()> {
         }
         DataCommand::Split(a) => make_split(a),
         DataCommand::RetargetReport(a) => crate::plot::retarget_report(a),
+        DataCommand::Contacts(a) => contacts(a),
     }
+}
+
+fn percentiles(v: &mut [f32], ps: &[f32]) -> String {
+    v.sort_by(f32::total_cmp);
+    ps.iter()
+        .map(|p| {
+            let i = ((v.len().max(1) - 1) as f32 * p / 100.0).round() as usize;
+            format!("p{p:.0} {:.3}", v.get(i).copied().unwrap_or(f32::NAN))
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// `sage data contacts`: the ground truth's foot heights and speeds on the train split.
+fn contacts(a: StatsArgs) -> Result<()> {
+    use sage_motion::metrics::{FloorSpec, toe_contacts};
+    let d = Dataset::load(&a.data)?;
+    let split = load_split(&a.split)?;
+    let s = sage_body::Skeleton::smpl_mean();
+    let clips = split.select(&d, Some(Split::Train));
+    let (mut toe_z, mut ankle_z, mut slow_toe_z, mut low_speed) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let floor = FloorSpec::CMU;
+    let (mut frames, mut in_contact, mut skate, mut skate_n) = (0usize, 0usize, 0.0f64, 0usize);
+    for c in &clips {
+        let p: Vec<[glam::Vec3; 22]> = c
+            .local_rotations
+            .iter()
+            .zip(&c.root_translation)
+            .map(|(l, r)| sage_body::forward_kinematics(&s, l, *r).positions)
+            .collect();
+        let fps = c.fps;
+        for t in 1..p.len() {
+            for (toe, ankle) in [(10, 7), (11, 8)] {
+                let z = p[t][toe].z;
+                let d = p[t][toe] - p[t - 1][toe];
+                let speed = d.x.hypot(d.y) * fps;
+                toe_z.push(z);
+                ankle_z.push(p[t][ankle].z);
+                if speed < 0.1 {
+                    slow_toe_z.push(z);
+                }
+                if z < floor.height + floor.toe_clearance + floor.contact.on_height {
+                    low_speed.push(speed);
+                }
+            }
+        }
+        let labels = toe_contacts(&p, &floor, fps as f64);
+        for (side, toe) in [10, 11].into_iter().enumerate() {
+            for t in 1..p.len() {
+                frames += 1;
+                if labels[side][t] {
+                    in_contact += 1;
+                    if labels[side][t - 1] {
+                        let d = p[t][toe] - p[t - 1][toe];
+                        skate += (d.x.hypot(d.y) * fps) as f64;
+                        skate_n += 1;
+                    }
+                }
+            }
+        }
+    }
+    let ps = [1.0, 5.0, 10.0, 25.0, 50.0, 75.0, 90.0];
+    println!("train split: {} clips, {} foot-frames", clips.len(), frames);
+    println!("toe joint height z (m):          {}", percentiles(&mut toe_z, &ps));
+    println!("ankle joint height z (m):        {}", percentiles(&mut ankle_z, &ps));
+    println!("toe height while toe < 0.1 m/s:  {}", percentiles(&mut slow_toe_z, &ps));
+    println!("toe speed while toe low (m/s):   {}", percentiles(&mut low_speed, &ps));
+    println!(
+        "with FloorSpec::CMU ({floor:?}): {:.1} % of foot-frames in contact, GT foot skate {:.2} cm/s",
+        100.0 * in_contact as f64 / frames.max(1) as f64,
+        100.0 * skate / skate_n.max(1) as f64
+    );
+    Ok(())
 }
 
 pub fn import_options(s: &SourceArgs) -> Result<ImportOptions> {

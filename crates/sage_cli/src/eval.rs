@@ -8,7 +8,11 @@ use sage_model::io::WeightKind;
 use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
-use sage_motion::metrics::{Metrics, evaluate_sequence, format_table, mean_over_sequences};
+use sage_motion::metrics::{
+    EvalContext, FloorSpec, Metrics, evaluate_sequence_with, format_solve_table, format_table,
+    mean_over_sequences,
+};
+use sage_solve::{FootClearance, SolveSettings, solve_model_frame_sequence};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -44,9 +48,31 @@ pub struct EvalArgs {
         allow_hyphen_values = true
     )]
     pub moved: Option<Vec<f32>>,
+    /// Run the solve stage (hands on the trackers, feet planted; the plugin's code) on the
+    /// model's poses before scoring them.
+    #[arg(long)]
+    pub solve: bool,
+    /// Parts of the solve to leave out (with `--solve`): hands, collar, head, feet.
+    #[arg(long, value_delimiter = ',', requires = "solve")]
+    pub solve_without: Vec<String>,
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+/// Solve settings from `--solve-without` names.
+pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
+    let mut s = SolveSettings::default();
+    for w in without {
+        match w.as_str() {
+            "hands" => s.hands = false,
+            "collar" => s.collar_assist = false,
+            "head" => s.head_rotation = false,
+            "feet" => s.feet = false,
+            o => anyhow::bail!("--solve-without takes hands, collar, head or feet, not `{o}`"),
+        }
+    }
+    Ok(s)
 }
 
 /// A model `sage eval` can score: a SAGE model (inference engine) or the regression baseline.
@@ -96,15 +122,19 @@ impl EvalModel {
     }
 }
 
-/// Metrics of every clip of a split, and their mean.
+/// Metrics of every clip of a split, and their mean. With `solve`, the model's poses go through
+/// the solve stage first (placed by the tracked head, as in the plugin); without, they are
+/// placed by the ground-truth head (the paper's protocol).
 pub fn evaluate(
     model: &EvalModel,
     clips: &[&sage_motion::Clip],
     noise: bool,
     refiner: bool,
     seed: u64,
+    solve: Option<&SolveSettings>,
 ) -> Result<(Vec<(String, Metrics)>, Metrics)> {
     let s = Skeleton::smpl_mean();
+    let floor = FloorSpec::CMU;
     let mut per = Vec::new();
     for c in clips {
         if c.num_frames() < 2 {
@@ -116,13 +146,41 @@ pub fn evaluate(
         }
         let f = SparseFeatures::from_trackers(&tf);
         let poses = model.estimate(&f, seed, refiner)?;
-        let pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
-        let m = evaluate_sequence(
+        let mut pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
+        // pose i is of clip frame i + 1
+        let trackers: Vec<_> = tf[1..]
+            .iter()
+            .map(|f| [0, 1, 2].map(|k| (f.positions[k], f.rotations[k])))
+            .collect();
+        let wrists: Vec<[glam::Vec3; 2]> = trackers.iter().map(|t| [t[1].0, t[2].0]).collect();
+        let mut root = None;
+        if let Some(settings) = solve {
+            let solved = solve_model_frame_sequence(
+                &s,
+                &pred,
+                &trackers,
+                floor.height,
+                FootClearance {
+                    toe: floor.toe_clearance,
+                    ankle: floor.ankle_clearance,
+                },
+                c.fps,
+                settings,
+            );
+            pred = solved.iter().map(|p| p.0).collect();
+            root = Some(solved.iter().map(|p| p.1).collect::<Vec<_>>());
+        }
+        let m = evaluate_sequence_with(
             &s,
             &pred,
             &c.local_rotations[1..],
             &c.root_translation[1..],
             c.fps as f64,
+            &EvalContext {
+                pred_root: root.as_deref(),
+                wrist_targets: Some(&wrists),
+                floor,
+            },
         );
         per.push((c.name.clone(), m));
     }
@@ -153,19 +211,37 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
     }
     let refs: Vec<&sage_motion::Clip> = clips.iter().collect();
-    let (per, mean) = evaluate(&model, &refs, a.noise, !a.no_refiner, a.seed)?;
+    let settings = a.solve.then(|| solve_settings(&a.solve_without)).transpose()?;
+    let (per, mean) = evaluate(
+        &model,
+        &refs,
+        a.noise,
+        !a.no_refiner,
+        a.seed,
+        settings.as_ref(),
+    )?;
     let label = format!(
-        "{} ({}, {} clips{}{})",
+        "{} ({}, {} clips{}{}{})",
         model.name(),
         a.split,
         per.len(),
         if a.noise { ", headset noise" } else { "" },
+        if a.solve {
+            if a.solve_without.is_empty() {
+                ", solved".to_string()
+            } else {
+                format!(", solved without {}", a.solve_without.join("+"))
+            }
+        } else {
+            String::new()
+        },
         a.moved
             .as_ref()
             .map(|v| format!(", moved by ({}, {}) m and {}°", v[0], v[1], v[2]))
             .unwrap_or_default()
     );
     println!("{}", format_table(&[(&label, mean)]));
+    println!("{}", format_solve_table(&[(&label, mean)]));
     if let Some(j) = &a.json {
         std::fs::write(
             j,

@@ -13,12 +13,16 @@
 //! | Jitter (10² m/s³) | mean norm of the third difference of predicted positions × fps³, ÷ 100 |
 //! | Hand / Upper / Lower / Root PE (cm) | MPJPE over {20, 21} / {3,6,9,12..21} / {0,1,2,4,5,7,8,10,11} / {0} (AGRoL/SAGE sets) |
 //! | GT Jitter | Jitter of the ground truth |
+//! | Tracker error (cm) | mean distance of the wrist joints (20, 21) to their tracker targets (the wrist poses the trackers give, with headset noise if any): what "hands on the controllers" means |
+//! | Foot skate (cm/s) | mean horizontal speed of the toe joints (10, 11) over the frames where the *ground-truth* toe of that foot is in contact ([`sage_body::contact`], thresholds [`FloorSpec::contact`], on the ground truth's own toe heights above the clip's floor); GT foot skate is the same on the ground truth |
+//! | Ground penetration (cm) | per frame, the deepest any joint goes below the floor (toe and ankle joints below the floor plus their clearance); mean over frames and max |
 //!
 //! Each metric is averaged over the frames of a sequence; [`mean_over_sequences`] then takes the
 //! unweighted mean over sequences. Jitter needs 4 frames and MPJVE 2: a shorter sequence reports
 //! 0 for them.
 
 use glam::{Quat, Vec3};
+use sage_body::contact::{ContactThresholds, contact_labels};
 use sage_body::rotation::{axis_angle_to_quat, quat_to_axis_angle};
 use sage_body::skeleton::{METRIC_HAND, METRIC_LOWER, METRIC_ROOT, METRIC_UPPER};
 use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics};
@@ -45,6 +49,64 @@ pub struct Metrics {
     pub root_pe: f64,
     /// Jitter of the ground truth, 10² m/s³.
     pub gt_jitter: f64,
+    /// Mean distance of the wrist joints to their tracker targets, cm.
+    #[serde(default)]
+    pub tracker_error: f64,
+    /// Mean horizontal toe speed on ground-truth contact frames, cm/s.
+    #[serde(default)]
+    pub foot_skate: f64,
+    /// The same for the ground truth, cm/s.
+    #[serde(default)]
+    pub gt_foot_skate: f64,
+    /// Mean over frames of the deepest joint below the floor, cm.
+    #[serde(default)]
+    pub ground_penetration: f64,
+    /// The deepest any joint went below the floor, cm (a maximum, also over sequences).
+    #[serde(default)]
+    pub ground_penetration_max: f64,
+}
+
+/// Where the floor of the evaluation clips is and how contact is decided there (model frame,
+/// Z up, SMPL mean skeleton).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FloorSpec {
+    /// Height (model-frame Z) of the floor.
+    pub height: f32,
+    /// Height of the toe joints above the floor when the foot is flat on it.
+    pub toe_clearance: f32,
+    /// Height of the ankle joints above the floor when the foot is flat on it.
+    pub ankle_clearance: f32,
+    /// Contact thresholds.
+    pub contact: ContactThresholds,
+}
+
+impl FloorSpec {
+    /// The CMU clips after import (`sage data contacts` measures it; see `docs/solve.md`).
+    pub const CMU: Self = Self {
+        height: 0.0,
+        toe_clearance: 0.02,
+        ankle_clearance: 0.07,
+        contact: ContactThresholds::CMU,
+    };
+}
+
+impl Default for FloorSpec {
+    fn default() -> Self {
+        Self::CMU
+    }
+}
+
+/// What [`evaluate_sequence_with`] needs beyond the poses.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EvalContext<'a> {
+    /// Predicted pelvis positions (model frame). `None`: placed so the head meets the
+    /// ground-truth head, the paper's protocol (what [`evaluate_sequence`] does).
+    pub pred_root: Option<&'a [Vec3]>,
+    /// The wrist trackers' targets per frame (left, right), model frame. `None`: the
+    /// ground-truth wrists (clean trackers).
+    pub wrist_targets: Option<&'a [[Vec3; 2]]>,
+    /// The floor.
+    pub floor: FloorSpec,
 }
 
 /// Wrapped axis-angle difference `gt − pred` (axis-angle → rotation → axis-angle).
@@ -96,13 +158,82 @@ fn jitter(p: &[[Vec3; NUM_JOINTS]], fps: f64) -> f64 {
 }
 
 /// Metrics of one sequence. `pred_local` and `gt_local` are local rotations (joint 0 global),
-/// `gt_root` the ground-truth pelvis positions, all at `fps`.
+/// `gt_root` the ground-truth pelvis positions, all at `fps`. The prediction is placed so its
+/// head meets the ground-truth head; trackers are the ground-truth wrists; the floor is
+/// [`FloorSpec::CMU`].
 pub fn evaluate_sequence(
     skeleton: &Skeleton,
     pred_local: &[[Quat; NUM_JOINTS]],
     gt_local: &[[Quat; NUM_JOINTS]],
     gt_root: &[Vec3],
     fps: f64,
+) -> Metrics {
+    evaluate_sequence_with(
+        skeleton,
+        pred_local,
+        gt_local,
+        gt_root,
+        fps,
+        &EvalContext::default(),
+    )
+}
+
+/// Horizontal (XY in the model frame) speed of joint `j` between frames, cm/s.
+fn horizontal_speed(p: &[[Vec3; NUM_JOINTS]], t: usize, j: usize, fps: f64) -> f64 {
+    let d = p[t][j] - p[t - 1][j];
+    (d.x as f64).hypot(d.y as f64) * fps * 100.0
+}
+
+/// Foot skate (cm/s) of `p` over the frames where `contact[side][t]` holds.
+fn foot_skate(p: &[[Vec3; NUM_JOINTS]], contact: &[Vec<bool>; 2], fps: f64) -> f64 {
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for (side, j) in [10usize, 11].into_iter().enumerate() {
+        for t in 1..p.len() {
+            if contact[side][t] && contact[side][t - 1] {
+                s += horizontal_speed(p, t, j, fps);
+                n += 1;
+            }
+        }
+    }
+    if n == 0 { 0.0 } else { s / n as f64 }
+}
+
+/// Per-frame depth (m) of the deepest joint below the floor.
+fn penetration(p: &[Vec3; NUM_JOINTS], f: &FloorSpec) -> f32 {
+    let mut deepest = 0.0f32;
+    for (j, x) in p.iter().enumerate() {
+        let need = f.height
+            + match j {
+                10 | 11 => f.toe_clearance,
+                7 | 8 => f.ankle_clearance,
+                _ => 0.0,
+            };
+        deepest = deepest.max(need - x.z);
+    }
+    deepest
+}
+
+/// Contact labels of the toes of a sequence (model frame) on the floor `f`.
+pub fn toe_contacts(p: &[[Vec3; NUM_JOINTS]], f: &FloorSpec, fps: f64) -> [Vec<bool>; 2] {
+    [10usize, 11].map(|j| {
+        // the detector works Y-up
+        let toe: Vec<Vec3> = p
+            .iter()
+            .map(|x| sage_body::model_to_bevy_pos(x[j]))
+            .collect();
+        contact_labels(&toe, f.height, f.toe_clearance, fps as f32, &f.contact)
+    })
+}
+
+/// [`evaluate_sequence`] with a placed prediction, tracker targets and a floor (the solve
+/// metrics: tracker error, foot skate, ground penetration).
+pub fn evaluate_sequence_with(
+    skeleton: &Skeleton,
+    pred_local: &[[Quat; NUM_JOINTS]],
+    gt_local: &[[Quat; NUM_JOINTS]],
+    gt_root: &[Vec3],
+    fps: f64,
+    ctx: &EvalContext,
 ) -> Metrics {
     assert_eq!(
         pred_local.len(),
@@ -121,7 +252,17 @@ pub fn evaluate_sequence(
         .map(|(l, r)| forward_kinematics(skeleton, l, *r).positions)
         .collect();
     let heads: Vec<Vec3> = gt.iter().map(|p| p[15]).collect();
-    let pred = head_aligned_positions(skeleton, pred_local, &heads);
+    let pred: Vec<[Vec3; NUM_JOINTS]> = match ctx.pred_root {
+        Some(root) => {
+            assert_eq!(root.len(), n, "one predicted root per frame");
+            pred_local
+                .iter()
+                .zip(root)
+                .map(|(l, r)| forward_kinematics(skeleton, l, *r).positions)
+                .collect()
+        }
+        None => head_aligned_positions(skeleton, pred_local, &heads),
+    };
 
     let mut rot = 0.0f64;
     for (p, g) in pred_local.iter().zip(gt_local) {
@@ -132,6 +273,8 @@ pub fn evaluate_sequence(
     }
     let mpjre = (rot / (n * 21 * 3).max(1) as f64).to_degrees();
 
+    let contacts = toe_contacts(&gt, &ctx.floor, fps);
+    let pen: Vec<f32> = pred.iter().map(|p| penetration(p, &ctx.floor)).collect();
     let all: Vec<usize> = (0..NUM_JOINTS).collect();
     let mut vel = 0.0f64;
     for t in 1..n {
@@ -156,6 +299,21 @@ pub fn evaluate_sequence(
         lower_pe: mean_error(&pred, &gt, &METRIC_LOWER) * 100.0,
         root_pe: mean_error(&pred, &gt, &METRIC_ROOT) * 100.0,
         gt_jitter: jitter(&gt, fps) / 100.0,
+        tracker_error: {
+            let mut e = 0.0f64;
+            for t in 0..n {
+                let target = match ctx.wrist_targets {
+                    Some(w) => w[t.min(w.len().saturating_sub(1))],
+                    None => [gt[t][20], gt[t][21]],
+                };
+                e += (pred[t][20].distance(target[0]) + pred[t][21].distance(target[1])) as f64;
+            }
+            e / (2 * n).max(1) as f64 * 100.0
+        },
+        foot_skate: foot_skate(&pred, &contacts, fps),
+        gt_foot_skate: foot_skate(&gt, &contacts, fps),
+        ground_penetration: pen.iter().map(|&d| d as f64).sum::<f64>() / n.max(1) as f64 * 100.0,
+        ground_penetration_max: pen.iter().fold(0.0f32, |a, &b| a.max(b)) as f64 * 100.0,
     }
 }
 
@@ -173,6 +331,11 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
         m.lower_pe += s.lower_pe / n;
         m.root_pe += s.root_pe / n;
         m.gt_jitter += s.gt_jitter / n;
+        m.tracker_error += s.tracker_error / n;
+        m.foot_skate += s.foot_skate / n;
+        m.gt_foot_skate += s.gt_foot_skate / n;
+        m.ground_penetration += s.ground_penetration / n;
+        m.ground_penetration_max = m.ground_penetration_max.max(s.ground_penetration_max);
     }
     m
 }
@@ -194,6 +357,31 @@ impl Metrics {
         .map(|v| format!("{v:.2}"))
         .join(" | ")
     }
+
+    /// The solve metrics as Markdown cells: tracker error, foot skate, GT foot skate, ground
+    /// penetration mean and max.
+    pub fn solve_cells(&self) -> String {
+        [
+            self.tracker_error,
+            self.foot_skate,
+            self.gt_foot_skate,
+            self.ground_penetration,
+            self.ground_penetration_max,
+        ]
+        .map(|v| format!("{v:.2}"))
+        .join(" | ")
+    }
+}
+
+/// The solve metrics' table (Markdown), one row per `(label, metrics)`.
+pub fn format_solve_table(rows: &[(&str, Metrics)]) -> String {
+    let mut s = String::from(
+        "| | Tracker error (cm) | Foot skate (cm/s) | GT foot skate (cm/s) | Ground penetration (cm) | max (cm) |\n|---|---|---|---|---|---|\n",
+    );
+    for (label, m) in rows {
+        s.push_str(&format!("| {label} | {} |\n", m.solve_cells()));
+    }
+    s
 }
 
 /// The paper's table (Markdown), one row per `(label, metrics)`.

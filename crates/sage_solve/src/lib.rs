@@ -441,3 +441,56 @@ impl Solver {
         }
     }
 }
+
+/// One frame of tracker poses in the model frame (Z up): head, left wrist, right wrist joints,
+/// `(position, global rotation)`.
+pub type ModelFrameTrackers = [(Vec3, Quat); 3];
+
+/// The solve of a whole sequence of model poses in the **model frame** (Z up, joint 0's
+/// rotation global in that frame), as `sage eval --solve` runs it: each pose is placed so its
+/// head meets the head tracker, converted to the Y-up frame the solver works in, solved with
+/// the same [`Solver`] the plugin uses, and converted back. `floor` is the floor's model-frame
+/// height; `feet` the skeleton's foot clearances. Returns local rotations and pelvis positions
+/// in the model frame.
+pub fn solve_model_frame_sequence(
+    skeleton: &Skeleton,
+    poses: &[[Quat; NUM_JOINTS]],
+    trackers: &[ModelFrameTrackers],
+    floor: f32,
+    feet: FootClearance,
+    fps: f32,
+    settings: &SolveSettings,
+) -> Vec<([Quat; NUM_JOINTS], Vec3)> {
+    use sage_body::{bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot};
+    let ground = sage_body::ground::FlatGround { height: floor };
+    let mut solver = Solver::new();
+    poses
+        .iter()
+        .zip(trackers)
+        .map(|(local, tr)| {
+            let rel = forward_kinematics(skeleton, local, Vec3::ZERO).positions;
+            let pelvis = tr[0].0 - rel[Joint::Head.index()];
+            let mut l = *local;
+            l[0] = model_to_bevy_rot(l[0]);
+            let target = |k: usize| JointTarget {
+                position: model_to_bevy_pos(tr[k].0),
+                rotation: model_to_bevy_rot(tr[k].1),
+                weight: 1.0,
+            };
+            let input = SolveInput {
+                skeleton,
+                scale: 1.0,
+                local: l,
+                pelvis: model_to_bevy_pos(pelvis),
+                head: Some(target(0)),
+                wrists: [Some(target(1)), Some(target(2))],
+                feet,
+                dt: 1.0 / fps,
+            };
+            let out = solver.solve(&input, &ground, settings);
+            let mut l = out.local;
+            l[0] = bevy_to_model_rot(l[0]);
+            (l, bevy_to_model_pos(out.pelvis))
+        })
+        .collect()
+}
