@@ -36,6 +36,9 @@ struct Args {
     /// Number of avatars.
     #[arg(long, default_value_t = 1)]
     avatars: usize,
+    /// Turn the solve stage off (the model's poses as they are).
+    #[arg(long)]
+    no_solve: bool,
     /// Step the clock by 1/60 s per update as fast as the machine goes, instead of real time.
     #[arg(long)]
     fast: bool,
@@ -131,7 +134,12 @@ fn main() -> anyhow::Result<()> {
                 .spawn_sage_avatar(
                     SageAvatar::default()
                         .with_seed(10 + i as u64)
-                        .with_head_height(HeadHeight::Model),
+                        .with_head_height(HeadHeight::Model)
+                        .with_solve(if args.no_solve {
+                            sage_avatar::solve::SolveSettings::off()
+                        } else {
+                            sage_avatar::solve::SolveSettings::default()
+                        }),
                 )
                 .root;
             let p = spawn_playback_trackers(&mut commands, a, rec.clone());
@@ -181,9 +189,10 @@ fn main() -> anyhow::Result<()> {
         steps as f64 / wall / args.avatars as f64
     );
     println!(
-        "per model step: model {:.3} ms, plugin gather+apply {:.3} ms, whole update {:.3} ms",
+        "per model step: model {:.3} ms, plugin gather+solve+apply {:.3} ms (solve stage {:.4} ms), whole update {:.3} ms",
         1e3 * batch.total_model_seconds / steps.max(1) as f64,
         1e3 * batch.total_plugin_seconds / steps.max(1) as f64,
+        1e3 * batch.total_solve_seconds / steps.max(1) as f64,
         1e3 * update_time / steps.max(1) as f64,
     );
     println!(

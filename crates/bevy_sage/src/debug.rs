@@ -16,6 +16,8 @@ pub struct SageGizmos {
     pub skeleton: bool,
     /// Tracker markers (a small sphere and axes per tracker).
     pub trackers: bool,
+    /// A ring under each foot the solve stage has planted.
+    pub contacts: bool,
 }
 
 impl Default for SageGizmos {
@@ -23,6 +25,7 @@ impl Default for SageGizmos {
         Self {
             skeleton: true,
             trackers: true,
+            contacts: true,
         }
     }
 }
@@ -50,6 +53,29 @@ fn draw(
             for (j, p) in PARENTS.iter().enumerate().skip(1) {
                 let p = p.expect("non-root");
                 gizmos.line(b.positions[p], b.positions[j], color);
+            }
+        }
+    }
+    if settings.contacts {
+        for b in &bodies {
+            if b.source != PoseSource::Estimated {
+                continue;
+            }
+            for (k, toe) in [sage_body::Joint::LeftFoot, sage_body::Joint::RightFoot]
+                .into_iter()
+                .enumerate()
+            {
+                if b.foot_contact[k] {
+                    let p = b.position(toe);
+                    gizmos.circle(
+                        Isometry3d::new(
+                            Vec3::new(p.x, p.y - 0.04, p.z),
+                            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+                        ),
+                        0.07,
+                        Color::srgb(1.0, 0.85, 0.1),
+                    );
+                }
             }
         }
     }

@@ -73,14 +73,18 @@ pub struct StepBatch {
     pub steps: usize,
     /// Seconds spent in the model stages (upper, lower, decode, refine) this frame.
     pub model_seconds: f64,
-    /// Seconds spent in the plugin's own work (gather, apply) this frame.
+    /// Seconds spent in the plugin's own work (gather, solve, apply) this frame.
     pub plugin_seconds: f64,
+    /// Seconds of that in the solve stage (pose placement and the solve of new model steps).
+    pub solve_seconds: f64,
     /// Model steps since start.
     pub total_steps: u64,
     /// Seconds in the model stages since start.
     pub total_model_seconds: f64,
-    /// Seconds in gather + apply since start.
+    /// Seconds in gather + solve + apply since start.
     pub total_plugin_seconds: f64,
+    /// Seconds in the solve stage since start.
+    pub total_solve_seconds: f64,
 }
 
 impl StepBatch {
@@ -95,6 +99,7 @@ impl StepBatch {
         self.steps = 0;
         self.model_seconds = 0.0;
         self.plugin_seconds = 0.0;
+        self.solve_seconds = 0.0;
     }
     fn add(&mut self, job: Job, p: PreparedStep) {
         self.windows.extend(p.window);
@@ -752,6 +757,9 @@ pub(crate) fn solve(
         };
         b.poses.push(Some(pose));
     }
+    let secs = start.elapsed().as_secs_f64();
+    batch.solve_seconds += secs;
+    batch.total_solve_seconds += secs;
     batch.plugin_time(start);
 }
 

@@ -37,10 +37,10 @@ impl Default for ContactThresholds {
 impl ContactThresholds {
     /// Derived from the CMU ground truth (see the module docs and `docs/solve.md`).
     pub const CMU: Self = Self {
-        on_height: 0.04,
-        off_height: 0.07,
-        on_speed: 0.35,
-        off_speed: 0.6,
+        on_height: 0.03,
+        off_height: 0.05,
+        on_speed: 0.15,
+        off_speed: 0.3,
     };
 }
 

@@ -222,9 +222,9 @@ fn table(rows: &[Row]) -> String {
     if !measured.is_empty() {
         let _ = writeln!(
             s,
-            "\n| model | trackers | tracker error (cm) | foot skate (cm/s) | GT foot skate (cm/s) | ground penetration (cm) | max (cm) |"
+            "\n| model | trackers | tracker error (cm) | foot skate (cm/s) | GT foot skate (cm/s) | foot slide (cm/s) | ground penetration (cm) | max (cm) |"
         );
-        let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
         for r in measured {
             for (which, m) in [("clean", &r.clean), ("headset noise", &r.noisy)] {
                 let _ = writeln!(s, "| {} | {which} | {} |", r.label, m.solve_cells());

@@ -143,7 +143,7 @@ fn percentiles(v: &mut [f32], ps: &[f32]) -> String {
 
 /// `sage data contacts`: the ground truth's foot heights and speeds on the train split.
 fn contacts(a: StatsArgs) -> Result<()> {
-    use sage_motion::metrics::{FloorSpec, toe_contacts};
+    use sage_motion::metrics::{FloorSpec, clip_floor, toe_contacts};
     let d = Dataset::load(&a.data)?;
     let split = load_split(&a.split)?;
     let s = sage_body::Skeleton::smpl_mean();
@@ -151,6 +151,7 @@ fn contacts(a: StatsArgs) -> Result<()> {
     let (mut toe_z, mut ankle_z, mut slow_toe_z, mut low_speed) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let floor = FloorSpec::CMU;
+    let mut floors = Vec::new();
     let (mut frames, mut in_contact, mut skate, mut skate_n) = (0usize, 0usize, 0.0f64, 0usize);
     for c in &clips {
         let p: Vec<[glam::Vec3; 22]> = c
@@ -160,22 +161,24 @@ fn contacts(a: StatsArgs) -> Result<()> {
             .map(|(l, r)| sage_body::forward_kinematics(&s, l, *r).positions)
             .collect();
         let fps = c.fps;
+        let fl = clip_floor(&p, floor.percentile);
+        floors.push(fl);
         for t in 1..p.len() {
             for (toe, ankle) in [(10, 7), (11, 8)] {
-                let z = p[t][toe].z;
+                let z = p[t][toe].z - fl;
                 let d = p[t][toe] - p[t - 1][toe];
                 let speed = d.x.hypot(d.y) * fps;
                 toe_z.push(z);
-                ankle_z.push(p[t][ankle].z);
+                ankle_z.push(p[t][ankle].z - fl);
                 if speed < 0.1 {
                     slow_toe_z.push(z);
                 }
-                if z < floor.height + floor.toe_clearance + floor.contact.on_height {
+                if z < floor.toe_clearance + floor.contact.on_height {
                     low_speed.push(speed);
                 }
             }
         }
-        let labels = toe_contacts(&p, &floor, fps as f64);
+        let labels = toe_contacts(&p, &floor, fl, fps as f64);
         for (side, toe) in [10, 11].into_iter().enumerate() {
             for t in 1..p.len() {
                 frames += 1;
@@ -192,8 +195,10 @@ fn contacts(a: StatsArgs) -> Result<()> {
     }
     let ps = [1.0, 5.0, 10.0, 25.0, 50.0, 75.0, 90.0];
     println!("train split: {} clips, {} foot-frames", clips.len(), frames);
-    println!("toe joint height z (m):          {}", percentiles(&mut toe_z, &ps));
-    println!("ankle joint height z (m):        {}", percentiles(&mut ankle_z, &ps));
+    println!("clip floors z (m):               {}", percentiles(&mut floors, &ps));
+    println!("(heights below are above each clip's floor)");
+    println!("toe joint height (m):            {}", percentiles(&mut toe_z, &ps));
+    println!("ankle joint height (m):          {}", percentiles(&mut ankle_z, &ps));
     println!("toe height while toe < 0.1 m/s:  {}", percentiles(&mut slow_toe_z, &ps));
     println!("toe speed while toe low (m/s):   {}", percentiles(&mut low_speed, &ps));
     println!(

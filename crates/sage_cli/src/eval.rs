@@ -9,7 +9,7 @@ use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
 use sage_motion::metrics::{
-    EvalContext, FloorSpec, Metrics, evaluate_sequence_with, format_solve_table, format_table,
+    EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_solve_table, format_table,
     mean_over_sequences,
 };
 use sage_solve::{FootClearance, SolveSettings, solve_model_frame_sequence};
@@ -55,6 +55,13 @@ pub struct EvalArgs {
     /// Parts of the solve to leave out (with `--solve`): hands, collar, head, feet.
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_without: Vec<String>,
+    /// The solve's foot-contact thresholds ON_HEIGHT,OFF_HEIGHT,ON_SPEED,OFF_SPEED (m, m/s;
+    /// default: `ContactThresholds::CMU`); the metrics' ground-truth contacts keep the default.
+    #[arg(long, value_delimiter = ',', requires = "solve")]
+    pub solve_contact: Option<Vec<f32>>,
+    /// The solve's foot-lock max drift (m; default: `LockParams::default()`).
+    #[arg(long, requires = "solve")]
+    pub solve_max_drift: Option<f32>,
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -134,7 +141,7 @@ pub fn evaluate(
     solve: Option<&SolveSettings>,
 ) -> Result<(Vec<(String, Metrics)>, Metrics)> {
     let s = Skeleton::smpl_mean();
-    let floor = FloorSpec::CMU;
+    let spec = FloorSpec::CMU;
     let mut per = Vec::new();
     for c in clips {
         if c.num_frames() < 2 {
@@ -153,16 +160,22 @@ pub fn evaluate(
             .map(|f| [0, 1, 2].map(|k| (f.positions[k], f.rotations[k])))
             .collect();
         let wrists: Vec<[glam::Vec3; 2]> = trackers.iter().map(|t| [t[1].0, t[2].0]).collect();
+        let gt_pos: Vec<_> = c.local_rotations[1..]
+            .iter()
+            .zip(&c.root_translation[1..])
+            .map(|(l, r)| sage_body::forward_kinematics(&s, l, *r).positions)
+            .collect();
+        let floor = clip_floor(&gt_pos, spec.percentile);
         let mut root = None;
         if let Some(settings) = solve {
             let solved = solve_model_frame_sequence(
                 &s,
                 &pred,
                 &trackers,
-                floor.height,
+                floor,
                 FootClearance {
-                    toe: floor.toe_clearance,
-                    ankle: floor.ankle_clearance,
+                    toe: spec.toe_clearance,
+                    ankle: spec.ankle_clearance,
                 },
                 c.fps,
                 settings,
@@ -179,7 +192,8 @@ pub fn evaluate(
             &EvalContext {
                 pred_root: root.as_deref(),
                 wrist_targets: Some(&wrists),
-                floor,
+                floor: spec,
+                floor_height: Some(floor),
             },
         );
         per.push((c.name.clone(), m));
@@ -211,7 +225,23 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
     }
     let refs: Vec<&sage_motion::Clip> = clips.iter().collect();
-    let settings = a.solve.then(|| solve_settings(&a.solve_without)).transpose()?;
+    let mut settings = a.solve.then(|| solve_settings(&a.solve_without)).transpose()?;
+    if let Some(s) = settings.as_mut() {
+        if let Some(c) = &a.solve_contact {
+            if c.len() != 4 {
+                anyhow::bail!("--solve-contact takes ON_HEIGHT,OFF_HEIGHT,ON_SPEED,OFF_SPEED");
+            }
+            s.contact = sage_body::contact::ContactThresholds {
+                on_height: c[0],
+                off_height: c[1],
+                on_speed: c[2],
+                off_speed: c[3],
+            };
+        }
+        if let Some(d) = a.solve_max_drift {
+            s.lock.max_drift = d;
+        }
+    }
     let (per, mean) = evaluate(
         &model,
         &refs,

@@ -14,7 +14,8 @@
 //! | Hand / Upper / Lower / Root PE (cm) | MPJPE over {20, 21} / {3,6,9,12..21} / {0,1,2,4,5,7,8,10,11} / {0} (AGRoL/SAGE sets) |
 //! | GT Jitter | Jitter of the ground truth |
 //! | Tracker error (cm) | mean distance of the wrist joints (20, 21) to their tracker targets (the wrist poses the trackers give, with headset noise if any): what "hands on the controllers" means |
-//! | Foot skate (cm/s) | mean horizontal speed of the toe joints (10, 11) over the frames where the *ground-truth* toe of that foot is in contact ([`sage_body::contact`], thresholds [`FloorSpec::contact`], on the ground truth's own toe heights above the clip's floor); GT foot skate is the same on the ground truth |
+//! | Foot skate (cm/s) | mean horizontal speed of the toe joints (10, 11) over the frames where the *ground-truth* toe of that foot is in contact, on this and the previous frame ([`sage_body::contact`], thresholds [`FloorSpec::contact`], on the ground truth's own toe heights above the clip's floor, [`clip_floor`]); GT foot skate is the same on the ground truth |
+//! | Foot slide (cm/s) | the same speed over the frames where the *predicted* toe is in contact by the same detector on the prediction: a planted-looking foot that slides (GT: equals GT foot skate) |
 //! | Ground penetration (cm) | per frame, the deepest any joint goes below the floor (toe and ankle joints below the floor plus their clearance); mean over frames and max |
 //!
 //! Each metric is averaged over the frames of a sequence; [`mean_over_sequences`] then takes the
@@ -58,6 +59,10 @@ pub struct Metrics {
     /// The same for the ground truth, cm/s.
     #[serde(default)]
     pub gt_foot_skate: f64,
+    /// Mean horizontal toe speed on the frames where the *predicted* toe is in contact by the
+    /// same detector (a planted-looking foot that slides), cm/s.
+    #[serde(default)]
+    pub foot_slide: f64,
     /// Mean over frames of the deepest joint below the floor, cm.
     #[serde(default)]
     pub ground_penetration: f64,
@@ -66,26 +71,32 @@ pub struct Metrics {
     pub ground_penetration_max: f64,
 }
 
-/// Where the floor of the evaluation clips is and how contact is decided there (model frame,
-/// Z up, SMPL mean skeleton).
+/// How the floor under an evaluation clip is measured and how contact is decided on it (model
+/// frame, Z up, SMPL mean skeleton). The clips' floors differ (retargeting to the mean skeleton
+/// moves them, and CMU's playground and terrain clips are not flat), so each clip's floor is
+/// taken from its own ground truth: [`clip_floor`], the toe joints' level when planted. Heights
+/// are measured from there.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FloorSpec {
-    /// Height (model-frame Z) of the floor.
-    pub height: f32,
-    /// Height of the toe joints above the floor when the foot is flat on it.
+    /// Percentile (0–100) of the per-frame lower toe height taken as the floor.
+    pub percentile: f32,
+    /// Height of the toe joints above the floor when planted (0: the floor is measured at the
+    /// toe joints).
     pub toe_clearance: f32,
-    /// Height of the ankle joints above the floor when the foot is flat on it.
+    /// The lowest an ankle joint may go above the floor (a flat foot has the SMPL mean ankle
+    /// 6.0 cm above its toe joint; a raised toe lowers it a little).
     pub ankle_clearance: f32,
     /// Contact thresholds.
     pub contact: ContactThresholds,
 }
 
 impl FloorSpec {
-    /// The CMU clips after import (`sage data contacts` measures it; see `docs/solve.md`).
+    /// What the evaluation uses (`sage data contacts` prints the statistics behind it; see
+    /// `docs/solve.md`).
     pub const CMU: Self = Self {
-        height: 0.0,
-        toe_clearance: 0.02,
-        ankle_clearance: 0.07,
+        percentile: 2.0,
+        toe_clearance: 0.0,
+        ankle_clearance: 0.04,
         contact: ContactThresholds::CMU,
     };
 }
@@ -94,6 +105,18 @@ impl Default for FloorSpec {
     fn default() -> Self {
         Self::CMU
     }
+}
+
+/// The floor height (model-frame Z) of a clip: the `percentile` of the per-frame lower toe
+/// joint height of its ground truth.
+pub fn clip_floor(gt: &[[Vec3; NUM_JOINTS]], percentile: f32) -> f32 {
+    let mut low: Vec<f32> = gt.iter().map(|p| p[10].z.min(p[11].z)).collect();
+    if low.is_empty() {
+        return 0.0;
+    }
+    low.sort_by(f32::total_cmp);
+    let i = ((low.len() - 1) as f32 * percentile.clamp(0.0, 100.0) / 100.0).round() as usize;
+    low[i]
 }
 
 /// What [`evaluate_sequence_with`] needs beyond the poses.
@@ -105,8 +128,10 @@ pub struct EvalContext<'a> {
     /// The wrist trackers' targets per frame (left, right), model frame. `None`: the
     /// ground-truth wrists (clean trackers).
     pub wrist_targets: Option<&'a [[Vec3; 2]]>,
-    /// The floor.
+    /// How the floor is measured.
     pub floor: FloorSpec,
+    /// The floor's height; `None`: [`clip_floor`] of the ground truth.
+    pub floor_height: Option<f32>,
 }
 
 /// Wrapped axis-angle difference `gt − pred` (axis-angle → rotation → axis-angle).
@@ -184,7 +209,7 @@ fn horizontal_speed(p: &[[Vec3; NUM_JOINTS]], t: usize, j: usize, fps: f64) -> f
     (d.x as f64).hypot(d.y as f64) * fps * 100.0
 }
 
-/// Foot skate (cm/s) of `p` over the frames where `contact[side][t]` holds.
+/// Foot skate (cm/s) of `p` over the frames where `contact[side][t]` (and at `t − 1`) holds.
 fn foot_skate(p: &[[Vec3; NUM_JOINTS]], contact: &[Vec<bool>; 2], fps: f64) -> f64 {
     let (mut s, mut n) = (0.0f64, 0usize);
     for (side, j) in [10usize, 11].into_iter().enumerate() {
@@ -199,10 +224,10 @@ fn foot_skate(p: &[[Vec3; NUM_JOINTS]], contact: &[Vec<bool>; 2], fps: f64) -> f
 }
 
 /// Per-frame depth (m) of the deepest joint below the floor.
-fn penetration(p: &[Vec3; NUM_JOINTS], f: &FloorSpec) -> f32 {
+fn penetration(p: &[Vec3; NUM_JOINTS], f: &FloorSpec, floor: f32) -> f32 {
     let mut deepest = 0.0f32;
     for (j, x) in p.iter().enumerate() {
-        let need = f.height
+        let need = floor
             + match j {
                 10 | 11 => f.toe_clearance,
                 7 | 8 => f.ankle_clearance,
@@ -213,15 +238,20 @@ fn penetration(p: &[Vec3; NUM_JOINTS], f: &FloorSpec) -> f32 {
     deepest
 }
 
-/// Contact labels of the toes of a sequence (model frame) on the floor `f`.
-pub fn toe_contacts(p: &[[Vec3; NUM_JOINTS]], f: &FloorSpec, fps: f64) -> [Vec<bool>; 2] {
+/// Contact labels of the toes of a sequence (model frame) on the floor at `floor`.
+pub fn toe_contacts(
+    p: &[[Vec3; NUM_JOINTS]],
+    f: &FloorSpec,
+    floor: f32,
+    fps: f64,
+) -> [Vec<bool>; 2] {
     [10usize, 11].map(|j| {
         // the detector works Y-up
         let toe: Vec<Vec3> = p
             .iter()
             .map(|x| sage_body::model_to_bevy_pos(x[j]))
             .collect();
-        contact_labels(&toe, f.height, f.toe_clearance, fps as f32, &f.contact)
+        contact_labels(&toe, floor, f.toe_clearance, fps as f32, &f.contact)
     })
 }
 
@@ -273,8 +303,11 @@ pub fn evaluate_sequence_with(
     }
     let mpjre = (rot / (n * 21 * 3).max(1) as f64).to_degrees();
 
-    let contacts = toe_contacts(&gt, &ctx.floor, fps);
-    let pen: Vec<f32> = pred.iter().map(|p| penetration(p, &ctx.floor)).collect();
+    let floor = ctx
+        .floor_height
+        .unwrap_or_else(|| clip_floor(&gt, ctx.floor.percentile));
+    let contacts = toe_contacts(&gt, &ctx.floor, floor, fps);
+    let pen: Vec<f32> = pred.iter().map(|p| penetration(p, &ctx.floor, floor)).collect();
     let all: Vec<usize> = (0..NUM_JOINTS).collect();
     let mut vel = 0.0f64;
     for t in 1..n {
@@ -312,6 +345,7 @@ pub fn evaluate_sequence_with(
         },
         foot_skate: foot_skate(&pred, &contacts, fps),
         gt_foot_skate: foot_skate(&gt, &contacts, fps),
+        foot_slide: foot_skate(&pred, &toe_contacts(&pred, &ctx.floor, floor, fps), fps),
         ground_penetration: pen.iter().map(|&d| d as f64).sum::<f64>() / n.max(1) as f64 * 100.0,
         ground_penetration_max: pen.iter().fold(0.0f32, |a, &b| a.max(b)) as f64 * 100.0,
     }
@@ -334,6 +368,7 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
         m.tracker_error += s.tracker_error / n;
         m.foot_skate += s.foot_skate / n;
         m.gt_foot_skate += s.gt_foot_skate / n;
+        m.foot_slide += s.foot_slide / n;
         m.ground_penetration += s.ground_penetration / n;
         m.ground_penetration_max = m.ground_penetration_max.max(s.ground_penetration_max);
     }
@@ -358,13 +393,14 @@ impl Metrics {
         .join(" | ")
     }
 
-    /// The solve metrics as Markdown cells: tracker error, foot skate, GT foot skate, ground
-    /// penetration mean and max.
+    /// The solve metrics as Markdown cells: tracker error, foot skate, GT foot skate, foot
+    /// slide, ground penetration mean and max.
     pub fn solve_cells(&self) -> String {
         [
             self.tracker_error,
             self.foot_skate,
             self.gt_foot_skate,
+            self.foot_slide,
             self.ground_penetration,
             self.ground_penetration_max,
         ]
@@ -376,7 +412,7 @@ impl Metrics {
 /// The solve metrics' table (Markdown), one row per `(label, metrics)`.
 pub fn format_solve_table(rows: &[(&str, Metrics)]) -> String {
     let mut s = String::from(
-        "| | Tracker error (cm) | Foot skate (cm/s) | GT foot skate (cm/s) | Ground penetration (cm) | max (cm) |\n|---|---|---|---|---|---|\n",
+        "| | Tracker error (cm) | Foot skate (cm/s) | GT foot skate (cm/s) | Foot slide (cm/s) | Ground penetration (cm) | max (cm) |\n|---|---|---|---|---|---|---|\n",
     );
     for (label, m) in rows {
         s.push_str(&format!("| {label} | {} |\n", m.solve_cells()));

@@ -188,7 +188,8 @@ pub struct SolvedPose {
     pub positions: [Vec3; NUM_JOINTS],
     /// Contact state of the left and right foot.
     pub contact: [bool; 2],
-    /// How far the pelvis was lowered for the feet (metres).
+    /// How far the pelvis was lowered for the feet (metres; negative: raised so no joint is
+    /// below the ground).
     pub pelvis_drop: f32,
 }
 
@@ -341,6 +342,27 @@ impl Solver {
                 [p[hip], p[knee], p[ankle]] = out.positions;
                 p[toe] = p[ankle] + g[ankle] * input.skeleton.offsets[toe];
                 g[toe] = g[ankle] * input.local[toe];
+            }
+            // whatever the legs could not do (a target closer than the leg folds, a pelvis
+            // below the ground): raise the body so no joint but the arms' is below the ground
+            let mut raise = 0.0f32;
+            for j in 0..NUM_JOINTS {
+                if ARMS.iter().any(|a| a[1..].iter().any(|x| x.index() == j)) {
+                    continue;
+                }
+                let clearance = match j {
+                    10 | 11 => input.feet.toe,
+                    7 | 8 => input.feet.ankle,
+                    _ => 0.0,
+                };
+                raise = raise.max(ground.height(p[j].x, p[j].z) + clearance - p[j].y);
+            }
+            if raise > 0.0 && raise.is_finite() {
+                pelvis.y += raise;
+                for x in p.iter_mut() {
+                    x.y += raise;
+                }
+                pelvis_drop -= raise;
             }
         }
 
