@@ -16,7 +16,7 @@ pub struct SageGizmos {
     pub skeleton: bool,
     /// Tracker markers (a small sphere and axes per tracker).
     pub trackers: bool,
-    /// A ring under each foot the solve stage has planted.
+    /// A ring around each foot the solve stage has planted.
     pub contacts: bool,
 }
 
@@ -66,13 +66,11 @@ fn draw(
                 .enumerate()
             {
                 if b.foot_contact[k] {
+                    // a ring around the toe joint, at its height (visible above the floor)
                     let p = b.position(toe);
                     gizmos.circle(
-                        Isometry3d::new(
-                            Vec3::new(p.x, p.y - 0.04, p.z),
-                            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
-                        ),
-                        0.07,
+                        Isometry3d::new(p, Quat::from_rotation_x(std::f32::consts::FRAC_PI_2)),
+                        0.09,
                         Color::srgb(1.0, 0.85, 0.1),
                     );
                 }

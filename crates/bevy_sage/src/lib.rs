@@ -73,11 +73,11 @@ pub use avatar::{
     AvatarEntities, AvatarJoint, AvatarRuntime, AvatarSkeleton, BodyPose, HandLoss, HeadHeight,
     PoseSource, SageAvatar, SolveGround, SpawnSageAvatar, TrackingStatus, neutral_pose,
 };
-pub use sage_solve::{SolveSettings, Solver};
 #[cfg(feature = "mannequin")]
 pub use mannequin_mesh::{MannequinMesh, SageMannequin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
 pub use record::{RecordingSaved, StartRecording, StopRecording, TrackerRecorder};
+pub use sage_solve::{SolveSettings, Solver};
 pub use systems::StepBatch;
 pub use tracker::{
     PoseKind, SampleRejected, Tracker, TrackerOffset, TrackerRole, TrackerSample, TrackerSamples,

@@ -768,8 +768,9 @@ fn wrists_are_on_their_trackers_every_step() {
                 continue;
             }
             let w = tracked_wrists(&app, player, body.time);
+            #[allow(clippy::needless_range_loop)]
             for k in 0..2 {
-                    let e = body.positions[20 + k].distance(w[k].0);
+                let e = body.positions[20 + k].distance(w[k].0);
                 // The first step of a stream (no motion history yet) can lean the model's torso
                 // so far that a tracker is beyond arm + collar (12_01: 3.3 cm short); the solve
                 // has no spine assist, so that step only has to come close.
@@ -791,7 +792,10 @@ fn wrists_are_on_their_trackers_every_step() {
         );
         assert!(first_step < 0.05, "first step {first_step}");
         assert!(checked > 150, "{checked}");
-        assert!(worst_p <= 1e-3, "user ×{user}: worst wrist position error {worst_p} m");
+        assert!(
+            worst_p <= 1e-3,
+            "user ×{user}: worst wrist position error {worst_p} m"
+        );
         assert!(
             worst_r <= 0.5f32.to_radians(),
             "user ×{user}: worst wrist rotation error {worst_r} rad"
@@ -840,7 +844,11 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
         app.update();
         lost.extend(drain::<TrackingLost>(&app, &mut cursor));
         let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
-        assert_eq!(b.source, PoseSource::Estimated, "the body keeps being estimated");
+        assert_eq!(
+            b.source,
+            PoseSource::Estimated,
+            "the body keeps being estimated"
+        );
         assert!(b.positions.iter().all(|p| p.is_finite()));
         assert!(b.local_rotations.iter().all(|q| q.is_finite()));
         poses.push(b);
@@ -859,7 +867,10 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
         worst_step = worst_step.max(w[1].positions[20].distance(w[0].positions[20]));
     }
     println!("left wrist, largest per-frame move while lost: {worst_step} m");
-    assert!(worst_step < 0.08, "left wrist jumped {worst_step} m in a frame");
+    assert!(
+        worst_step < 0.08,
+        "left wrist jumped {worst_step} m in a frame"
+    );
     for j in [16, 18, 20] {
         assert!(
             max_quat_diff(&[last.local_rotations[j]], &[last.raw_local_rotations[j]]) < 1e-4,
@@ -894,7 +905,10 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
     }
     assert_eq!(restored, 1);
     println!("left wrist, largest per-frame move while coming back: {worst_back} m");
-    assert!(worst_back < 0.08, "left wrist jumped {worst_back} m coming back");
+    assert!(
+        worst_back < 0.08,
+        "left wrist jumped {worst_back} m coming back"
+    );
     let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
     let left = app
         .world()
@@ -903,5 +917,9 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
         .sample_at(b.time)
         .unwrap()
         .0;
-    assert!(b.positions[20].distance(left) < 1e-3, "{}", b.positions[20].distance(left));
+    assert!(
+        b.positions[20].distance(left) < 1e-3,
+        "{}",
+        b.positions[20].distance(left)
+    );
 }

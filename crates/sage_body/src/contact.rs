@@ -242,7 +242,11 @@ mod tests {
         assert_eq!(prev, plant, "still locked");
         for _ in 0..30 {
             let t = l.update(false, plant + Vec3::X * 0.1, plant, dt, 1.0, &p);
-            assert!(t.distance(prev) < 0.02, "ease-out step {}", t.distance(prev));
+            assert!(
+                t.distance(prev) < 0.02,
+                "ease-out step {}",
+                t.distance(prev)
+            );
             prev = t;
         }
         assert_eq!(l.point, None);
@@ -255,7 +259,11 @@ mod tests {
         let mut l = FootLock::default();
         l.update(true, Vec3::ZERO, Vec3::ZERO, 0.1, 1.0, &p);
         let t = l.update(true, Vec3::X * 5.0, Vec3::X * 5.0, 0.0, 1.0, &p);
-        assert_eq!(l.point, Some(Vec3::X * 5.0), "re-planted where the model is");
+        assert_eq!(
+            l.point,
+            Some(Vec3::X * 5.0),
+            "re-planted where the model is"
+        );
         assert_eq!(t, Vec3::X * 5.0);
     }
 }

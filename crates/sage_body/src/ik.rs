@@ -124,8 +124,8 @@ pub fn solve_two_bone(chain: &Chain, target: &IkTarget, settings: &TwoBoneSettin
         let u = a - b;
         let v = e - b;
         let cos_cur = (u.dot(v) / (upper * lower)).clamp(-1.0, 1.0);
-        let cos_want = ((upper * upper + lower * lower - d * d) / (2.0 * upper * lower))
-            .clamp(-1.0, 1.0);
+        let cos_want =
+            ((upper * upper + lower * lower - d * d) / (2.0 * upper * lower)).clamp(-1.0, 1.0);
         let delta = cos_want.acos() - cos_cur.acos();
         if delta.abs() > 1e-7 {
             let axis = u
@@ -166,7 +166,10 @@ pub fn solve_two_bone(chain: &Chain, target: &IkTarget, settings: &TwoBoneSettin
     }
 
     // 4. end rotation
-    if let Some(r) = target.rotation.filter(|r| r.is_finite() && r.length() > 0.5) {
+    if let Some(r) = target
+        .rotation
+        .filter(|r| r.is_finite() && r.length() > 0.5)
+    {
         c.rotations[2] = r.normalize();
     }
     c
@@ -245,7 +248,10 @@ mod tests {
             worst_r = worst_r.max(angle_between(out.rotations[2], rot));
         }
         assert!(worst_p <= 1e-3, "worst position error {worst_p} m");
-        assert!(worst_r <= 0.5f32.to_radians(), "worst rotation error {worst_r} rad");
+        assert!(
+            worst_r <= 0.5f32.to_radians(),
+            "worst rotation error {worst_r} rad"
+        );
     }
 
     #[test]
@@ -287,7 +293,11 @@ mod tests {
         };
         let out = solve_two_bone(&c, &t, &TwoBoneSettings::default());
         assert!(out.positions[2].distance(t.position) < 1e-5);
-        assert!(out.positions[1].z < -0.15, "elbow goes to −Z: {}", out.positions[1]);
+        assert!(
+            out.positions[1].z < -0.15,
+            "elbow goes to −Z: {}",
+            out.positions[1]
+        );
         assert!(out.positions[1].y.abs() < 1e-4);
     }
 
@@ -327,12 +337,12 @@ mod tests {
             };
             let c = chain(Quat::IDENTITY, l, r.v(), o1, o2);
             let position = match i % 7 {
-                0 => c.positions[0],                   // on the root
-                1 => c.positions[2],                   // where it already is
-                2 => c.positions[0] + o1 * 5.0,        // along the straight chain
-                3 => c.positions[1],                   // on the mid joint
-                4 => Vec3::splat(f32::NAN),            // bad input
-                _ => c.positions[0] + r.v() * 2.0,     // anywhere
+                0 => c.positions[0],               // on the root
+                1 => c.positions[2],               // where it already is
+                2 => c.positions[0] + o1 * 5.0,    // along the straight chain
+                3 => c.positions[1],               // on the mid joint
+                4 => Vec3::splat(f32::NAN),        // bad input
+                _ => c.positions[0] + r.v() * 2.0, // anywhere
             };
             let hint = match i % 3 {
                 0 => Some(c.positions[0]),

@@ -14,8 +14,9 @@ use std::path::{Path, PathBuf};
 #[derive(Args)]
 pub struct CompareArgs {
     /// `LABEL=RUN` where RUN is a training folder (its `weights.safetensors` and `*.done.json`)
-    /// or a weight file; append `#no-refiner` to evaluate a SAGE model without its refiner.
-    /// Repeat for every row.
+    /// or a weight file; append `#no-refiner` to evaluate a SAGE model without its refiner,
+    /// `#solve` to score its poses after the solve stage (`sage eval --solve`). Repeat for
+    /// every row.
     #[arg(long = "entry", required_unless_present = "from_json")]
     pub entries: Vec<String>,
     /// Redraw the table and chart from an earlier run's `PREFIX.json` instead of evaluating

@@ -195,12 +195,27 @@ fn contacts(a: StatsArgs) -> Result<()> {
     }
     let ps = [1.0, 5.0, 10.0, 25.0, 50.0, 75.0, 90.0];
     println!("train split: {} clips, {} foot-frames", clips.len(), frames);
-    println!("clip floors z (m):               {}", percentiles(&mut floors, &ps));
+    println!(
+        "clip floors z (m):               {}",
+        percentiles(&mut floors, &ps)
+    );
     println!("(heights below are above each clip's floor)");
-    println!("toe joint height (m):            {}", percentiles(&mut toe_z, &ps));
-    println!("ankle joint height (m):          {}", percentiles(&mut ankle_z, &ps));
-    println!("toe height while toe < 0.1 m/s:  {}", percentiles(&mut slow_toe_z, &ps));
-    println!("toe speed while toe low (m/s):   {}", percentiles(&mut low_speed, &ps));
+    println!(
+        "toe joint height (m):            {}",
+        percentiles(&mut toe_z, &ps)
+    );
+    println!(
+        "ankle joint height (m):          {}",
+        percentiles(&mut ankle_z, &ps)
+    );
+    println!(
+        "toe height while toe < 0.1 m/s:  {}",
+        percentiles(&mut slow_toe_z, &ps)
+    );
+    println!(
+        "toe speed while toe low (m/s):   {}",
+        percentiles(&mut low_speed, &ps)
+    );
     println!(
         "with FloorSpec::CMU ({floor:?}): {:.1} % of foot-frames in contact, GT foot skate {:.2} cm/s",
         100.0 * in_contact as f64 / frames.max(1) as f64,

@@ -9,8 +9,8 @@ use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
 use sage_motion::metrics::{
-    EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_solve_table, format_table,
-    mean_over_sequences,
+    EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_solve_table,
+    format_table, mean_over_sequences,
 };
 use sage_solve::{FootClearance, SolveSettings, solve_model_frame_sequence};
 use std::path::PathBuf;
@@ -52,13 +52,17 @@ pub struct EvalArgs {
     /// model's poses before scoring them.
     #[arg(long)]
     pub solve: bool,
-    /// Parts of the solve to leave out (with `--solve`): hands, collar, head, feet.
+    /// Parts of the solve to leave out (with `--solve`): hands, collar, head, feet, grounding;
+    /// `+grounding` turns the (default off) grounding of floating feet on.
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_without: Vec<String>,
     /// The solve's foot-contact thresholds ON_HEIGHT,OFF_HEIGHT,ON_SPEED,OFF_SPEED (m, m/s;
     /// default: `ContactThresholds::CMU`); the metrics' ground-truth contacts keep the default.
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_contact: Option<Vec<f32>>,
+    /// Turn on the solve's One-Euro output filter (default parameters).
+    #[arg(long, requires = "solve")]
+    pub solve_filter: bool,
     /// The solve's foot-lock max drift (m; default: `LockParams::default()`).
     #[arg(long, requires = "solve")]
     pub solve_max_drift: Option<f32>,
@@ -76,7 +80,11 @@ pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
             "collar" => s.collar_assist = false,
             "head" => s.head_rotation = false,
             "feet" => s.feet = false,
-            o => anyhow::bail!("--solve-without takes hands, collar, head or feet, not `{o}`"),
+            "grounding" => s.ground_feet = false,
+            "+grounding" => s.ground_feet = true,
+            o => anyhow::bail!(
+                "--solve-without takes hands, collar, head, feet, grounding or +grounding, not `{o}`"
+            ),
         }
     }
     Ok(s)
@@ -225,7 +233,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
     }
     let refs: Vec<&sage_motion::Clip> = clips.iter().collect();
-    let mut settings = a.solve.then(|| solve_settings(&a.solve_without)).transpose()?;
+    let mut settings = a
+        .solve
+        .then(|| solve_settings(&a.solve_without))
+        .transpose()?;
     if let Some(s) = settings.as_mut() {
         if let Some(c) = &a.solve_contact {
             if c.len() != 4 {
@@ -240,6 +251,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
         if let Some(d) = a.solve_max_drift {
             s.lock.max_drift = d;
+        }
+        if a.solve_filter {
+            s.filter = Some(Default::default());
         }
     }
     let (per, mean) = evaluate(
@@ -257,11 +271,15 @@ pub fn run(a: EvalArgs) -> Result<()> {
         per.len(),
         if a.noise { ", headset noise" } else { "" },
         if a.solve {
-            if a.solve_without.is_empty() {
+            let mut l = if a.solve_without.is_empty() {
                 ", solved".to_string()
             } else {
                 format!(", solved without {}", a.solve_without.join("+"))
+            };
+            if a.solve_filter {
+                l.push_str(", One-Euro filter");
             }
+            l
         } else {
             String::new()
         },

@@ -307,7 +307,10 @@ pub fn evaluate_sequence_with(
         .floor_height
         .unwrap_or_else(|| clip_floor(&gt, ctx.floor.percentile));
     let contacts = toe_contacts(&gt, &ctx.floor, floor, fps);
-    let pen: Vec<f32> = pred.iter().map(|p| penetration(p, &ctx.floor, floor)).collect();
+    let pen: Vec<f32> = pred
+        .iter()
+        .map(|p| penetration(p, &ctx.floor, floor))
+        .collect();
     let all: Vec<usize> = (0..NUM_JOINTS).collect();
     let mut vel = 0.0f64;
     for t in 1..n {

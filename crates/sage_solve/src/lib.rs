@@ -88,6 +88,15 @@ pub struct SolveSettings {
     pub foot_weight: f32,
     /// Largest pelvis drop (metres at the model's size) to keep locked feet in reach.
     pub max_pelvis_drop: f32,
+    /// Bring floating feet down: when the lower foot is above the ground by less than
+    /// [`SolveSettings::max_float`], both feet are lowered by that much (the legs reach down, the
+    /// pelvis drops if they cannot), so the avatar stands on the ground instead of hovering.
+    /// Off by default: on the CMU test split it costs MPJPE +0.5 cm and Jitter +2.3
+    /// (`docs/solve.md`).
+    pub ground_feet: bool,
+    /// Above this (metres at the model's size) the lower foot counts as in the air (a jump) and
+    /// is left there.
+    pub max_float: f32,
     /// Reach limit of the arms.
     pub arm_ik: TwoBoneSettings,
     /// Reach limit of the legs.
@@ -112,6 +121,8 @@ impl Default for SolveSettings {
             feet: true,
             foot_weight: 1.0,
             max_pelvis_drop: 0.08,
+            ground_feet: false,
+            max_float: 0.12,
             arm_ik: TwoBoneSettings { soft: 0.99 },
             leg_ik: TwoBoneSettings { soft: 0.985 },
             contact: ContactThresholds::default(),
@@ -277,19 +288,33 @@ impl Solver {
         // feet: contacts, locks, targets
         if s.feet && s.foot_weight > 0.0 {
             let mut ankle_targets = [Vec3::ZERO; 2];
+            // the model's toes, brought down if the lower one floats
+            let mut toes = LEGS.map(|l| p[l[3].index()]);
+            let float = toes
+                .iter()
+                .map(|t| t.y - ground.height(t.x, t.z) - input.feet.toe)
+                .fold(f32::INFINITY, f32::min);
+            if s.ground_feet && float > 0.0 && float < s.max_float * scale {
+                for t in toes.iter_mut() {
+                    t.y -= float;
+                }
+            }
             for (side, leg) in LEGS.iter().enumerate() {
                 let [_, _, ankle, toe] = leg.map(|j| j.index());
-                let ground_toe = ground.height(p[toe].x, p[toe].z);
-                let h = p[toe].y - ground_toe - input.feet.toe;
-                let contact = self.contacts[side].update(p[toe], h, dt, scale, &s.contact);
-                let plant = Vec3::new(p[toe].x, ground_toe + input.feet.toe, p[toe].z);
-                let locked = self.locks[side].update(contact, p[toe], plant, dt, scale, &s.lock);
-                let mut toe_t = p[toe].lerp(locked, s.foot_weight.clamp(0.0, 1.0));
-                toe_t.y = toe_t.y.max(ground.height(toe_t.x, toe_t.z) + input.feet.toe);
+                let model_toe = toes[side];
+                let ground_toe = ground.height(model_toe.x, model_toe.z);
+                let h = model_toe.y - ground_toe - input.feet.toe;
+                let contact = self.contacts[side].update(model_toe, h, dt, scale, &s.contact);
+                let plant = Vec3::new(model_toe.x, ground_toe + input.feet.toe, model_toe.z);
+                let locked = self.locks[side].update(contact, model_toe, plant, dt, scale, &s.lock);
+                let mut toe_t = model_toe.lerp(locked, s.foot_weight.clamp(0.0, 1.0));
+                toe_t.y = toe_t
+                    .y
+                    .max(ground.height(toe_t.x, toe_t.z) + input.feet.toe);
                 // the model's foot orientation: the ankle sits where it does relative to the toe
                 let mut ankle_t = toe_t + (p[ankle] - p[toe]);
-                let lift = (ground.height(ankle_t.x, ankle_t.z) + input.feet.ankle - ankle_t.y)
-                    .max(0.0);
+                let lift =
+                    (ground.height(ankle_t.x, ankle_t.z) + input.feet.ankle - ankle_t.y).max(0.0);
                 ankle_t.y += lift;
                 ankle_targets[side] = ankle_t;
             }
@@ -368,7 +393,9 @@ impl Solver {
 
         // head rotation
         if s.head_rotation
-            && let Some(h) = input.head.filter(|h| h.rotation.is_finite() && h.weight > 0.0)
+            && let Some(h) = input
+                .head
+                .filter(|h| h.rotation.is_finite() && h.weight > 0.0)
         {
             let j = Joint::Head.index();
             g[j] = g[j]
@@ -379,9 +406,9 @@ impl Solver {
         // arms
         if s.hands && s.hand_weight > 0.0 {
             for (side, arm) in ARMS.iter().enumerate() {
-                let Some(t) = input.wrists[side].filter(|t| {
-                    t.position.is_finite() && t.rotation.is_finite() && t.weight > 0.0
-                }) else {
+                let Some(t) = input.wrists[side]
+                    .filter(|t| t.position.is_finite() && t.rotation.is_finite() && t.weight > 0.0)
+                else {
                     continue;
                 };
                 let [collar, shoulder, elbow, wrist] = arm.map(|j| j.index());

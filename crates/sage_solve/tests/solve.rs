@@ -1,4 +1,5 @@
 //! The solve pass on scripted poses: ground, foot locks, wrists, switches.
+#![allow(clippy::needless_range_loop)]
 
 use glam::{Quat, Vec2, Vec3};
 use sage_body::ground::{FlatGround, Ground, GroundPiece, PlanarGround};
@@ -55,7 +56,11 @@ fn assert_above(g: &dyn Ground, p: &[Vec3; NUM_JOINTS], what: &str) {
             7 | 8 => floor + FEET.ankle,
             _ => floor,
         };
-        assert!(x.y >= need - 1e-4, "{what}: joint {j} at {} below {need}", x.y);
+        assert!(
+            x.y >= need - 1e-4,
+            "{what}: joint {j} at {} below {need}",
+            x.y
+        );
     }
 }
 
@@ -152,8 +157,8 @@ fn wrists_meet_their_targets_and_solve_off_changes_nothing() {
     for _ in 0..500 {
         let mut wrists = [None, None];
         for k in 0..2 {
-            let dir = Vec3::new(r() * 0.5 + if k == 0 { 0.5 } else { -0.5 }, r(), r() + 0.5)
-                .normalize();
+            let dir =
+                Vec3::new(r() * 0.5 + if k == 0 { 0.5 } else { -0.5 }, r(), r() + 0.5).normalize();
             wrists[k] = Some(JointTarget {
                 position: shoulder[k] + dir * (0.15 + 0.35 * r().abs()),
                 rotation: Quat::from_scaled_axis(Vec3::new(r(), r(), r()) * 2.0),
@@ -176,7 +181,10 @@ fn wrists_meet_their_targets_and_solve_off_changes_nothing() {
         }
     }
     assert!(worst_p <= 1e-3, "worst wrist position error {worst_p}");
-    assert!(worst_r <= 0.5f32.to_radians(), "worst wrist rotation error {worst_r}");
+    assert!(
+        worst_r <= 0.5f32.to_radians(),
+        "worst wrist rotation error {worst_r}"
+    );
 }
 
 #[test]
@@ -185,7 +193,8 @@ fn collar_assist_extends_the_reach() {
     let local = standing();
     let pelvis = Vec3::new(0.0, pelvis_height(&s, &local, 0.0), 0.0);
     let fk = forward_kinematics(&s, &local, pelvis);
-    let arm = fk.positions[16].distance(fk.positions[18]) + fk.positions[18].distance(fk.positions[20]);
+    let arm =
+        fk.positions[16].distance(fk.positions[18]) + fk.positions[18].distance(fk.positions[20]);
     // straight forward, 4 cm beyond the arm
     let target = fk.positions[16] + Vec3::Z * (arm + 0.04);
     let mut inp = input(&s, local, pelvis);
@@ -204,6 +213,10 @@ fn collar_assist_extends_the_reach() {
             ..SolveSettings::default()
         },
     );
-    assert!(on.positions[20].distance(target) < 1e-3, "{}", on.positions[20].distance(target));
+    assert!(
+        on.positions[20].distance(target) < 1e-3,
+        "{}",
+        on.positions[20].distance(target)
+    );
     assert!(off.positions[20].distance(target) > 0.03);
 }

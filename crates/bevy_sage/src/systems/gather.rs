@@ -1,0 +1,300 @@
+//! The `Gather` stage: trackers, tracking checks, per-hand loss, calibration, due model steps.
+
+#[allow(unused_imports)]
+use super::*;
+
+/// The neutral pose's wrists relative to the head joint, facing +Z, on the model's skeleton:
+/// `(offset, wrist rotation)` for the left and right hand (the relaxed place of a lost hand).
+fn relaxed_hands() -> [(Vec3, Quat); 2] {
+    static R: std::sync::OnceLock<[(Vec3, Quat); 2]> = std::sync::OnceLock::new();
+    *R.get_or_init(|| {
+        let f = forward_kinematics(
+            &sage_body::Skeleton::smpl_mean(),
+            &neutral_pose(Quat::IDENTITY),
+            Vec3::ZERO,
+        );
+        let head = f.positions[sage_body::Joint::Head.index()];
+        [sage_body::Joint::LeftWrist, sage_body::Joint::RightWrist]
+            .map(|j| (f.positions[j.index()] - head, f.global_rotations[j.index()]))
+    })
+}
+
+/// The relaxed place of hand `k` for a head pose, at the user's size `size` (user / model).
+fn relaxed_hand(k: usize, head: (Vec3, Quat), size: f32) -> (Vec3, Quat) {
+    let fwd = head.1 * Vec3::Z;
+    let yaw = if fwd.x.abs() + fwd.z.abs() > 1e-4 {
+        Quat::from_rotation_y(fwd.x.atan2(fwd.z))
+    } else {
+        Quat::IDENTITY
+    };
+    let (off, rot) = relaxed_hands()[k];
+    (head.0 + yaw * off * size, (yaw * rot).normalize())
+}
+
+fn ease(u: f32) -> f32 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
+/// Stage 1: sample trackers, check tracking, calibrate, prepare the due model steps.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gather(
+    time: Res<Time>,
+    settings: Res<SageSettings>,
+    model: Option<Res<SageModel>>,
+    mut batch: ResMut<StepBatch>,
+    helper: TransformHelper,
+    mut trackers: Query<(Entity, &Tracker, &mut TrackerSamples)>,
+    mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
+    mut recalibrate: MessageReader<Recalibrate>,
+    mut lost_w: MessageWriter<TrackingLost>,
+    mut restored_w: MessageWriter<TrackingRestored>,
+    mut calib_w: MessageWriter<CalibrationDone>,
+) {
+    let start = Instant::now();
+    batch.clear();
+    let now = time.elapsed_secs_f64();
+    let dt = 1.0 / settings.rate;
+    // sample the transform-driven trackers at this frame's time
+    for (e, t, mut s) in &mut trackers {
+        if t.source == TrackerSource::Transform
+            && let Ok(g) = helper.compute_global_transform(e)
+        {
+            let (_, rotation, position) = g.to_scale_rotation_translation();
+            // a refused sample (non-finite, same time) is counted and dropped
+            let _ = s.push(TrackerSample {
+                time: now,
+                position,
+                rotation,
+            });
+        }
+    }
+    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
+    for (e, t, _) in &trackers {
+        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+    }
+    let recal: Vec<Entity> = recalibrate.read().map(|m| m.avatar).collect();
+    for (avatar, settings_a, mut rt) in &mut avatars {
+        let slots = roles.get(&avatar).copied().unwrap_or_default();
+        // tracking check
+        let mut bad = Vec::new();
+        for role in TrackerRole::ALL {
+            let ok = slots[role.index()]
+                .and_then(|e| trackers.get(e).ok())
+                .is_some_and(|(_, _, s)| {
+                    s.latest()
+                        .is_some_and(|l| l.time >= now - settings_a.lost_after as f64)
+                        && s.frozen_for(now) < settings_a.frozen_after as f64
+                });
+            if !ok {
+                bad.push(role);
+            }
+        }
+        // messages: each bad tracker reported once; restored when all are good again
+        let newly: Vec<TrackerRole> = bad
+            .iter()
+            .copied()
+            .filter(|r| !rt.reported[r.index()])
+            .collect();
+        if !newly.is_empty() {
+            for r in &newly {
+                rt.reported[r.index()] = true;
+            }
+            lost_w.write(TrackingLost {
+                avatar,
+                trackers: newly,
+            });
+        }
+        if bad.is_empty() && rt.reported.iter().any(|r| *r) {
+            rt.reported = [false; 3];
+            restored_w.write(TrackingRestored { avatar });
+        }
+        if bad.contains(&TrackerRole::Head) {
+            // a lost head: the whole body holds, then eases to neutral
+            if rt.status == TrackingStatus::Tracking {
+                rt.status = TrackingStatus::Lost { since: now };
+                rt.held = rt.history.back().copied();
+                rt.restart();
+            }
+            continue;
+        }
+        match rt.status {
+            TrackingStatus::Lost { .. } => {
+                // blend from what is shown now into the new estimates
+                rt.held = None;
+                let shown = rt.last_shown;
+                rt.history.clear();
+                if let Some(mut p) = shown {
+                    p.time = now - dt;
+                    rt.history.push_back(p);
+                }
+                rt.status = TrackingStatus::Tracking;
+            }
+            TrackingStatus::Waiting => rt.status = TrackingStatus::Tracking,
+            TrackingStatus::Tracking => {}
+        }
+        let samples = |role: TrackerRole| slots[role.index()].and_then(|e| trackers.get(e).ok());
+        // only called for trackers that passed the check (they have samples)
+        let joint_pose = |role: TrackerRole, t: f64| -> (Vec3, Quat) {
+            match samples(role).and_then(|(_, tr, s)| Some((tr, s.sample_at(t)?))) {
+                Some((tr, (p, q))) => tr.offset.apply(p, q),
+                None => (Vec3::ZERO, Quat::IDENTITY),
+            }
+        };
+        // hands: lost ones are synthesized (see `HandLoss`)
+        let hl = settings_a.hand_loss;
+        let size = 1.0 / rt.input_scale();
+        for (k, role) in [TrackerRole::LeftHand, TrackerRole::RightHand]
+            .into_iter()
+            .enumerate()
+        {
+            let hand_bad = bad.contains(&role);
+            let h = &mut rt.hands[k];
+            if hand_bad && h.lost.is_none() {
+                h.lost = Some((now, h.weight(now, &hl)));
+                h.back = None;
+            } else if !hand_bad && h.lost.is_some() {
+                let head = joint_pose(TrackerRole::Head, now);
+                let fed = h.synthesize(now, relaxed_hand(k, head, size), &hl);
+                let w = h.weight(now, &hl);
+                h.lost = None;
+                h.back = Some((now, fed, w));
+                h.last = [None, None];
+            } else if let Some((since, _, _)) = h.back
+                && now - since > hl.ease_in as f64
+            {
+                h.back = None;
+            }
+        }
+        // calibration
+        match settings_a.head_height {
+            HeadHeight::Given(h) => rt.user_head_height = Some(h),
+            HeadHeight::Model => rt.user_head_height = None,
+            HeadHeight::Calibrate { .. } => {}
+        }
+        if let HeadHeight::Calibrate { seconds } = settings_a.head_height {
+            if recal.contains(&avatar)
+                || (rt.user_head_height.is_none() && rt.calibrating.is_none())
+            {
+                rt.calibrating = Some((now, Vec::new()));
+            }
+            let head_y = joint_pose(TrackerRole::Head, now).0.y - settings_a.floor_height;
+            if let Some((since, mut heights)) = rt.calibrating.take() {
+                heights.push(head_y);
+                if now - since >= seconds as f64 && heights.len() >= 3 {
+                    let h = median(&mut heights);
+                    if h > 0.3 {
+                        rt.user_head_height = Some(h);
+                        rt.restart();
+                        calib_w.write(CalibrationDone {
+                            avatar,
+                            head_height: h,
+                            avatar_scale: h / rig_head_height(&settings_a.rig),
+                        });
+                    } else {
+                        warn!(
+                            "sage: calibration of {avatar} gave a head height of {h:.2} m (floor set right?); retrying"
+                        );
+                        rt.calibrating = Some((now, Vec::new()));
+                    }
+                } else {
+                    rt.calibrating = Some((since, heights));
+                }
+            }
+        }
+        let Some(model) = model.as_ref() else {
+            continue;
+        };
+        let cfg = &model.0.config;
+        // the model waits for the head, and for a hand only while its samples keep coming
+        // (a hand silent for more than two model steps is extrapolated until it counts as
+        // lost, instead of stalling the whole body)
+        let newest = |r: TrackerRole| samples(r).and_then(|(_, _, s)| s.latest()).map(|l| l.time);
+        let latest = TrackerRole::ALL
+            .iter()
+            .filter(|r| !bad.contains(r))
+            .filter_map(|&r| newest(r))
+            .filter(|&t| t >= now - 2.0 * dt - 1e-9)
+            .fold(f64::INFINITY, f64::min)
+            .min(newest(TrackerRole::Head).unwrap_or(f64::INFINITY));
+        let hand_newest = [TrackerRole::LeftHand, TrackerRole::RightHand]
+            .map(|r| newest(r).unwrap_or(f64::NEG_INFINITY));
+        if !latest.is_finite() {
+            continue;
+        }
+        let t0 = *rt.t0.get_or_insert(latest);
+        let scale = rt.input_scale();
+        let floor = settings_a.floor_height;
+        let seed = settings_a.seed;
+        let stream = rt.stream.get_or_insert_with(|| StreamState::new(seed));
+        stream.use_refiner = settings_a.use_refiner;
+        let mut due = Vec::new();
+        let mut k = rt.next_tick;
+        while t0 + k as f64 * dt <= latest + 1e-9 {
+            due.push(k);
+            k += 1;
+        }
+        rt.next_tick = k;
+        let skip = due.len().saturating_sub(settings.max_catch_up);
+        rt.skipped += skip as u64;
+        let mut round = 0;
+        for (n, &tick) in due.iter().enumerate() {
+            let t = t0 + tick as f64 * dt;
+            let mut poses = TrackerRole::ALL.map(|r| joint_pose(r, t));
+            let mut hand_weight = [1.0f32; 2];
+            for k in 0..2 {
+                let h = &mut rt.hands[k];
+                if h.lost.is_some() || t > hand_newest[k] + 1e-9 {
+                    // lost, or silent past its newest sample: extrapolated
+                    poses[k + 1] = h.synthesize(t, relaxed_hand(k, poses[0], size), &hl);
+                } else {
+                    let real = poses[k + 1];
+                    h.push(t, real.0, real.1);
+                    if let Some((since, fed, _)) = h.back {
+                        let u = ease((t - since) as f32 / hl.ease_in.max(1e-3));
+                        poses[k + 1] = (fed.0.lerp(real.0, u), fed.1.slerp(real.1, u).normalize());
+                    }
+                }
+                hand_weight[k] = h.weight(t, &hl);
+            }
+            let frame = TrackerFrame {
+                rotations: poses.map(|(_, q)| bevy_to_model_rot(q)),
+                positions: poses.map(|(p, _)| bevy_to_model_pos(p - Vec3::Y * floor) * scale),
+            };
+            let stream = rt.stream.as_mut().expect("set above");
+            let prepared = stream
+                .features(&frame)
+                .and_then(|f| stream.prepare(cfg, &f));
+            let prepared = match prepared {
+                Ok(p) => p,
+                Err(e) => {
+                    warn!("sage: {avatar}: {e}");
+                    continue;
+                }
+            };
+            if n < skip {
+                continue; // a hitch: the window slides, the model does not run
+            }
+            batch.add(
+                Job {
+                    avatar,
+                    tick,
+                    time: t,
+                    yaw: prepared.yaw,
+                    head: poses[0].0,
+                    trackers: poses,
+                    hand_weight,
+                    round,
+                },
+                prepared,
+            );
+            round += 1;
+        }
+    }
+    batch.steps = batch.jobs.len();
+    batch.total_steps += batch.steps as u64;
+    batch.plugin_time(start);
+}

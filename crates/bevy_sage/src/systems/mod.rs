@@ -1,0 +1,225 @@
+//! The staged systems of [`crate::SageSystems`], one file per stage:
+//!
+//! * [`gather`]: `Gather` (trackers, tracking checks, per-hand loss, calibration, due steps);
+//! * [`model`]: `Upper`, `Lower`, `Decode`, `Refine` (inline, or all in one async task);
+//! * [`solve`]: `Solve` (placement on the rig and the solve stage);
+//! * [`apply`]: `Apply` (`BodyPose`, interpolation, the display pass, joint transforms).
+//!
+//! This file holds what they share: the batch of the frame's model steps and pose helpers.
+
+mod apply;
+mod gather;
+mod model;
+mod solve;
+
+pub(crate) use apply::apply;
+pub(crate) use gather::gather;
+pub(crate) use model::{InFlight, decode, lower, refine, run_async, upper};
+pub(crate) use solve::solve;
+
+use crate::avatar::{
+    AvatarJoint, AvatarRuntime, BodyPose, HeadHeight, PoseSource, SageAvatar, SolveGround,
+    TimedPose, TrackingStatus, neutral_pose,
+};
+use crate::mannequin::{ANKLE_CLEARANCE, TOE_CLEARANCE};
+use crate::tracker::{Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource};
+use crate::{
+    CalibrationDone, PoseEstimated, Recalibrate, SageModel, SageSettings, TrackingLost,
+    TrackingRestored, model_head_height, rig_head_height,
+};
+use bevy::math::Affine3A;
+use bevy::platform::collections::HashMap;
+use bevy::prelude::*;
+use bevy::tasks::{AsyncComputeTaskPool, Task, block_on};
+use bevy::transform::helper::TransformHelper;
+use sage_body::{
+    Joint, NUM_JOINTS, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics, model_to_bevy_rot,
+};
+use sage_model::estimator::{PreparedStep, StreamState, pose_from_output, refine_batch};
+use sage_model::fast::Workspace;
+use sage_motion::features::TrackerFrame;
+use sage_solve::{FootClearance, JointTarget, SolveInput};
+use std::time::Instant;
+
+/// One prepared model step.
+#[derive(Clone, Debug)]
+pub(crate) struct Job {
+    avatar: Entity,
+    tick: u64,
+    time: f64,
+    yaw: f32,
+    /// Tracked head joint at the step's time (Bevy world).
+    head: Vec3,
+    /// The joint poses fed to the model at the step's time (head, left wrist, right wrist;
+    /// Bevy world; a lost hand's synthesized pose): the solve stage's targets.
+    trackers: [(Vec3, Quat); 3],
+    /// The arms' IK weights at the step's time (a lost hand eases to 0).
+    hand_weight: [f32; 2],
+    /// The avatar's n-th step this frame (the refiner runs round by round).
+    round: usize,
+}
+
+/// One model step's pose after the solve stage.
+#[derive(Clone, Debug)]
+pub(crate) struct StepPose {
+    est: sage_model::PoseEstimate,
+    local: [Quat; NUM_JOINTS],
+    global: [Quat; NUM_JOINTS],
+    positions: [Vec3; NUM_JOINTS],
+    pelvis: Vec3,
+    raw_local: [Quat; NUM_JOINTS],
+    raw_positions: [Vec3; NUM_JOINTS],
+    contact: [bool; 2],
+    pelvis_drop: f32,
+}
+
+/// The model steps of this frame, passed from stage to stage, and timing counters.
+#[derive(Resource, Default)]
+pub struct StepBatch {
+    pub(crate) jobs: Vec<Job>,
+    windows: Vec<f32>,
+    upper: Vec<f32>,
+    lower: Vec<f32>,
+    unrefined: Vec<f32>,
+    refined: Vec<f32>,
+    /// The solved pose of every job (`None`: its avatar is gone).
+    poses: Vec<Option<StepPose>>,
+    ws: Workspace,
+    /// Model steps run this frame (all avatars).
+    pub steps: usize,
+    /// Seconds spent in the model stages (upper, lower, decode, refine) this frame.
+    pub model_seconds: f64,
+    /// Seconds spent in the plugin's own work (gather, solve, apply) this frame.
+    pub plugin_seconds: f64,
+    /// Seconds of that in the solve stage (pose placement and the solve of new model steps).
+    pub solve_seconds: f64,
+    /// Model steps since start.
+    pub total_steps: u64,
+    /// Seconds in the model stages since start.
+    pub total_model_seconds: f64,
+    /// Seconds in gather + solve + apply since start.
+    pub total_plugin_seconds: f64,
+    /// Seconds in the solve stage since start.
+    pub total_solve_seconds: f64,
+}
+
+impl StepBatch {
+    fn clear(&mut self) {
+        self.jobs.clear();
+        self.windows.clear();
+        self.upper.clear();
+        self.lower.clear();
+        self.unrefined.clear();
+        self.refined.clear();
+        self.poses.clear();
+        self.steps = 0;
+        self.model_seconds = 0.0;
+        self.plugin_seconds = 0.0;
+        self.solve_seconds = 0.0;
+    }
+    fn add(&mut self, job: Job, p: PreparedStep) {
+        self.windows.extend(p.window);
+        self.upper.extend(p.noise_upper);
+        self.lower.extend(p.noise_lower);
+        self.jobs.push(job);
+    }
+    fn model_time(&mut self, t: Instant) {
+        let s = t.elapsed().as_secs_f64();
+        self.model_seconds += s;
+        self.total_model_seconds += s;
+    }
+    fn plugin_time(&mut self, t: Instant) {
+        let s = t.elapsed().as_secs_f64();
+        self.plugin_seconds += s;
+        self.total_plugin_seconds += s;
+    }
+}
+
+impl AvatarRuntime {
+    /// Starts a new stream at the next valid input (after a loss, a calibration, a seek).
+    pub fn restart(&mut self) {
+        self.generation += 1;
+        self.t0 = None;
+        self.next_tick = 0;
+        if let Some(s) = self.stream.as_mut() {
+            s.reset();
+        }
+        self.solver.reset();
+        self.last_solve = None;
+    }
+}
+
+fn median(v: &mut [f32]) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+fn smoothstep(u: f32) -> f32 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
+/// The avatar's scale relative to its rig.
+fn avatar_scale(a: &SageAvatar, rt: &AvatarRuntime) -> f32 {
+    rt.user_head_height.unwrap_or_else(model_head_height) / rig_head_height(&a.rig)
+}
+
+/// FK of a display pose on the avatar's scaled rig: global rotations and positions (world).
+fn pose_fk(
+    a: &SageAvatar,
+    scale: f32,
+    local: &[Quat; NUM_JOINTS],
+    pelvis: Vec3,
+) -> ([Quat; NUM_JOINTS], [Vec3; NUM_JOINTS]) {
+    let fk = forward_kinematics(&a.rig.scaled(scale), local, pelvis);
+    (fk.global_rotations, fk.positions)
+}
+
+/// Raises the pelvis so the lowest foot (sole under the toe and ankle joints) is on the floor.
+/// `rel` are the joint positions relative to the pelvis (FK at the origin).
+fn keep_above_floor(a: &SageAvatar, scale: f32, rel: &[Vec3; NUM_JOINTS], pelvis: Vec3) -> Vec3 {
+    let y = |j: usize| rel[j].y + pelvis.y;
+    let lowest =
+        (y(10).min(y(11)) - TOE_CLEARANCE * scale).min(y(7).min(y(8)) - ANKLE_CLEARANCE * scale);
+    if lowest < a.floor_height {
+        pelvis + Vec3::Y * (a.floor_height - lowest)
+    } else {
+        pelvis
+    }
+}
+
+/// The rig's rest pelvis height above its soles (unscaled).
+fn rest_pelvis_height(a: &SageAvatar) -> f32 {
+    let rest = a.rig.rest_positions();
+    -(rest[10].y.min(rest[11].y)) + TOE_CLEARANCE
+}
+
+/// The pose at `t` between the model steps around it.
+fn interpolate(history: &std::collections::VecDeque<TimedPose>, t: f64) -> Option<TimedPose> {
+    let first = history.front()?;
+    if t <= first.time {
+        return Some(*first);
+    }
+    let i = history.iter().position(|p| p.time > t)?;
+    let (a, b) = (history[i - 1], history[i]);
+    let u = ((t - a.time) / (b.time - a.time)) as f32;
+    let mut local = a.local;
+    for (j, q) in local.iter_mut().enumerate() {
+        *q = a.local[j].slerp(b.local[j], u).normalize();
+    }
+    Some(TimedPose {
+        time: t,
+        pelvis: a.pelvis.lerp(b.pelvis, u),
+        local,
+    })
+}
+
+/// Run condition: the model stages run inline (not in an async task).
+pub(crate) fn inline(settings: Res<SageSettings>) -> bool {
+    !settings.async_inference
+}
+
+/// Run condition: the model stages run in an async task.
+pub(crate) fn in_task(settings: Res<SageSettings>) -> bool {
+    settings.async_inference
+}
