@@ -210,30 +210,6 @@ fn main() -> anyhow::Result<()> {
                 / poses.len().max(1) as f64
         };
         let feet = format!("{:.0} % / {:.0} %", planted(0), planted(1));
-        if std::env::var("DEBUG_FEET").is_ok() {
-            let mut h: Vec<f32> = poses
-                .iter()
-                .map(|p| p.raw_positions[10].y.min(p.raw_positions[11].y))
-                .collect();
-            h.sort_by(f32::total_cmp);
-            let mut v: Vec<f32> = poses
-                .windows(2)
-                .map(|w| {
-                    let d = w[1].raw_positions[10] - w[0].raw_positions[10];
-                    (d.x.hypot(d.z)) * 60.0
-                })
-                .collect();
-            v.sort_by(f32::total_cmp);
-            eprintln!(
-                "{k}: lower raw toe y p5 {:.3} p25 {:.3} p50 {:.3}; left toe speed p10 {:.3} p25 {:.3} p50 {:.3}",
-                h[h.len() / 20],
-                h[h.len() / 4],
-                h[h.len() / 2],
-                v[v.len() / 10],
-                v[v.len() / 4],
-                v[v.len() / 2]
-            );
-        }
         match metrics(rec, poses) {
             Some(m) => println!(
                 "| {k} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {feet} |",

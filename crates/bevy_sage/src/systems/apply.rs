@@ -23,13 +23,7 @@ pub(crate) fn apply(
     let start = Instant::now();
     let now = time.elapsed_secs_f64();
     let dt = 1.0 / settings.rate;
-    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
-    for (e, t, _) in &trackers {
-        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
-        if slot.is_none() {
-            *slot = Some(e);
-        }
-    }
+    let roles = tracker_slots(trackers.iter().map(|(e, t, _)| (e, t)));
     let b = &*batch;
     for (job, pose) in b.jobs.iter().zip(&b.poses) {
         let Some(pose) = pose else { continue };

@@ -69,13 +69,7 @@ pub(crate) fn gather(
             });
         }
     }
-    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
-    for (e, t, _) in &trackers {
-        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
-        if slot.is_none() {
-            *slot = Some(e);
-        }
-    }
+    let roles = tracker_slots(trackers.iter().map(|(e, t, _)| (e, t)));
     let recal: Vec<Entity> = recalibrate.read().map(|m| m.avatar).collect();
     for (avatar, settings_a, mut rt) in &mut avatars {
         let slots = roles.get(&avatar).copied().unwrap_or_default();

@@ -149,6 +149,20 @@ impl AvatarRuntime {
     }
 }
 
+/// Each avatar's tracker entities by role (head, left, right); the first one of a role wins.
+fn tracker_slots<'a>(
+    trackers: impl Iterator<Item = (Entity, &'a Tracker)>,
+) -> HashMap<Entity, [Option<Entity>; 3]> {
+    let mut roles: HashMap<Entity, [Option<Entity>; 3]> = HashMap::default();
+    for (e, t) in trackers {
+        let slot = &mut roles.entry(t.avatar).or_default()[t.role.index()];
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+    }
+    roles
+}
+
 fn median(v: &mut [f32]) -> f32 {
     v.sort_by(f32::total_cmp);
     v[v.len() / 2]
