@@ -50,6 +50,11 @@ pub struct PrepareArgs {
     /// Split manifest used for the statistics printed at the end.
     #[arg(long, default_value = "data/split.toml")]
     pub split: PathBuf,
+    /// Drop clips that fail the sanity check (`sage_motion::sanity`) instead of keeping them
+    /// with a warning. Off for now: CMU 09_10 fails it (a root glitch), and dropping or fixing
+    /// it changes the test split every documented table was measured on.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 #[derive(Args)]
@@ -267,20 +272,38 @@ fn prepare(a: PrepareArgs) -> Result<()> {
             .flat_map(|h| h.join().expect("import thread"))
             .collect()
     });
+    let mut suspect = Vec::new();
     for (f, r) in results {
         match r {
             Ok(Imported::Clip(c, conv, reasons)) => {
-                *conventions.entry(conv.clone()).or_default() += 1;
                 let q = if reasons.is_empty() {
                     String::new()
                 } else {
                     format!("  [quirks: {}]", reasons.join("; "))
                 };
-                println!(
-                    "  ok   {:<48} {:>6} frames  {conv}{q}",
-                    f.relative,
-                    c.num_frames()
-                );
+                let allow_lying = opts.quirks.for_file(&f.relative).allow_lying;
+                if let Err(why) =
+                    sage_motion::sanity::check_clip(&c, allow_lying, &Default::default())
+                {
+                    let why = format!("the imported body is implausible: {}", why.join("; "));
+                    if a.strict {
+                        failed.push((f.relative.clone(), why));
+                        continue;
+                    }
+                    println!(
+                        "  CHECK {:<47} {:>6} frames  {conv}{q}  kept, but {why}",
+                        f.relative,
+                        c.num_frames()
+                    );
+                    suspect.push(f.relative.clone());
+                } else {
+                    println!(
+                        "  ok   {:<48} {:>6} frames  {conv}{q}",
+                        f.relative,
+                        c.num_frames()
+                    );
+                }
+                *conventions.entry(conv.clone()).or_default() += 1;
                 clips.push(*c);
             }
             Ok(Imported::Skipped(why)) => skipped.push((f.relative.clone(), why)),
@@ -339,8 +362,14 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         println!("  FAILED  {f}: {why}");
     }
     println!(
-        "{} imported, {} skipped, {} failed",
+        "{} imported ({} of them kept although they fail the sanity check: {}), {} skipped, {} failed",
         d.clips.len(),
+        suspect.len(),
+        if suspect.is_empty() {
+            "none".to_string()
+        } else {
+            suspect.join(", ")
+        },
         skipped.len(),
         failed.len()
     );

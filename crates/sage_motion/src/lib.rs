@@ -27,6 +27,7 @@ pub mod metrics;
 pub mod quirks;
 pub mod recording;
 pub mod retarget;
+pub mod sanity;
 pub mod skeleton_map;
 
 pub use clip::{Clip, MODEL_FPS};

@@ -33,6 +33,10 @@ pub struct Quirk {
     /// Skip the file entirely.
     #[serde(default)]
     pub skip: bool,
+    /// The clip really lies down or turns upside down for a while (floor work, rolls): the
+    /// import's sanity check lets that through.
+    #[serde(default)]
+    pub allow_lying: bool,
     /// Why (shown in import logs).
     pub reason: String,
 }
@@ -54,6 +58,8 @@ pub struct Applied {
     pub frame_time: Option<f64>,
     /// Skip the file.
     pub skip: bool,
+    /// Sustained lying or upside-down poses are expected.
+    pub allow_lying: bool,
     /// Reasons of every matching row.
     pub reasons: Vec<String>,
 }
@@ -109,6 +115,7 @@ impl Quirks {
                     a.frame_time = row.frame_time;
                 }
                 a.skip |= row.skip;
+                a.allow_lying |= row.allow_lying;
                 a.reasons.push(row.reason.clone());
             }
         }
