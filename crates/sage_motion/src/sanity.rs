@@ -75,11 +75,7 @@ pub fn check_clip(clip: &Clip, allow_lying: bool, l: &SanityLimits) -> Result<()
         Joint::Neck.index(),
     );
     let mut why = Vec::new();
-    let above = p
-        .iter()
-        .filter(|x| x[head].z > x[pelvis].z + 0.15)
-        .count() as f32
-        / n as f32;
+    let above = p.iter().filter(|x| x[head].z > x[pelvis].z + 0.15).count() as f32 / n as f32;
     if above < l.head_above_pelvis {
         why.push(format!(
             "the head is 15 cm above the pelvis on only {:.0} % of frames (a lying or upside-down body: was the source's up axis or rest pose read right?)",
