@@ -382,7 +382,8 @@ impl HandTrack {
             Some((t0, p0, _)) if t1 > t0 => ((p1 - p0) / (t1 - t0) as f32).clamp_length_max(3.0),
             _ => Vec3::ZERO,
         };
-        let since = self.lost.map_or(t1, |l| l.0.min(t1.max(l.0)));
+        // the relaxing starts from when the hand was declared lost (or its last sample)
+        let since = self.lost.map_or(t1, |l| l.0);
         let e = (t - since).max(0.0) as f32;
         let extrap = p1 + vel * ((t - t1).max(0.0) as f32).min(p.extrapolate_for);
         let u = ((e - p.extrapolate_for) / p.relax_for.max(1e-3)).clamp(0.0, 1.0);

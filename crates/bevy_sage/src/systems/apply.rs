@@ -109,8 +109,13 @@ pub(crate) fn apply(
                     && rt.status == TrackingStatus::Tracking
                 {
                     let slots = roles.get(&e).copied().unwrap_or_default();
+                    // a tracker whose samples stopped is not followed (the model step's
+                    // extrapolation is shown instead)
                     let at = |k: usize| {
                         let (_, tr, s) = trackers.get(slots[k]?).ok()?;
+                        if s.latest()?.time < now - 2.0 * dt {
+                            return None;
+                        }
                         let (p, q) = s.sample_at(now)?;
                         Some(tr.offset.apply(p, q))
                     };
