@@ -87,11 +87,12 @@ pub(crate) fn gather(
                 bad.push(role);
             }
         }
-        // messages: each bad tracker reported once; restored when all are good again
+        // messages: each bad tracker reported once (not while waiting for the first samples);
+        // restored when all are good again
         let newly: Vec<TrackerRole> = bad
             .iter()
             .copied()
-            .filter(|r| !rt.reported[r.index()])
+            .filter(|r| !rt.reported[r.index()] && rt.status != TrackingStatus::Waiting)
             .collect();
         if !newly.is_empty() {
             for r in &newly {
