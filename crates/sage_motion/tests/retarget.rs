@@ -250,3 +250,75 @@ fn quirks_fix_frame_rate_and_drop_the_tpose() {
         "lowest foot joint at {lowest} m"
     );
 }
+
+/// The import sanity check: the shipped CMU clips and an upright synthetic source pass; the same
+/// source recorded Z-up (the importer reads every file as Y-up) comes out lying and fails, with
+/// the reasons named.
+#[test]
+fn the_sanity_check_passes_upright_imports_and_fails_a_misread_one() {
+    use sage_motion::sanity::{SanityLimits, check_clip};
+    let q = quirks();
+    for rel in [
+        "mb_subjects01-09/07/07_09.bvh",
+        "daz_subjects10-16/13/13_11.bvh",
+        "daz_subjects10-16/16/16_01.bvh",
+        "daz_subjects60-61-94-135/60/60_09.bvh",
+    ] {
+        let f = FoundFile {
+            path: clips_dir().join(rel),
+            relative: rel.into(),
+        };
+        let opts = ImportOptions {
+            quirks: q.clone(),
+            ..Default::default()
+        };
+        let Ok(Imported::Clip(c, _, _)) = import_file(&f, &opts) else {
+            panic!("{rel} did not import");
+        };
+        assert_eq!(
+            check_clip(&c, false, &SanityLimits::default()),
+            Ok(()),
+            "{rel}"
+        );
+    }
+    let (bvh, mut rots, mut root) = smpl_as_bvh(600);
+    // calm the synthetic motion (its root swings ±0.4 rad per axis) to a standing sway
+    for r in rots.iter_mut() {
+        for q in r.iter_mut() {
+            *q = Quat::IDENTITY.slerp(*q, 0.3);
+        }
+    }
+    let upright = Bvh::from_local_poses(bvh.joints.clone(), 1.0 / 120.0, &rots, &root);
+    let ropts = RetargetOptions::default();
+    let (clip, _) = retarget_bvh(
+        &upright,
+        detect(&upright).unwrap(),
+        "up",
+        "s",
+        "mem",
+        &ropts,
+    )
+    .unwrap();
+    assert_eq!(check_clip(&clip, false, &SanityLimits::default()), Ok(()));
+    // the same motion in a Z-up file: the whole body turned +90° about X
+    let zup = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+    for (r, t) in rots.iter_mut().zip(root.iter_mut()) {
+        r[0] = zup * r[0];
+        *t = zup * *t;
+    }
+    let misread = Bvh::from_local_poses(bvh.joints.clone(), 1.0 / 120.0, &rots, &root);
+    let (clip, _) = retarget_bvh(
+        &misread,
+        detect(&misread).unwrap(),
+        "zup",
+        "s",
+        "mem",
+        &ropts,
+    )
+    .unwrap();
+    let why = check_clip(&clip, false, &SanityLimits::default())
+        .expect_err("a lying import must fail")
+        .join(" | ");
+    assert!(why.contains("above the pelvis on only"), "{why}");
+    assert!(why.contains("lying"), "{why}");
+}
