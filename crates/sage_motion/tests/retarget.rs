@@ -165,6 +165,14 @@ fn a_pose_source_keeps_bone_directions_and_twist() {
     }
 }
 
+/// The CMU clips shipped in `assets/clips` (paths relative to it).
+const SHIPPED_CLIPS: [&str; 4] = [
+    "mb_subjects01-09/07/07_09.bvh",
+    "daz_subjects10-16/13/13_11.bvh",
+    "daz_subjects10-16/16/16_01.bvh",
+    "daz_subjects60-61-94-135/60/60_09.bvh",
+];
+
 fn clips_dir() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/clips")
 }
@@ -179,12 +187,7 @@ fn quirks() -> Quirks {
 #[test]
 fn shipped_cmu_clips_meet_the_quality_targets() {
     let q = quirks();
-    for rel in [
-        "mb_subjects01-09/07/07_09.bvh",
-        "daz_subjects10-16/13/13_11.bvh",
-        "daz_subjects10-16/16/16_01.bvh",
-        "daz_subjects60-61-94-135/60/60_09.bvh",
-    ] {
+    for rel in SHIPPED_CLIPS {
         let bvh = Bvh::from_path(clips_dir().join(rel)).unwrap();
         let r = Retargeter::new(&bvh, detect(&bvh).unwrap(), Skeleton::smpl_mean()).unwrap();
         let quality = measure_quality(&r, &bvh, q.for_file(rel).drop_first_frames, 1);
@@ -258,12 +261,7 @@ fn quirks_fix_frame_rate_and_drop_the_tpose() {
 fn the_sanity_check_passes_upright_imports_and_fails_a_misread_one() {
     use sage_motion::sanity::{SanityLimits, check_clip};
     let q = quirks();
-    for rel in [
-        "mb_subjects01-09/07/07_09.bvh",
-        "daz_subjects10-16/13/13_11.bvh",
-        "daz_subjects10-16/16/16_01.bvh",
-        "daz_subjects60-61-94-135/60/60_09.bvh",
-    ] {
+    for rel in SHIPPED_CLIPS {
         let f = FoundFile {
             path: clips_dir().join(rel),
             relative: rel.into(),
