@@ -4,8 +4,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sage_motion::bvh::Bvh;
 use sage_motion::dataset::{Dataset, Split, SplitManifest, stats};
-use sage_motion::import::{ImportOptions, Imported, import_file, walk};
+use sage_motion::import::{ImportOptions, Imported, ImportedClip, import_file, walk};
 use sage_motion::quirks::Quirks;
+use sage_motion::reference::Reference;
 use sage_motion::retarget::{Retargeter, measure_quality};
 use sage_motion::skeleton_map::{MapFile, detect};
 use std::collections::BTreeMap;
@@ -96,6 +97,10 @@ pub struct ReportArgs {
     /// Measure every n-th source frame.
     #[arg(long, default_value_t = 2)]
     pub stride: usize,
+    /// Leave out the hinge calibration of limb twists for rigs aligned from a frame (to measure
+    /// what it does; `sage_motion::retarget::Retargeter::calibrate_hinges`).
+    #[arg(long)]
+    pub no_hinge_calibration: bool,
 }
 
 fn load_quirks(p: &PathBuf) -> Result<Quirks> {
@@ -275,17 +280,24 @@ fn prepare(a: PrepareArgs) -> Result<()> {
     let mut suspect = Vec::new();
     for (f, r) in results {
         match r {
-            Ok(Imported::Clip(c, conv, reasons)) => {
-                let q = if reasons.is_empty() {
+            Ok(Imported::Clip(i)) => {
+                let ImportedClip {
+                    clip: c,
+                    convention: conv,
+                    quirks: reasons,
+                    reference,
+                    problems,
+                } = *i;
+                let mut q = if reasons.is_empty() {
                     String::new()
                 } else {
                     format!("  [quirks: {}]", reasons.join("; "))
                 };
-                let allow_lying = opts.quirks.for_file(&f.relative).allow_lying;
-                if let Err(why) =
-                    sage_motion::sanity::check_clip(&c, allow_lying, &Default::default())
-                {
-                    let why = format!("the imported body is implausible: {}", why.join("; "));
+                if reference != "rest pose" && !reference.is_empty() {
+                    q.push_str(&format!("  [reference: {reference}]"));
+                }
+                if !problems.is_empty() {
+                    let why = format!("the imported body is implausible: {}", problems.join("; "));
                     if a.strict {
                         failed.push((f.relative.clone(), why));
                         continue;
@@ -304,7 +316,7 @@ fn prepare(a: PrepareArgs) -> Result<()> {
                     );
                 }
                 *conventions.entry(conv.clone()).or_default() += 1;
-                clips.push(*c);
+                clips.push(c);
             }
             Ok(Imported::Skipped(why)) => skipped.push((f.relative.clone(), why)),
             Err(e) => failed.push((f.relative.clone(), e)),
@@ -435,33 +447,54 @@ fn make_split(a: SplitArgs) -> Result<()> {
     Ok(())
 }
 
-/// Loads a BVH and its retargeter (quirks applied by the caller).
-pub fn retargeter_for(bvh: &Bvh, map: Option<&MapFile>) -> Result<Retargeter> {
+/// The retargeter of a BVH: the map file's or the detected map, the quirks row's, the map
+/// file's or the automatic reference pose.
+pub fn retargeter_for(
+    bvh: &Bvh,
+    map: Option<&MapFile>,
+    reference: Option<Reference>,
+    calibrate_hinges: bool,
+) -> Result<Retargeter> {
     let m = match map {
         Some(m) => m.resolve(bvh)?,
         None => detect(bvh)?,
     };
-    Ok(Retargeter::new(bvh, m, sage_body::Skeleton::smpl_mean())?)
+    let reference = reference
+        .or(map.and_then(|m| m.reference))
+        .unwrap_or_default();
+    let target = sage_body::Skeleton::smpl_mean();
+    Ok(if calibrate_hinges {
+        Retargeter::with_reference(bvh, m, target, reference)?
+    } else {
+        Retargeter::uncalibrated(bvh, m, target, reference)?
+    })
 }
 
 /// Per-bone quality samples gathered over many files.
 pub type Samples = BTreeMap<(usize, usize), Vec<sage_motion::retarget::BoneSample>>;
-/// Per-leaf orientation errors gathered over many files.
+/// Per-joint angle samples (leaf orientation errors, hinge-axis errors) gathered over many files.
 pub type LeafSamples = BTreeMap<usize, Vec<f32>>;
 
-pub fn gather_quality(
-    r: &Retargeter,
-    bvh: &Bvh,
-    first: usize,
-    stride: usize,
-    bones: &mut Samples,
-    leaves: &mut LeafSamples,
-) {
+/// Quality samples of one convention, gathered over its files.
+#[derive(Default)]
+pub struct Gathered {
+    /// Bone-direction samples.
+    pub bones: Samples,
+    /// Leaf orientation errors.
+    pub leaves: LeafSamples,
+    /// Hinge-axis errors of knees and elbows.
+    pub hinges: LeafSamples,
+}
+
+pub fn gather_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize, into: &mut Gathered) {
     let q = measure_quality(r, bvh, first, stride);
     for (k, v) in q.bones {
-        bones.entry(k).or_default().extend(v);
+        into.bones.entry(k).or_default().extend(v);
     }
     for (j, v) in q.leaf_errors {
-        leaves.entry(j).or_default().extend(v);
+        into.leaves.entry(j).or_default().extend(v);
+    }
+    for (j, v) in q.hinge_errors {
+        into.hinges.entry(j).or_default().extend(v);
     }
 }

@@ -2,7 +2,7 @@
 //! and the retarget quality report.
 
 use crate::data::{
-    LeafSamples, ReportArgs, Samples, gather_quality, import_options, retargeter_for,
+    Gathered, LeafSamples, ReportArgs, Samples, gather_quality, import_options, retargeter_for,
 };
 use anyhow::Result;
 use glam::{Quat, Vec3};
@@ -11,7 +11,7 @@ use sage_body::skeleton::{JOINT_NAMES, PARENTS};
 use sage_body::{NUM_JOINTS, forward_kinematics, global_to_local};
 use sage_motion::bvh::Bvh;
 use sage_motion::import::walk;
-use sage_motion::retarget::Retargeter;
+use sage_motion::retarget::{HINGE_MIN_BEND, Retargeter};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -119,9 +119,12 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
     let opts = import_options(&a.source)?;
     let w = walk(&a.source.input)?;
     std::fs::create_dir_all(&a.out)?;
-    let mut bones: BTreeMap<String, Samples> = BTreeMap::new();
-    let mut leaves: BTreeMap<String, LeafSamples> = BTreeMap::new();
+    let mut gathered: BTreeMap<String, Gathered> = BTreeMap::new();
     let mut files: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    // Per convention: files aligned from a frame of the motion (not the rest pose).
+    let mut from_frame: BTreeMap<String, usize> = BTreeMap::new();
+    // Files failing the import sanity check, with the reasons.
+    let mut insane: Vec<(String, String, Vec<String>)> = Vec::new();
     let mut pictures = Vec::new();
     let mut failed = Vec::new();
     for f in w.motion.iter().filter(|f| f.relative.ends_with(".bvh")) {
@@ -136,7 +139,12 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
                 continue;
             }
         };
-        let r = match retargeter_for(&bvh, opts.map.as_ref()) {
+        let r = match retargeter_for(
+            &bvh,
+            opts.map.as_ref(),
+            q.reference,
+            !a.no_hinge_calibration,
+        ) {
             Ok(r) => r,
             Err(e) => {
                 failed.push(format!("{}: {e}", f.relative));
@@ -145,16 +153,34 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
         };
         let conv = r.map().convention.clone();
         let first = q.drop_first_frames;
+        if first >= bvh.num_frames {
+            failed.push(format!("{}: no frames after dropping {first}", f.relative));
+            continue;
+        }
         gather_quality(
             &r,
             &bvh,
             first,
             a.stride,
-            bones.entry(conv.clone()).or_default(),
-            leaves.entry(conv.clone()).or_default(),
+            gathered.entry(conv.clone()).or_default(),
         );
+        if r.reference.frame.is_some() {
+            *from_frame.entry(conv.clone()).or_default() += 1;
+        }
+        let ropts = sage_motion::retarget::RetargetOptions {
+            drop_first_frames: first,
+            frame_time: q.frame_time,
+            ..Default::default()
+        };
+        let clip = r.clip(&bvh, &f.relative, "", &f.relative, &ropts);
+        let check =
+            sage_motion::sanity::check_import(&clip, &r, &bvh, q.allow_lying, &Default::default());
         let list = files.entry(conv.clone()).or_default();
-        if list.is_empty() && bvh.num_frames > first + 10 {
+        let first_of_conv = list.is_empty();
+        if let Err(why) = check {
+            insane.push((f.relative.clone(), conv.clone(), why));
+        }
+        if first_of_conv && bvh.num_frames > first + 10 {
             let n = bvh.num_frames - first;
             let frames: Vec<usize> = (0..4).map(|k| first + (n - 1) * (2 * k + 1) / 8).collect();
             let png = a.out.join(format!("{conv}.png"));
@@ -167,22 +193,28 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
                 conv.clone(),
                 png.file_name().unwrap().to_string_lossy().into_owned(),
                 f.relative.clone(),
+                r.reference.to_string(),
             ));
         }
         list.push(f.relative.clone());
-        eprintln!("  measured {} ({conv})", f.relative);
+        eprintln!(
+            "  measured {} ({conv}; {}; hinge twists {:?})",
+            f.relative, r.reference, r.hinge_twists
+        );
     }
     // Merge conventions for the overall table.
     let mut all_b: Samples = BTreeMap::new();
     let mut all_l: LeafSamples = BTreeMap::new();
-    for s in bones.values() {
-        for (k, v) in s {
+    let mut all_h: LeafSamples = BTreeMap::new();
+    for g in gathered.values() {
+        for (k, v) in &g.bones {
             all_b.entry(*k).or_default().extend(v);
         }
-    }
-    for s in leaves.values() {
-        for (k, v) in s {
+        for (k, v) in &g.leaves {
             all_l.entry(*k).or_default().extend(v);
+        }
+        for (k, v) in &g.hinges {
+            all_h.entry(*k).or_default().extend(v);
         }
     }
     let nfiles: usize = files.values().map(Vec::len).sum();
@@ -207,7 +239,7 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
     )?;
     writeln!(
         md,
-        "- **rest-aligned error**: how far the source segment s(a) → s(b) has turned, seen from the SMPL joint a's frame, since the rest pose — the bone-direction error after the constant rest-pose alignment (targets: median < 2°, p95 < 8°);"
+        "- **rest-aligned error**: how far the source segment s(a) → s(b) has turned, seen from the SMPL joint a's frame, since the reference pose (the rest pose, or for rigs whose rest pose is not a body a frame of the motion) — the bone-direction error after the constant alignment (targets: median < 2°, p95 < 8°);"
     )?;
     writeln!(
         md,
@@ -219,7 +251,7 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
     )?;
     writeln!(
         md,
-        "Leaf orientation error: angle between the SMPL leaf's global orientation after FK and the source joint's global orientation after the constant rest alignment (target < 1°).\n"
+        "Leaf orientation error: angle between the SMPL leaf's global orientation after FK and the source joint's global orientation after the constant alignment (target < 1°).\n"
     )?;
     let pass = |m: f32, p: f32| if m < 2.0 && p < 8.0 { "yes" } else { "**no**" };
     writeln!(md, "## Per bone, all files\n")?;
@@ -262,16 +294,39 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
             v.len()
         )?;
     }
-    writeln!(md, "\n## Per convention (rest-aligned error)\n")?;
+    writeln!(md, "\n## Knee and elbow hinge axes, all files\n")?;
     writeln!(
         md,
-        "| convention | files | worst bone median (°) | worst bone p95 (°) | worst leaf max (°) |\n|---|---|---|---|---|"
+        "In frames where the joint bends more than {HINGE_MIN_BEND:.0}°: the angle between its local rotation axis and SMPL's hinge line (knees: left–right; elbows: up–down of the T-posed arm). Real joints are not perfect hinges (the knee rotates a little, the forearm's twist shows at the elbow), so this is not zero; a wrong twist in the constant alignment (a misread rest pose or reference frame) shows as tens of degrees more than a rig that is read right.\n"
     )?;
-    for (conv, s) in bones.iter() {
+    writeln!(
+        md,
+        "| joint | median (°) | p95 (°) | samples |\n|---|---|---|---|"
+    )?;
+    for (j, v) in all_h.iter_mut() {
+        writeln!(
+            md,
+            "| {} | {:.1} | {:.1} | {} |",
+            JOINT_NAMES[*j],
+            quantile(v, 0.5),
+            quantile(v, 0.95),
+            v.len()
+        )?;
+    }
+    writeln!(md, "\n## Per convention\n")?;
+    writeln!(
+        md,
+        "Reference: how many files were aligned from a frame of the motion because their rest pose is not a standing body (`sage_motion::reference`). Sanity: files whose import fails `sage_motion::sanity::check_import` (listed below).\n"
+    )?;
+    writeln!(
+        md,
+        "| convention | files | aligned from a frame | fail the sanity check | worst bone median (°) | worst bone p95 (°) | worst leaf max (°) | knee hinge median (°) | elbow hinge median (°) |\n|---|---|---|---|---|---|---|---|---|"
+    )?;
+    for (conv, g) in gathered.iter_mut() {
         let mut wm = 0.0f32;
         let mut wp = 0.0f32;
         let mut worst = String::new();
-        for ((pa, b), v) in s {
+        for ((pa, b), v) in &g.bones {
             let mut al: Vec<f32> = v.iter().map(|s| s.aligned).collect();
             let p = quantile(&mut al, 0.95);
             wm = wm.max(quantile(&mut al, 0.5));
@@ -281,20 +336,45 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
             }
         }
         let mut wl = 0.0f32;
-        if let Some(l) = leaves.get_mut(conv) {
-            for v in l.values_mut() {
-                wl = wl.max(quantile(v, 1.0));
-            }
+        for v in g.leaves.values_mut() {
+            wl = wl.max(quantile(v, 1.0));
         }
+        let hinge = |js: [usize; 2]| {
+            let mut v: Vec<f32> = js
+                .iter()
+                .filter_map(|j| g.hinges.get(j))
+                .flatten()
+                .copied()
+                .collect();
+            quantile(&mut v, 0.5)
+        };
+        let (knee, elbow) = (hinge([4, 5]), hinge([18, 19]));
         writeln!(
             md,
-            "| {conv} | {} | {wm:.2} | {wp:.2} ({worst}) | {wl:.3} |",
-            files[conv].len()
+            "| {conv} | {} | {} | {} | {wm:.2} | {wp:.2} ({worst}) | {wl:.3} | {knee:.1} | {elbow:.1} |",
+            files[conv].len(),
+            from_frame.get(conv).copied().unwrap_or(0),
+            insane.iter().filter(|x| &x.1 == conv).count(),
         )?;
     }
+    writeln!(md, "\n## Sanity check of the imported bodies\n")?;
+    if insane.is_empty() {
+        writeln!(
+            md,
+            "Every file passes (head above the pelvis, upright, standing height, feet on the floor, source limb proportions and symmetry)."
+        )?;
+    } else {
+        writeln!(md, "| file | convention | why it fails |\n|---|---|---|")?;
+        for (f, conv, why) in &insane {
+            writeln!(md, "| `{f}` | {conv} | {} |", why.join("; "))?;
+        }
+    }
     writeln!(md, "\n## Pictures\n")?;
-    for (conv, png, file) in &pictures {
-        writeln!(md, "### {conv}: `{file}`\n\n![{conv}]({png})\n")?;
+    for (conv, png, file, reference) in &pictures {
+        writeln!(
+            md,
+            "### {conv}: `{file}`\n\nReference: {reference}.\n\n![{conv}]({png})\n"
+        )?;
     }
     if !failed.is_empty() {
         writeln!(md, "\n## Files that could not be measured\n")?;

@@ -21,7 +21,7 @@ fn clips() -> Vec<sage_motion::Clip> {
         .iter()
         .filter_map(
             |f| match sage_motion::import::import_file(f, &opts).unwrap() {
-                sage_motion::import::Imported::Clip(c, _, _) => Some(*c),
+                sage_motion::import::Imported::Clip(i) => Some(i.clip),
                 _ => None,
             },
         )

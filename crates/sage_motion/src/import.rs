@@ -91,11 +91,26 @@ pub struct ImportOptions {
     pub amass: AmassOptions,
 }
 
+/// A clip an import produced, and what the import knows about it.
+#[derive(Debug)]
+pub struct ImportedClip {
+    /// The clip (SMPL-22, 60 fps).
+    pub clip: Clip,
+    /// Skeleton convention or map file used (`amass` for AMASS files).
+    pub convention: String,
+    /// Reasons of the quirks rows applied.
+    pub quirks: Vec<String>,
+    /// The retarget's reference pose, described (empty for AMASS).
+    pub reference: String,
+    /// Why the result is implausible ([`crate::sanity::check_import`]); empty: it passed.
+    pub problems: Vec<String>,
+}
+
 /// The result of importing one file.
 #[derive(Debug)]
 pub enum Imported {
-    /// A clip, with the skeleton convention used and the quirk reasons applied.
-    Clip(Box<Clip>, String, Vec<String>),
+    /// A clip (which may have failed the sanity check: see [`ImportedClip::problems`]).
+    Clip(Box<ImportedClip>),
     /// Not motion (e.g. an AMASS shape file) or skipped by a quirk; the reason.
     Skipped(String),
 }
@@ -137,7 +152,18 @@ pub fn import_file(file: &FoundFile, opts: &ImportOptions) -> Result<Imported, S
     let is_npz = file.relative.to_ascii_lowercase().ends_with(".npz");
     if is_npz {
         return match load_amass_npz(&file.path, &name, &subject, &opts.amass) {
-            Ok(c) => Ok(Imported::Clip(Box::new(c), "amass".into(), q.reasons)),
+            Ok(c) => {
+                let problems = crate::sanity::check_clip(&c, q.allow_lying, &Default::default())
+                    .err()
+                    .unwrap_or_default();
+                Ok(Imported::Clip(Box::new(ImportedClip {
+                    clip: c,
+                    convention: "amass".into(),
+                    quirks: q.reasons,
+                    reference: String::new(),
+                    problems,
+                })))
+            }
             Err(AmassError::NotMotion(m)) => Ok(Imported::Skipped(m.to_string())),
             Err(e) => Err(e.to_string()),
         };
@@ -153,11 +179,24 @@ pub fn import_file(file: &FoundFile, opts: &ImportOptions) -> Result<Imported, S
         drop_first_frames: q.drop_first_frames,
         frame_time: q.frame_time,
         fps: MODEL_FPS,
+        reference: q
+            .reference
+            .or(opts.map.as_ref().and_then(|m| m.reference))
+            .unwrap_or_default(),
     };
-    let (clip, _) = retarget_bvh(&bvh, map, &name, &subject, &file.relative, &ropts)
+    let (clip, r) = retarget_bvh(&bvh, map, &name, &subject, &file.relative, &ropts)
         .map_err(|e| format!("{}: {e}", file.path.display()))?;
     clip.validate().map_err(|e| e.to_string())?;
-    Ok(Imported::Clip(Box::new(clip), convention, q.reasons))
+    let problems = crate::sanity::check_import(&clip, &r, &bvh, q.allow_lying, &Default::default())
+        .err()
+        .unwrap_or_default();
+    Ok(Imported::Clip(Box::new(ImportedClip {
+        clip,
+        convention,
+        quirks: q.reasons,
+        reference: r.reference.to_string(),
+        problems,
+    })))
 }
 
 #[cfg(test)]

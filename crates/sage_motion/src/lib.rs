@@ -26,6 +26,7 @@ pub mod import;
 pub mod metrics;
 pub mod quirks;
 pub mod recording;
+pub mod reference;
 pub mod retarget;
 pub mod sanity;
 pub mod skeleton_map;

@@ -13,8 +13,13 @@
 //! reason = "raw amc2bvh output: header says 30 fps, capture is 120 fps"
 //! ```
 //!
+//! Other keys: `skip = true`, `allow_lying = true` (the clip really lies down; the sanity check
+//! lets it through), `reference = "rest" | "auto" | <frame>` (the retarget's reference pose, see
+//! [`crate::reference`]).
+//!
 //! Every quirk whose glob matches applies, in file order; later values override earlier ones.
 
+use crate::reference::Reference;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -37,6 +42,10 @@ pub struct Quirk {
     /// import's sanity check lets that through.
     #[serde(default)]
     pub allow_lying: bool,
+    /// The reference pose the retarget aligns from (`"auto"`, `"rest"` or a frame number; see
+    /// [`crate::reference`]).
+    #[serde(default)]
+    pub reference: Option<Reference>,
     /// Why (shown in import logs).
     pub reason: String,
 }
@@ -60,6 +69,8 @@ pub struct Applied {
     pub skip: bool,
     /// Sustained lying or upside-down poses are expected.
     pub allow_lying: bool,
+    /// Reference pose, if a row names one.
+    pub reference: Option<Reference>,
     /// Reasons of every matching row.
     pub reasons: Vec<String>,
 }
@@ -116,6 +127,9 @@ impl Quirks {
                 }
                 a.skip |= row.skip;
                 a.allow_lying |= row.allow_lying;
+                if row.reference.is_some() {
+                    a.reference = row.reference;
+                }
                 a.reasons.push(row.reason.clone());
             }
         }

@@ -7,19 +7,25 @@
 //!
 //! where `W` takes the source world to the model frame (for Y-up files it is
 //! [`sage_body::frames`]' Bevy→model rotation, since a BVH world is Y up like Bevy's) and `C_j` is
-//! computed once from the source's rest pose (all rotations zero):
+//! computed once from a *reference pose* of the source: its rest pose (all rotations zero) when
+//! that is a standing body, else the most standing frame of the motion ([`crate::reference`]
+//! says how it is chosen, and how a quirks row or map file names one). With `R` the reference's
+//! source global rotations, `C_j = R[s(j)]⁻¹ · A_j`, where `A_j` is the SMPL joint's wanted
+//! global orientation at the reference (source world), built as follows:
 //!
 //! * the source *body frame* `B` (left = left hip − right hip, up = pelvis → head, forward =
 //!   left × up) is matched to SMPL's, so a source at rest facing any direction maps to SMPL facing
 //!   +Z in its body frame;
 //! * single-chain joints (thighs, shins, ankles, spine, neck, collars, arms) additionally get the
 //!   smallest swing taking the SMPL rest bone direction onto the source's rest bone direction
-//!   (`C_j = swing · B`), so a source rest pose that is not a T-pose (CMU's splayed legs, an
+//!   (`A_j = swing · B`), so a source rest pose that is not a T-pose (CMU's splayed legs, an
 //!   A-pose) is handled; twist follows the source joint exactly;
 //! * the pelvis and spine3 (three children each) use a TRIAD fit: pelvis→spine primary, hip→hip
 //!   secondary; spine3→neck primary, shoulder→shoulder secondary;
 //! * leaves — head 15, wrists 20/21, feet 10/11 — take the source joint's global orientation
-//!   through the body-frame alignment alone (`C_j = B`).
+//!   through the body-frame alignment alone (`A_j = B`) at a rest pose, and their parent's
+//!   `A` at a reference frame (a straight wrist, head and toes there; the body frame only fits a
+//!   T-pose).
 //!
 //! Then, per frame, each single-chain joint's bone is swung (no twist change) onto the source
 //! segment between the two mapped joints, which absorbs source joints SMPL does not have (e.g.
@@ -42,6 +48,7 @@
 
 use crate::bvh::Bvh;
 use crate::clip::Clip;
+use crate::reference::{ChosenReference, Reference, choose_reference};
 use crate::skeleton_map::SkeletonMap;
 use glam::{Mat3, Quat, Vec3};
 use sage_body::skeleton::PARENTS;
@@ -88,6 +95,9 @@ pub enum RetargetError {
     /// Nothing to retarget.
     #[error("no frames left to retarget (file has {0}, {1} dropped)")]
     NoFrames(usize, usize),
+    /// No pose of the file can serve as the reference ([`crate::reference`]).
+    #[error("no reference pose: {0}")]
+    Reference(String),
 }
 
 /// How the target bone of a single-chain joint is found in the source.
@@ -117,6 +127,10 @@ pub struct Retargeter {
     pub source_leg_length: f32,
     /// SMPL pelvis minus hip centre at rest (SMPL body frame).
     pelvis_from_hips: Vec3,
+    /// The source pose the alignment was computed from.
+    pub reference: ChosenReference,
+    /// Twists (SMPL joint, degrees) [`Self::calibrate_hinges`] applied; empty if it did not run.
+    pub hinge_twists: Vec<(usize, f32)>,
 }
 
 fn triad(p_from: Vec3, s_from: Vec3, p_to: Vec3, s_to: Vec3) -> Option<Quat> {
@@ -130,6 +144,24 @@ fn triad(p_from: Vec3, s_from: Vec3, p_to: Vec3, s_to: Vec3) -> Option<Quat> {
     Some(Quat::from_mat3(&(b * a.transpose())).normalize())
 }
 
+/// The principal eigenvector of a symmetric positive semi-definite 3×3 matrix (power
+/// iteration) and its eigenvalue's share of the trace; `None` for a zero matrix.
+fn principal_axis(m: Mat3) -> Option<(Vec3, f32)> {
+    let trace = m.x_axis.x + m.y_axis.y + m.z_axis.z;
+    if trace <= 1e-9 {
+        return None;
+    }
+    // start from the largest column, which is never orthogonal to the principal axis
+    let mut v = [m.x_axis, m.y_axis, m.z_axis]
+        .into_iter()
+        .max_by(|a, b| a.length_squared().total_cmp(&b.length_squared()))?
+        .try_normalize()?;
+    for _ in 0..50 {
+        v = (m * v).try_normalize()?;
+    }
+    Some((v, v.dot(m * v) / trace))
+}
+
 fn body_frame(left: Vec3, up: Vec3) -> Option<Mat3> {
     let up = up.try_normalize()?;
     let left = (left - left.dot(up) * up).try_normalize()?;
@@ -137,13 +169,42 @@ fn body_frame(left: Vec3, up: Vec3) -> Option<Mat3> {
 }
 
 impl Retargeter {
-    /// Prepares the alignment from the source rest pose. `target` is the SMPL skeleton whose
-    /// proportions the output uses (normally [`Skeleton::smpl_mean`]).
+    /// Prepares the alignment from the reference pose [`Reference::Auto`] picks (the rest pose
+    /// when it is a standing body). `target` is the SMPL skeleton whose proportions the output
+    /// uses (normally [`Skeleton::smpl_mean`]).
     pub fn new(bvh: &Bvh, map: SkeletonMap, target: Skeleton) -> Result<Self, RetargetError> {
+        Self::with_reference(bvh, map, target, Reference::Auto)
+    }
+
+    /// Prepares the alignment from the reference pose `reference` names (see
+    /// [`crate::reference`]). When that is a frame of the motion (not the rest pose), the limb
+    /// twists are then calibrated on the knee and elbow hinges ([`Self::calibrate_hinges`]).
+    pub fn with_reference(
+        bvh: &Bvh,
+        map: SkeletonMap,
+        target: Skeleton,
+        reference: Reference,
+    ) -> Result<Self, RetargetError> {
+        let mut r = Self::uncalibrated(bvh, map, target, reference)?;
+        if r.reference.frame.is_some() {
+            r.calibrate_hinges(bvh);
+        }
+        Ok(r)
+    }
+
+    /// [`Self::with_reference`] without the hinge calibration (for measuring what it does).
+    pub fn uncalibrated(
+        bvh: &Bvh,
+        map: SkeletonMap,
+        target: Skeleton,
+        reference: Reference,
+    ) -> Result<Self, RetargetError> {
         map.check()?;
+        let chosen = choose_reference(bvh, &map, reference).map_err(RetargetError::Reference)?;
         let s = |j: usize| map.source[j];
         let req = |j: usize| map.source[j].expect("required joint checked");
-        let (_, rest) = bvh.global_pose(None);
+        // `rest`: the reference pose's joint positions (the file's rest pose, or a frame).
+        let (ref_g, rest) = bvh.global_pose(chosen.frame);
         let off = target.offsets;
         let smpl_rest = target.rest_positions();
 
@@ -199,7 +260,7 @@ impl Retargeter {
                 if let Some(sj) = s(j) {
                     let src_dir = match a {
                         Aim::Joint { b, .. } => Some(rest[req(b)] - rest[sj]),
-                        Aim::EndSite { end, .. } => Some(end),
+                        Aim::EndSite { end, .. } => Some(ref_g[sj] * end),
                         Aim::None => None,
                     };
                     let smpl_dir = match a {
@@ -251,6 +312,23 @@ impl Retargeter {
                 align[j] = body;
             }
         }
+        if chosen.frame.is_some() {
+            // A frame of the motion: the leaves sit straight on their parent bone there (wrist
+            // on forearm, head on neck, toes on foot), not in the body frame, which only fits a
+            // T-pose.
+            for &j in &LEAF_JOINTS {
+                let parent = PARENTS[j].expect("leaves have parents");
+                align[j] = align[parent];
+            }
+        }
+        // So far `align` is the SMPL joint's global orientation at the reference, in the source
+        // world; the alignment is relative to the source joint's orientation there (identity at
+        // the rest pose).
+        for j in 0..NUM_JOINTS {
+            if let Some(d) = driver[j] {
+                align[j] = (ref_g[d].conjugate() * align[j]).normalize();
+            }
+        }
         let leg = |h: usize, k: usize, a: usize| {
             (rest[req(k)] - rest[req(h)]).length() + (rest[req(a)] - rest[req(k)]).length()
         };
@@ -269,7 +347,102 @@ impl Retargeter {
             align,
             driver,
             aim,
+            reference: chosen,
+            hinge_twists: Vec::new(),
         })
+    }
+
+    /// Calibrates the twist of the upper arms and forearms on the motion's own elbow hinges.
+    /// At a reference *frame* the alignment assumes each limb's twist is the smallest swing
+    /// from the SMPL T-pose; for legs standing straight that holds, but hanging arms turn
+    /// inwards by a varying amount. An elbow bends about one axis: over the frames where the
+    /// source forearm has turned more than [`HINGE_MIN_BEND`] from where it was at the
+    /// reference, relative to the upper arm, the turn's axis is gathered in the source upper
+    /// arm's and forearm's frames (`Rel(t)·Rel(ref)⁻¹` and `Rel(ref)⁻¹·Rel(t)` with
+    /// `Rel = G_upper⁻¹·G_fore`), and the principal axis of each set is turned, about the SMPL
+    /// bone, onto SMPL's elbow hinge (the canonical Y axis of the T-posed arm), whichever sign
+    /// is nearer. The wrists get their forearm's correction, so they stay straight at the
+    /// reference. Arms with fewer than 10 such frames, or whose axes do not agree (principal
+    /// share under 0.8), are left alone. The applied twists are in [`Self::hinge_twists`].
+    /// Knees are not calibrated: legs standing straight meet the standing assumption, and the
+    /// retarget report's hinge check shows them within the CMU rest-pose rigs' range.
+    pub fn calibrate_hinges(&mut self, bvh: &Bvh) {
+        const CHAINS: [(usize, usize, usize); 2] = [(16, 18, 20), (17, 19, 21)];
+        let Some(reference) = self.reference.frame else {
+            return;
+        };
+        let src = |j: usize| self.map.source[j].expect("limb joints are required");
+        let (g_ref, _) = bvh.global_pose(Some(reference));
+        let rel_ref: Vec<Quat> = CHAINS
+            .iter()
+            .map(|&(a, b, _)| g_ref[src(a)].conjugate() * g_ref[src(b)])
+            .collect();
+        let stride = bvh.num_frames.div_ceil(600).max(1);
+        // Per chain: scatter matrices of the bend axis in the source upper and lower joint frames.
+        let mut scatter = [(Mat3::ZERO, Mat3::ZERO, 0usize); 2];
+        let min_bend = HINGE_MIN_BEND.to_radians();
+        let outer = |v: Vec3| Mat3::from_cols(v * v.x, v * v.y, v * v.z);
+        for f in (0..bvh.num_frames).step_by(stride) {
+            let (g, _) = bvh.global_pose(Some(f));
+            for (c, &(a, b, _)) in CHAINS.iter().enumerate() {
+                let rel = g[src(a)].conjugate() * g[src(b)];
+                // Rel(t)·Rel(ref)⁻¹ turns about the hinge seen from the upper joint,
+                // Rel(ref)⁻¹·Rel(t) about the hinge seen from the lower one.
+                let (up_axis, angle) = (rel * rel_ref[c].conjugate()).to_axis_angle();
+                let (low_axis, _) = (rel_ref[c].conjugate() * rel).to_axis_angle();
+                let angle = angle.min(std::f32::consts::TAU - angle);
+                if angle < min_bend {
+                    continue;
+                }
+                scatter[c].0 += outer(up_axis);
+                scatter[c].1 += outer(low_axis);
+                scatter[c].2 += 1;
+            }
+        }
+        self.hinge_twists.clear();
+        for (c, &(a, b, e)) in CHAINS.iter().enumerate() {
+            let (sa, sb, count) = scatter[c];
+            if count < 10 {
+                continue;
+            }
+            for (j, m, bone) in [
+                (a, sa, self.target.offsets[b]),
+                (b, sb, self.target.offsets[e]),
+            ] {
+                let Some((axis_src, share)) = principal_axis(m * (1.0 / count as f32)) else {
+                    continue;
+                };
+                if share < 0.8 {
+                    continue;
+                }
+                // the hinge in the SMPL joint's frame under the current alignment
+                let n = self.align[j].conjugate() * axis_src;
+                let Some(bone) = bone.try_normalize() else {
+                    continue;
+                };
+                let flat = |x: Vec3| (x - x.dot(bone) * bone).try_normalize();
+                // SMPL's elbow hinge: the canonical Y axis (up) of the T-posed arm.
+                let (Some(n), Some(mut h)) = (flat(n), flat(Vec3::Y)) else {
+                    continue;
+                };
+                if n.dot(h) < 0.0 {
+                    h = -h;
+                }
+                // G' = G·T with T about the bone taking h to n, so that T⁻¹·n = h.
+                let angle = h.cross(n).dot(bone).atan2(h.dot(n));
+                let t = Quat::from_axis_angle(bone, angle);
+                self.align[j] = (self.align[j] * t).normalize();
+                if b == j && LEAF_JOINTS.contains(&e) {
+                    self.align[e] = (self.align[e] * t).normalize();
+                }
+                self.hinge_twists.push((j, angle.to_degrees()));
+            }
+        }
+    }
+
+    /// The reference pose's global rotations and positions of every source joint (file units).
+    pub fn reference_pose(&self, bvh: &Bvh) -> (Vec<Quat>, Vec<Vec3>) {
+        bvh.global_pose(self.reference.frame)
     }
 
     /// The skeleton map in use.
@@ -458,7 +631,17 @@ pub struct RetargetQuality {
     /// Per leaf joint (10, 11, 15, 20, 21): orientation error in degrees against the aligned
     /// source orientation, one sample per frame.
     pub leaf_errors: Vec<(usize, Vec<f32>)>,
+    /// Per hinge joint ([`HINGE_JOINTS`]: knees and elbows): in frames where it bends more than
+    /// [`HINGE_MIN_BEND`] degrees, the angle (degrees) between its local rotation axis and
+    /// SMPL's hinge line (knees: left–right; elbows: up–down in the T-pose). A wrong twist in
+    /// the constant alignment (a rig whose reference is misread) shows here as tens of degrees.
+    pub hinge_errors: Vec<(usize, Vec<f32>)>,
 }
+
+/// Joints whose bend axis [`measure_quality`] checks: knees 4/5, elbows 18/19.
+pub const HINGE_JOINTS: [usize; 4] = [4, 5, 18, 19];
+/// Least bend (degrees) for a frame to count in the hinge check.
+pub const HINGE_MIN_BEND: f32 = 30.0;
 
 /// Errors of one bone in one frame, degrees.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -482,8 +665,12 @@ pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -
             .map(|&(a, b, _, _)| ((a, b), Vec::new()))
             .collect(),
         leaf_errors: LEAF_JOINTS.iter().map(|&j| (j, Vec::new())).collect(),
+        hinge_errors: HINGE_JOINTS.iter().map(|&j| (j, Vec::new())).collect(),
     };
-    let (rest_g, rest) = bvh.global_pose(None);
+    // SMPL hinge lines in the (rest = identity) local frames, SMPL's canonical axes (X left,
+    // Y up, Z forward): the knee bends about X, the elbow of a T-posed arm about Y.
+    let hinge = |j: usize| if j < 10 { Vec3::X } else { Vec3::Y };
+    let (rest_g, rest) = r.reference_pose(bvh);
     let (rest_global, rest_root) = r.pose_global(&rest_g, &rest);
     let rest_fk = forward_kinematics(r.target(), &global_to_local(&rest_global), rest_root);
     // source segment in SMPL joint a's frame, and the SMPL bone, at rest
@@ -515,6 +702,16 @@ pub fn measure_quality(r: &Retargeter, bvh: &Bvh, first: usize, stride: usize) -
                 rest_shape: rest_dirs[k].1,
             });
         }
+        let local = global_to_local(&global);
+        for (k, &j) in HINGE_JOINTS.iter().enumerate() {
+            let (axis, angle) = local[j].to_axis_angle();
+            let bend = angle.to_degrees();
+            let bend = bend.min(360.0 - bend);
+            if bend > HINGE_MIN_BEND {
+                let c = axis.dot(hinge(j)).abs().min(1.0);
+                q.hinge_errors[k].1.push(c.acos().to_degrees());
+            }
+        }
         let aligned = r.aligned_source_orientations(&g);
         for (k, &j) in LEAF_JOINTS.iter().enumerate() {
             if let Some(want) = aligned[j] {
@@ -536,6 +733,8 @@ pub struct RetargetOptions {
     pub frame_time: Option<f64>,
     /// Output frame rate.
     pub fps: f32,
+    /// The reference pose of the alignment.
+    pub reference: Reference,
 }
 
 impl Default for RetargetOptions {
@@ -544,6 +743,7 @@ impl Default for RetargetOptions {
             drop_first_frames: 0,
             frame_time: None,
             fps: crate::clip::MODEL_FPS,
+            reference: Reference::Auto,
         }
     }
 }
@@ -563,17 +763,32 @@ pub fn retarget_bvh(
             opts.drop_first_frames,
         ));
     }
-    let r = Retargeter::new(bvh, map, Skeleton::smpl_mean())?;
-    let (rots, trans) = r.retarget_frames(bvh, opts.drop_first_frames);
-    let src_fps = 1.0 / opts.frame_time.unwrap_or(bvh.frame_time);
-    let clip = Clip {
-        name: name.to_string(),
-        subject: subject.to_string(),
-        source: source.to_string(),
-        fps: src_fps as f32,
-        local_rotations: rots,
-        root_translation: trans,
-    }
-    .resample(opts.fps);
+    let r = Retargeter::with_reference(bvh, map, Skeleton::smpl_mean(), opts.reference)?;
+    let clip = r.clip(bvh, name, subject, source, opts);
     Ok((clip, r))
+}
+
+impl Retargeter {
+    /// The clip of `bvh` from `opts.drop_first_frames` on, resampled to `opts.fps`
+    /// (`opts.reference` is not used: the retargeter's own reference is).
+    pub fn clip(
+        &self,
+        bvh: &Bvh,
+        name: &str,
+        subject: &str,
+        source: &str,
+        opts: &RetargetOptions,
+    ) -> Clip {
+        let (rots, trans) = self.retarget_frames(bvh, opts.drop_first_frames);
+        let src_fps = 1.0 / opts.frame_time.unwrap_or(bvh.frame_time);
+        Clip {
+            name: name.to_string(),
+            subject: subject.to_string(),
+            source: source.to_string(),
+            fps: src_fps as f32,
+            local_rotations: rots,
+            root_translation: trans,
+        }
+        .resample(opts.fps)
+    }
 }

@@ -12,10 +12,22 @@
 //! | standing height | the 90th percentile of the head's height above the clip's floor is outside 1.0–2.3 m (the mean skeleton stands 1.58 m) |
 //! | feet near the floor | the clip's floor (2nd percentile of the lower toe height) is more than 0.5 m from the model frame's floor (z = 0) |
 //!
-//! Limb lengths are the mean skeleton's by construction after a retarget, so they are not
-//! checked here; the retarget report compares the source's bone directions.
+//! Limb lengths are the mean skeleton's by construction after a retarget, so
+//! [`check_source`] checks the *source's* proportions at the retarget's reference pose instead,
+//! scaled by its leg length (which a wrong map, e.g. a knee and an ankle swapped, gives away):
+//!
+//! | check | fails when |
+//! |---|---|
+//! | limb lengths | a thigh, shin, upper arm or forearm, scaled to SMPL leg length, is outside 0.45–1.8× the SMPL mean bone (CMU MotionBuilder forearms are 0.51–0.69×: the range is wide, the symmetry check below is what catches a swapped map) |
+//! | symmetry | a left limb bone is more than 20 % longer or shorter than the right one |
+//! | trunk | the pelvis → head distance, scaled, is outside 0.6–1.6× SMPL's |
+//!
+//! [`check_import`] runs both.
 
+use crate::bvh::Bvh;
 use crate::clip::Clip;
+use crate::retarget::Retargeter;
+use sage_body::skeleton::JOINT_NAMES;
 use sage_body::{Joint, NUM_JOINTS, Skeleton, forward_kinematics};
 
 /// Thresholds of [`check_clip`].
@@ -33,6 +45,12 @@ pub struct SanityLimits {
     pub standing_height: (f32, f32),
     /// Largest distance of the clip's floor from z = 0, metres.
     pub max_floor_offset: f32,
+    /// Range of a source limb bone's scaled length over the SMPL mean bone's.
+    pub limb_ratio: (f32, f32),
+    /// Largest relative left/right difference of a source limb bone.
+    pub max_asymmetry: f32,
+    /// Range of the source trunk's (pelvis → head) scaled length over SMPL's.
+    pub trunk_ratio: (f32, f32),
 }
 
 impl Default for SanityLimits {
@@ -44,6 +62,9 @@ impl Default for SanityLimits {
             max_lying_seconds: 2.0,
             standing_height: (1.0, 2.3),
             max_floor_offset: 0.5,
+            limb_ratio: (0.45, 1.8),
+            max_asymmetry: 0.2,
+            trunk_ratio: (0.6, 1.6),
         }
     }
 }
@@ -130,6 +151,74 @@ pub fn check_clip(clip: &Clip, allow_lying: bool, l: &SanityLimits) -> Result<()
             "the feet are {floor:.2} m from the floor (z = 0): the root translation or the up axis is off"
         ));
     }
+    if why.is_empty() { Ok(()) } else { Err(why) }
+}
+
+/// The limb bones [`check_source`] measures, as (SMPL joint a, SMPL joint b) and their mirrors.
+pub const LIMB_BONES: [((usize, usize), (usize, usize)); 4] = [
+    ((1, 4), (2, 5)),
+    ((4, 7), (5, 8)),
+    ((16, 18), (17, 19)),
+    ((18, 20), (19, 21)),
+];
+
+/// Checks the source's proportions at the retarget's reference pose (see the module docs).
+pub fn check_source(r: &Retargeter, bvh: &Bvh, l: &SanityLimits) -> Result<(), Vec<String>> {
+    let (_, p) = r.reference_pose(bvh);
+    let smpl = r.target().rest_positions();
+    let src = |j: usize| r.map().source[j].map(|s| p[s]);
+    let len = |a: usize, b: usize| -> Option<f32> { Some((src(b)? - src(a)?).length() * r.scale) };
+    let smpl_len = |a: usize, b: usize| (smpl[b] - smpl[a]).length();
+    let bone = |a: usize, b: usize| format!("{}→{}", JOINT_NAMES[a], JOINT_NAMES[b]);
+    let mut why = Vec::new();
+    for (left, right) in LIMB_BONES {
+        let (Some(ll), Some(lr)) = (len(left.0, left.1), len(right.0, right.1)) else {
+            continue;
+        };
+        for ((a, b), x) in [(left, ll), (right, lr)] {
+            let ratio = x / smpl_len(a, b);
+            if ratio < l.limb_ratio.0 || ratio > l.limb_ratio.1 {
+                why.push(format!(
+                    "the source's {} is {ratio:.2}× the SMPL bone after scaling to SMPL leg length (plausible: {}–{}×): is the map right?",
+                    bone(a, b),
+                    l.limb_ratio.0,
+                    l.limb_ratio.1
+                ));
+            }
+        }
+        let asym = (ll - lr).abs() / ll.max(lr).max(1e-9);
+        if asym > l.max_asymmetry {
+            why.push(format!(
+                "the source's {} and {} differ by {:.0} % (plausible: up to {:.0} %): is the map right?",
+                bone(left.0, left.1),
+                bone(right.0, right.1),
+                100.0 * asym,
+                100.0 * l.max_asymmetry
+            ));
+        }
+    }
+    if let Some(t) = len(0, 15) {
+        let ratio = t / smpl_len(0, 15);
+        if ratio < l.trunk_ratio.0 || ratio > l.trunk_ratio.1 {
+            why.push(format!(
+                "the source's pelvis → head is {ratio:.2}× SMPL's after scaling (plausible: {}–{}×)",
+                l.trunk_ratio.0, l.trunk_ratio.1
+            ));
+        }
+    }
+    if why.is_empty() { Ok(()) } else { Err(why) }
+}
+
+/// [`check_source`] and [`check_clip`] together: every reason an import is implausible.
+pub fn check_import(
+    clip: &Clip,
+    r: &Retargeter,
+    bvh: &Bvh,
+    allow_lying: bool,
+    l: &SanityLimits,
+) -> Result<(), Vec<String>> {
+    let mut why = check_source(r, bvh, l).err().unwrap_or_default();
+    why.extend(check_clip(clip, allow_lying, l).err().unwrap_or_default());
     if why.is_empty() { Ok(()) } else { Err(why) }
 }
 

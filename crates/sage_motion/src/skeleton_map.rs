@@ -29,6 +29,9 @@
 //! left_hip = "Thigh.L"
 //! # ... any SMPL joint name from sage_body::skeleton::JOINT_NAMES
 //! ```
+//!
+//! A top-level `reference = "rest" | "auto" | <frame>` names the retarget's reference pose
+//! ([`crate::reference`]); the default `auto` works for T-pose, A-pose and bones-along-X rigs.
 
 use crate::bvh::Bvh;
 use sage_body::NUM_JOINTS;
@@ -320,6 +323,10 @@ pub struct MapFile {
     pub name: Option<String>,
     /// SMPL joint name → source joint name (exact, or equal after normalisation).
     pub joints: BTreeMap<String, String>,
+    /// The retarget's reference pose for files this map reads (`"auto"`, `"rest"` or a frame
+    /// number; see [`crate::reference`]). A quirks row for a file overrides it.
+    #[serde(default)]
+    pub reference: Option<crate::reference::Reference>,
 }
 
 impl MapFile {

@@ -223,22 +223,22 @@ fn quirks_fix_frame_rate_and_drop_the_tpose() {
         relative: rel.to_string(),
     };
     // 16_01: header says 30 fps; the table says 120 → 322 frames become 161 at 60 fps
-    let Imported::Clip(c, conv, reasons) =
-        import_file(&file("daz_subjects10-16/16/16_01.bvh"), &opts).unwrap()
+    let Imported::Clip(i) = import_file(&file("daz_subjects10-16/16/16_01.bvh"), &opts).unwrap()
     else {
         panic!("not a clip")
     };
+    let (c, conv, reasons) = (&i.clip, &i.convention, &i.quirks);
     assert_eq!(
         (c.num_frames(), c.fps, conv.as_str()),
         (161, 60.0, "cmu-asf")
     );
     assert!(!reasons.is_empty());
     // 07_09: 307 frames at 120 fps, the first (a synthetic T-pose) dropped → 306 → 153 at 60 fps
-    let Imported::Clip(c, _, _) =
-        import_file(&file("mb_subjects01-09/07/07_09.bvh"), &opts).unwrap()
+    let Imported::Clip(i) = import_file(&file("mb_subjects01-09/07/07_09.bvh"), &opts).unwrap()
     else {
         panic!("not a clip")
     };
+    let c = &i.clip;
     assert_eq!(c.num_frames(), 153);
     assert_eq!(c.name, "07_09");
     assert_eq!(c.subject, "07");
@@ -270,14 +270,16 @@ fn the_sanity_check_passes_upright_imports_and_fails_a_misread_one() {
             quirks: q.clone(),
             ..Default::default()
         };
-        let Ok(Imported::Clip(c, _, _)) = import_file(&f, &opts) else {
+        let Ok(Imported::Clip(i)) = import_file(&f, &opts) else {
             panic!("{rel} did not import");
         };
         assert_eq!(
-            check_clip(&c, false, &SanityLimits::default()),
+            check_clip(&i.clip, false, &SanityLimits::default()),
             Ok(()),
             "{rel}"
         );
+        assert!(i.problems.is_empty(), "{rel}: {:?}", i.problems);
+        assert_eq!(i.reference, "rest pose", "{rel}");
     }
     let (bvh, mut rots, mut root) = smpl_as_bvh(600);
     // calm the synthetic motion (its root swings ±0.4 rad per axis) to a standing sway
