@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sage_motion::bvh::Bvh;
-use sage_motion::dataset::{Dataset, Split, SplitManifest, stats};
+use sage_motion::dataset::{Dataset, Split, SplitManifest, name_stem, stats};
 use sage_motion::import::{ImportOptions, Imported, ImportedClip, import_file, walk};
 use sage_motion::quirks::Quirks;
 use sage_motion::reference::Reference;
@@ -48,6 +48,10 @@ pub struct PrepareArgs {
     /// Output .sagedata file.
     #[arg(long)]
     pub out: PathBuf,
+    /// Dataset tag of every clip (statistics and training mix by it); default: the output
+    /// file's stem (`data/cmu.sagedata` → `cmu`).
+    #[arg(long)]
+    pub tag: Option<String>,
     /// Split manifest used for the statistics printed at the end.
     #[arg(long, default_value = "data/split.toml")]
     pub split: PathBuf,
@@ -85,6 +89,10 @@ pub struct SplitArgs {
     /// RNG seed.
     #[arg(long, default_value_t = 10)]
     pub seed: u64,
+    /// What the held-out share is balanced over: `subject` (CMU), or `name-stem` (the clip
+    /// name without its trailing `_NNN`: Bandai-Namco's content × style).
+    #[arg(long, default_value = "subject")]
+    pub by: String,
 }
 
 #[derive(Args)]
@@ -244,6 +252,12 @@ pub fn import_options(s: &SourceArgs) -> Result<ImportOptions> {
 
 fn prepare(a: PrepareArgs) -> Result<()> {
     let opts = import_options(&a.source)?;
+    let tag = a.tag.clone().unwrap_or_else(|| {
+        a.out
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    });
     let w = walk(&a.source.input)?;
     let mut clips = Vec::new();
     let mut failed = Vec::new();
@@ -316,6 +330,8 @@ fn prepare(a: PrepareArgs) -> Result<()> {
                     );
                 }
                 *conventions.entry(conv.clone()).or_default() += 1;
+                let mut c = c;
+                c.dataset = tag.clone();
                 clips.push(c);
             }
             Ok(Imported::Skipped(why)) => skipped.push((f.relative.clone(), why)),
@@ -418,6 +434,16 @@ fn print_stats(d: &Dataset, split: &SplitManifest) {
     let total = d.num_frames().max(1) as f64;
     let test = s.per_split.get(&Split::Test).map(|t| t.frames).unwrap_or(0) as f64;
     println!("test share of frames: {:.1}%", 100.0 * test / total);
+    println!();
+    println!("{:<10} {:>14} {:>14}", "dataset", "train", "test");
+    for (src, per) in &s.per_source {
+        println!(
+            "{:<10} {} {}",
+            if src.is_empty() { "(untagged)" } else { src },
+            row(per.get(&Split::Train)),
+            row(per.get(&Split::Test))
+        );
+    }
 }
 
 fn make_split(a: SplitArgs) -> Result<()> {
@@ -433,12 +459,23 @@ fn make_split(a: SplitArgs) -> Result<()> {
             }
         }
     }
-    let mut m = SplitManifest::make(&d, groups, a.fraction, a.seed);
+    let (mut m, what) = match a.by.as_str() {
+        "subject" => (
+            SplitManifest::make(&d, groups, a.fraction, a.seed),
+            "subject",
+        ),
+        "name-stem" => (
+            SplitManifest::make_by(&d, groups, a.fraction, a.seed, name_stem),
+            "name stem (clip name without its trailing _NNN)",
+        ),
+        other => bail!("--by {other}: expected subject or name-stem"),
+    };
     m.description = format!(
-        "Held-out test clips (whole clips), about {:.0}% of each subject's frames, made by `sage data split --fraction {} --seed {}`; subjects with fewer than 3 clip groups stay in train. Every clip not listed is train. Groups stay on one side.",
+        "Held-out test clips (whole clips), about {:.0}% of each {what}'s frames, made by `sage data split --fraction {} --seed {} --by {}`; strata with fewer than 3 clip groups stay in train. Every clip not listed is train. Groups stay on one side.",
         a.fraction * 100.0,
         a.fraction,
-        a.seed
+        a.seed,
+        a.by
     );
     m.check_groups().map_err(anyhow::Error::msg)?;
     std::fs::write(&a.out, toml::to_string_pretty(&m)?)?;

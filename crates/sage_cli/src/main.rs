@@ -15,6 +15,7 @@ mod infer;
 mod plot;
 mod record;
 mod train;
+mod train_data;
 
 /// sage_avatar: full-body avatars from three VR trackers (SAGE).
 #[derive(Parser)]

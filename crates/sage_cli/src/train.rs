@@ -8,7 +8,7 @@ use sage_model::baseline::RegressionConfig;
 use sage_model::config::{Canonicalization, SageConfig};
 use sage_model::train::data::WindowSampler;
 use sage_model::train::{RegressionTrainer, Stage, StageSchedule, Trainer};
-use sage_motion::dataset::{Augment, Dataset, Split, SplitManifest};
+use sage_motion::dataset::Augment;
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -24,12 +24,9 @@ pub struct TrainArgs {
     /// Model preset (ignored when the output folder already holds weights with a config).
     #[arg(long, default_value = "cpu-64")]
     pub preset: String,
-    /// Training data (.sagedata).
-    #[arg(long, default_value = "data/cmu.sagedata")]
-    pub data: PathBuf,
-    /// Split manifest; only train clips are used.
-    #[arg(long, default_value = "data/split.toml")]
-    pub split: PathBuf,
+    /// Training data, its split and the mix of datasets.
+    #[command(flatten)]
+    pub data: crate::train_data::DataArgs,
     /// Output folder: weights.safetensors, <stage>.ckpt, <stage>.csv, <stage>.png.
     #[arg(long)]
     pub out: PathBuf,
@@ -162,20 +159,6 @@ fn load_weights(out: &Path) -> Result<Option<(SageConfig, HashMap<String, candle
     Ok(Some((cfg, t)))
 }
 
-pub fn train_data(data: &Path, split: &Path) -> Result<Vec<sage_motion::Clip>> {
-    let d = Dataset::load(data).with_context(|| {
-        format!(
-            "loading {} (make it with `sage data prepare`)",
-            data.display()
-        )
-    })?;
-    let m = SplitManifest::from_path(split).map_err(anyhow::Error::msg)?;
-    Ok(m.select(&d, Some(Split::Train))
-        .into_iter()
-        .cloned()
-        .collect())
-}
-
 /// Whether any of `stages` has finished in the run folder `out` (its `<stage>.done.json`).
 fn any_done(out: &Path, stages: &[Stage]) -> bool {
     stages
@@ -206,7 +189,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
             "--fresh does not apply to finetune (it continues the trained stages); name one stage"
         );
     }
-    let clips = train_data(&a.data, &a.split)?;
     let mut current = load_weights(&a.out)?;
     let mut cfg = match &current {
         Some((c, _)) => c.clone(),
@@ -296,7 +278,8 @@ pub fn run(a: TrainArgs) -> Result<()> {
         cfg.vqvae_lower.cvq = true;
     }
     let augment = augmentations(&a);
-    let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);
+    let sampler =
+        crate::train_data::sampler(&a.data, cfg.window, augment.clone(), cfg.canonicalization)?;
     println!(
         "training `{}` ({:?}) on {} clips ({} windows per pass), augment {}, out {}",
         cfg.name,
@@ -543,9 +526,9 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
     if let Some(c) = &a.canonicalization {
         cfg.canonicalization = parse_canonicalization(c)?;
     }
-    let clips = train_data(&a.data, &a.split)?;
     let augment = augmentations(a);
-    let sampler = WindowSampler::new(clips, cfg.window, augment.clone(), cfg.canonicalization);
+    let sampler =
+        crate::train_data::sampler(&a.data, cfg.window, augment.clone(), cfg.canonicalization)?;
     let (e, s, b) = default_baseline_schedule();
     let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
     let schedule = StageSchedule::official(

@@ -41,6 +41,7 @@ fn features(n: usize) -> SparseFeatures {
         name: "sway".into(),
         subject: "t".into(),
         source: "test".into(),
+        dataset: String::new(),
         fps: 60.0,
         local_rotations: (0..n + 1)
             .map(|i| {

@@ -358,3 +358,74 @@ fn cvq_training_moves_dead_codes_onto_the_data() {
         "code-to-data distance: {on} with CVQ, {off} without"
     );
 }
+
+/// Several datasets in one run: each tag gets the stated share of windows whatever its size,
+/// clips within a tag still in proportion to their windows, and a mix that leaves a tag out is
+/// an error.
+#[test]
+fn mixing_weights_are_honoured() {
+    use rand::SeedableRng;
+    use std::collections::BTreeMap;
+    let base = clips();
+    assert!(base.len() >= 3);
+    // tag "big": every shipped clip; tag "small": one short clip, far fewer windows
+    let mut all: Vec<sage_motion::Clip> = base
+        .iter()
+        .cloned()
+        .map(|mut c| {
+            c.dataset = "big".into();
+            c
+        })
+        .collect();
+    let mut small = base[0].slice(0..base[0].num_frames().min(100));
+    small.name = "small_0".into();
+    small.dataset = "small".into();
+    all.push(small);
+    let cfg = SageConfig::preset("tiny").unwrap();
+    let plain = WindowSampler::new(
+        all.clone(),
+        cfg.window,
+        Augment::off(),
+        cfg.canonicalization,
+    );
+    let natural = plain.dataset_shares()["small"];
+    assert!(natural < 0.2, "{natural}");
+    let mix = BTreeMap::from([("big".to_string(), 1.0), ("small".to_string(), 3.0)]);
+    let mixed = plain.clone().with_mix(&mix).unwrap();
+    assert!((mixed.dataset_shares()["small"] - 0.75).abs() < 1e-9);
+    // draw: the observed share is the stated one
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let n = 20_000;
+    let mut per_clip = vec![0usize; mixed.num_clips()];
+    for _ in 0..n {
+        per_clip[mixed.pick_clip(&mut rng)] += 1;
+    }
+    let small_idx = mixed
+        .clips()
+        .iter()
+        .position(|c| c.dataset == "small")
+        .unwrap();
+    let share = per_clip[small_idx] as f64 / n as f64;
+    assert!((share - 0.75).abs() < 0.015, "small got {share}");
+    // within "big", the two longest clips keep their length ratio
+    let big: Vec<usize> = (0..mixed.num_clips()).filter(|&i| i != small_idx).collect();
+    let (a, b) = (big[0], big[1]);
+    let len = |i: usize| (mixed.clips()[i].num_frames() - cfg.window - 1) as f64;
+    let want = len(a) / len(b);
+    let got = per_clip[a] as f64 / per_clip[b] as f64;
+    assert!((got / want - 1.0).abs() < 0.2, "ratio {got} vs {want}");
+    // a mix that does not name every tag, and a zero mix, are errors
+    let e = plain
+        .clone()
+        .with_mix(&BTreeMap::from([("big".to_string(), 1.0)]))
+        .unwrap_err();
+    assert!(e.contains("`small`"), "{e}");
+    assert!(
+        plain
+            .with_mix(&BTreeMap::from([
+                ("big".to_string(), 0.0),
+                ("small".to_string(), 0.0)
+            ]))
+            .is_err()
+    );
+}

@@ -170,6 +170,7 @@ pub fn load_amass_npz(
         name: name.to_string(),
         subject: subject.to_string(),
         source: file,
+        dataset: String::new(),
         fps: fps as f32,
         local_rotations: rots,
         root_translation: root,

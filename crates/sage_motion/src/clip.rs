@@ -17,6 +17,10 @@ pub struct Clip {
     pub subject: String,
     /// Where it came from (a path relative to the import root, or a description).
     pub source: String,
+    /// The dataset it belongs to (`sage data prepare --tag`, e.g. `cmu`, `bandai2`): statistics
+    /// and training mix by it. Empty in files written before tags existed.
+    #[serde(default)]
+    pub dataset: String,
     /// Frames per second.
     pub fps: f32,
     /// Local (parent-relative) joint rotations per frame; joint 0 is the global root orientation.
@@ -147,6 +151,7 @@ mod tests {
             name: "ramp".into(),
             subject: "s".into(),
             source: "test".into(),
+            dataset: String::new(),
             fps,
             local_rotations: (0..n)
                 .map(|i| {

@@ -29,6 +29,9 @@ pub struct ClipInfo {
     pub subject: String,
     /// Source path.
     pub source: String,
+    /// Dataset tag ([`Clip::dataset`]); absent in older files.
+    #[serde(default)]
+    pub dataset: String,
     /// Frames per second.
     pub fps: f32,
     /// Frame count.
@@ -105,6 +108,7 @@ impl Dataset {
                     name: c.name.clone(),
                     subject: c.subject.clone(),
                     source: c.source.clone(),
+                    dataset: c.dataset.clone(),
                     fps: c.fps,
                     frames: c.num_frames(),
                 })
@@ -197,6 +201,7 @@ impl Dataset {
                 name: info.name.clone(),
                 subject: info.subject.clone(),
                 source: info.source.clone(),
+                dataset: info.dataset.clone(),
                 fps: info.fps,
                 local_rotations: r
                     .chunks_exact(NUM_JOINTS * 4)
@@ -293,6 +298,19 @@ impl SplitManifest {
         fraction: f64,
         seed: u64,
     ) -> SplitManifest {
+        Self::make_by(dataset, groups, fraction, seed, |c| c.subject.clone())
+    }
+
+    /// [`Self::make`] balanced over another key than the subject: `key` gives each clip's
+    /// stratum (e.g. [`name_stem`] for Bandai-Namco's `{content}_{style}_{id}` names), and about
+    /// `fraction` of every stratum's frames is held out.
+    pub fn make_by(
+        dataset: &Dataset,
+        groups: Vec<Vec<String>>,
+        fraction: f64,
+        seed: u64,
+        key: impl Fn(&Clip) -> String,
+    ) -> SplitManifest {
         use rand::SeedableRng;
         use rand::seq::SliceRandom;
         let frames: HashMap<&str, usize> = dataset
@@ -300,10 +318,10 @@ impl SplitManifest {
             .iter()
             .map(|c| (c.name.as_str(), c.num_frames()))
             .collect();
-        let subject: HashMap<&str, &str> = dataset
+        let subject: HashMap<&str, String> = dataset
             .clips
             .iter()
-            .map(|c| (c.name.as_str(), c.subject.as_str()))
+            .map(|c| (c.name.as_str(), key(c)))
             .collect();
         let mut all_groups: Vec<Vec<String>> = groups
             .iter()
@@ -323,7 +341,7 @@ impl SplitManifest {
         // Groups by "subject key": the sorted set of subjects in the group.
         let mut by_subject: BTreeMap<String, Vec<Vec<String>>> = BTreeMap::new();
         for g in all_groups {
-            let mut subs: Vec<&str> = g.iter().map(|c| subject[c.as_str()]).collect();
+            let mut subs: Vec<&str> = g.iter().map(|c| subject[c.as_str()].as_str()).collect();
             subs.sort();
             subs.dedup();
             by_subject.entry(subs.join("+")).or_default().push(g);
@@ -497,9 +515,22 @@ pub struct Stats {
     pub per_split: BTreeMap<Split, Tally>,
     /// Per subject and split.
     pub per_subject: BTreeMap<String, BTreeMap<Split, Tally>>,
+    /// Per dataset tag ([`Clip::dataset`]; `""` untagged) and split.
+    pub per_source: BTreeMap<String, BTreeMap<Split, Tally>>,
 }
 
-/// Counts clips, frames and minutes per split and per subject.
+/// A clip name without its trailing `_<digits>` (`dataset-2_walk_normal_012` →
+/// `dataset-2_walk_normal`): the content × style stratum of Bandai-Namco names.
+pub fn name_stem(c: &Clip) -> String {
+    match c.name.rsplit_once('_') {
+        Some((stem, id)) if !id.is_empty() && id.chars().all(|x| x.is_ascii_digit()) => {
+            stem.to_string()
+        }
+        _ => c.name.clone(),
+    }
+}
+
+/// Counts clips, frames and minutes per split, per subject and per dataset tag.
 pub fn stats(dataset: &Dataset, split: &SplitManifest) -> Stats {
     let mut s = Stats::default();
     for c in &dataset.clips {
@@ -507,6 +538,12 @@ pub fn stats(dataset: &Dataset, split: &SplitManifest) -> Stats {
         s.per_split.entry(side).or_default().add(c);
         s.per_subject
             .entry(c.subject.clone())
+            .or_default()
+            .entry(side)
+            .or_default()
+            .add(c);
+        s.per_source
+            .entry(c.dataset.clone())
             .or_default()
             .entry(side)
             .or_default()
@@ -526,6 +563,7 @@ mod tests {
             name: name.into(),
             subject: subject.into(),
             source: "t".into(),
+            dataset: String::new(),
             fps: 60.0,
             local_rotations: (0..n)
                 .map(|i| {

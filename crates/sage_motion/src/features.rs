@@ -119,6 +119,7 @@ mod tests {
             name: "hand".into(),
             subject: "x".into(),
             source: "test".into(),
+            dataset: String::new(),
             fps: 60.0,
             local_rotations: (0..3)
                 .map(|t| {

@@ -386,6 +386,7 @@ impl Recording {
             name: self.header.source.clone(),
             subject: String::new(),
             source: self.header.description.clone(),
+            dataset: String::new(),
             fps,
             local_rotations: rots,
             root_translation: trans,
@@ -453,6 +454,7 @@ mod tests {
             name: "c".into(),
             subject: "s".into(),
             source: "test".into(),
+            dataset: String::new(),
             fps: 60.0,
             local_rotations: (0..5)
                 .map(|i| {

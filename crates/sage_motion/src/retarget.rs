@@ -323,10 +323,12 @@ impl Retargeter {
         }
         // So far `align` is the SMPL joint's global orientation at the reference, in the source
         // world; the alignment is relative to the source joint's orientation there (identity at
-        // the rest pose).
-        for j in 0..NUM_JOINTS {
-            if let Some(d) = driver[j] {
-                align[j] = (ref_g[d].conjugate() * align[j]).normalize();
+        // the rest pose, skipped so rest-pose imports stay bit-identical to before).
+        if chosen.frame.is_some() {
+            for j in 0..NUM_JOINTS {
+                if let Some(d) = driver[j] {
+                    align[j] = (ref_g[d].conjugate() * align[j]).normalize();
+                }
             }
         }
         let leg = |h: usize, k: usize, a: usize| {
@@ -785,6 +787,7 @@ impl Retargeter {
             name: name.to_string(),
             subject: subject.to_string(),
             source: source.to_string(),
+            dataset: String::new(),
             fps: src_fps as f32,
             local_rotations: rots,
             root_translation: trans,

@@ -236,6 +236,7 @@ mod tests {
             name: "t".into(),
             subject: "s".into(),
             source: "test".into(),
+            dataset: String::new(),
             fps: 60.0,
             local_rotations: vec![r; n],
             root_translation: vec![Vec3::new(0.0, 0.0, lift); n],

@@ -10,6 +10,7 @@ fn clip(fps: f32, n: usize) -> Clip {
         name: "a".into(),
         subject: "s".into(),
         source: "t".into(),
+        dataset: String::new(),
         fps,
         local_rotations: (0..n)
             .map(|i| {

@@ -15,6 +15,7 @@ use sage_body::{NUM_JOINTS, Skeleton};
 use sage_motion::Clip;
 use sage_motion::dataset::{Augment, change_speed, mirror, rotate_yaw};
 use sage_motion::features::{FEATURE_DIM, SparseFeatures};
+use std::collections::BTreeMap;
 
 /// A batch of windows.
 #[derive(Clone, Debug)]
@@ -35,6 +36,8 @@ pub struct Batch {
 pub struct WindowSampler {
     clips: Vec<Clip>,
     weights: Vec<f64>,
+    /// Set by [`Self::with_mix`]: per-dataset shares are in force.
+    mixed: bool,
     /// Window length.
     pub window: usize,
     /// Augmentations.
@@ -64,6 +67,7 @@ impl WindowSampler {
         Self {
             clips,
             weights,
+            mixed: false,
             window,
             augment,
             canonicalization,
@@ -76,13 +80,60 @@ impl WindowSampler {
         self.clips.len()
     }
 
-    /// Windows in one pass over the data (every start frame once).
-    pub fn windows_per_epoch(&self) -> usize {
-        self.weights.iter().sum::<f64>() as usize
+    /// The clips windows are drawn from.
+    pub fn clips(&self) -> &[Clip] {
+        &self.clips
     }
 
-    /// One augmented window: `(features T×54, rot6d T×22×6, positions rel. root 22×3, trackers 3×3)`.
-    pub fn window(&self, rng: &mut impl Rng) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    /// Mixes datasets: each dataset tag ([`Clip::dataset`]) gets `mix[tag] / Σ mix` of the
+    /// windows, and within a tag clips are drawn in proportion to their usable windows (as
+    /// without a mix). Every tag among the clips must be in `mix` with a weight ≥ 0, and at
+    /// least one weight must be > 0. With weights proportional to each tag's windows this is
+    /// the same as no mix.
+    pub fn with_mix(mut self, mix: &BTreeMap<String, f64>) -> std::result::Result<Self, String> {
+        let mut per_tag: BTreeMap<&str, f64> = BTreeMap::new();
+        for (c, w) in self.clips.iter().zip(&self.weights) {
+            *per_tag.entry(c.dataset.as_str()).or_default() += w;
+        }
+        for tag in per_tag.keys() {
+            match mix.get(*tag) {
+                Some(w) if w.is_finite() && *w >= 0.0 => {}
+                Some(w) => return Err(format!("mix weight of `{tag}` is {w}; it must be ≥ 0")),
+                None => {
+                    return Err(format!(
+                        "the clips include dataset `{tag}`, which the mix does not name (mix: {})",
+                        mix.keys().cloned().collect::<Vec<_>>().join(", ")
+                    ));
+                }
+            }
+        }
+        let total: f64 = per_tag.keys().map(|t| mix[*t]).sum();
+        if total <= 0.0 {
+            return Err("every mix weight is 0".into());
+        }
+        let scale: BTreeMap<String, f64> = per_tag
+            .iter()
+            .map(|(t, windows)| (t.to_string(), mix[*t] / total / windows))
+            .collect();
+        for (c, w) in self.clips.iter().zip(self.weights.iter_mut()) {
+            *w *= scale[&c.dataset];
+        }
+        self.mixed = true;
+        Ok(self)
+    }
+
+    /// The share of windows each dataset tag gets.
+    pub fn dataset_shares(&self) -> BTreeMap<String, f64> {
+        let total: f64 = self.weights.iter().sum();
+        let mut out: BTreeMap<String, f64> = BTreeMap::new();
+        for (c, w) in self.clips.iter().zip(&self.weights) {
+            *out.entry(c.dataset.clone()).or_default() += w / total;
+        }
+        out
+    }
+
+    /// The index of the clip the next window comes from (what [`Self::window`] draws first).
+    pub fn pick_clip(&self, rng: &mut impl Rng) -> usize {
         let total: f64 = self.weights.iter().sum();
         let mut pick = rng.random_range(0.0..total);
         let mut ci = 0;
@@ -90,6 +141,17 @@ impl WindowSampler {
             pick -= self.weights[ci];
             ci += 1;
         }
+        ci
+    }
+
+    /// Windows in one pass over the data (every start frame once).
+    pub fn windows_per_epoch(&self) -> usize {
+        self.weights.iter().sum::<f64>() as usize
+    }
+
+    /// One augmented window: `(features T×54, rot6d T×22×6, positions rel. root 22×3, trackers 3×3)`.
+    pub fn window(&self, rng: &mut impl Rng) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let ci = self.pick_clip(rng);
         let clip = &self.clips[ci];
         let t = self.window;
         let a = &self.augment;
@@ -172,7 +234,12 @@ impl WindowSampler {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let t = self.window;
         // the longest clip segment available, up to len + t frames
-        let ci = rng.random_range(0..self.clips.len());
+        // uniform over clips without a mix (as always); under a mix, drawn as for windows
+        let ci = if self.mixed {
+            self.pick_clip(&mut rng)
+        } else {
+            rng.random_range(0..self.clips.len())
+        };
         let clip = &self.clips[ci];
         let n = (len + t).min(clip.num_frames());
         let start = rng.random_range(0..=clip.num_frames() - n);
