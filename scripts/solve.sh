@@ -16,5 +16,7 @@ main() {
         --json docs/solve/sage-without-$part${n:+-noise}.json
     done
   done
+  $S eval --weights $b/weights.safetensors --split test --solve --noise \
+    --solve-without hands,feet,head,collar --json docs/solve/baseline-placed-noise.json
 }
 main "$@"; exit
