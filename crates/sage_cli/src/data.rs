@@ -109,6 +109,10 @@ pub struct ReportArgs {
     /// what it does; `sage_motion::retarget::Retargeter::calibrate_hinges`).
     #[arg(long)]
     pub no_hinge_calibration: bool,
+    /// Also draw these files (paths relative to the input, repeatable); the first file of each
+    /// convention is always drawn.
+    #[arg(long)]
+    pub picture: Vec<String>,
 }
 
 fn load_quirks(p: &PathBuf) -> Result<Quirks> {

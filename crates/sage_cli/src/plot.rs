@@ -85,8 +85,12 @@ pub fn draw_skeletons(
             )))?;
             let blue = RGBColor(40, 90, 200);
             let orange = RGBColor(230, 120, 20);
+            // a root joint no SMPL joint follows (Bandai's `joint_Root` at the world origin) is
+            // not part of the body: its bone to the hips is not drawn
+            let unmapped_root =
+                |k: usize| bvh.joints[k].parent.is_none() && !r.map().source.contains(&Some(k));
             for (i, j) in bvh.joints.iter().enumerate() {
-                if let Some(p) = j.parent {
+                if let Some(p) = j.parent.filter(|&p| !unmapped_root(p)) {
                     let a = proj(src[p], src_centre, -0.55);
                     let b = proj(src[i], src_centre, -0.55);
                     chart.draw_series(std::iter::once(PathElement::new(
@@ -180,10 +184,16 @@ pub fn retarget_report(a: ReportArgs) -> Result<()> {
         if let Err(why) = check {
             insane.push((f.relative.clone(), conv.clone(), why));
         }
-        if first_of_conv && bvh.num_frames > first + 10 {
+        let asked = a.picture.contains(&f.relative);
+        if (first_of_conv || asked) && bvh.num_frames > first + 10 {
             let n = bvh.num_frames - first;
             let frames: Vec<usize> = (0..4).map(|k| first + (n - 1) * (2 * k + 1) / 8).collect();
-            let png = a.out.join(format!("{conv}.png"));
+            let png = if first_of_conv {
+                a.out.join(format!("{conv}.png"))
+            } else {
+                let stem = f.relative.trim_end_matches(".bvh").replace('/', "_");
+                a.out.join(format!("{stem}.png"))
+            };
             let title = format!(
                 "{} ({conv}): source (blue) | SMPL-22 retarget (orange)",
                 f.relative

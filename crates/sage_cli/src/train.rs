@@ -89,6 +89,52 @@ pub struct TrainArgs {
     /// Seconds between checkpoints.
     #[arg(long, default_value_t = 120)]
     pub checkpoint_every: u64,
+    /// The default schedules are in passes over the data: their steps per epoch grow with the
+    /// training windows over the CMU train split's ([`CMU_TRAIN_WINDOWS`]), so more data trains
+    /// longer, up to this factor (the stated budget: 1 keeps the CMU schedule whatever the data).
+    /// `--steps-per-epoch` overrides it.
+    #[arg(long, default_value_t = 4.0)]
+    pub max_data_scale: f64,
+    /// CPU threads for the tensor maths (candle's matrix products and rayon). Default: every
+    /// core (`docs/training.md`: two threads train 1.2–1.5× faster than one on this 2-core
+    /// machine; `scripts/threads.sh` measures it); `RAYON_NUM_THREADS` set in the environment
+    /// wins over the default, `--threads` over both.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Usable 20-frame windows of the CMU train split (`data/cmu.sagedata`, `data/split.toml`): the
+/// data size the default schedules were made for (`docs/training.md`).
+pub const CMU_TRAIN_WINDOWS: usize = 97_819;
+
+/// What the default schedules' steps per epoch are multiplied by: `--budget` times the data's
+/// windows over [`CMU_TRAIN_WINDOWS`], the latter at most `--max-data-scale` (exactly 1 on CMU).
+fn schedule_scale(a: &TrainArgs, windows: usize) -> f64 {
+    let data = if windows == CMU_TRAIN_WINDOWS {
+        1.0
+    } else {
+        (windows as f64 / CMU_TRAIN_WINDOWS as f64).min(a.max_data_scale.max(0.0))
+    };
+    println!(
+        "schedule: budget {} × data {data:.3} ({windows} windows per pass over CMU's {CMU_TRAIN_WINDOWS}, at most {}) = {:.3} × the default steps per epoch",
+        a.budget,
+        a.max_data_scale,
+        a.budget * data
+    );
+    a.budget * data
+}
+
+/// Applies `--threads` before any tensor work: candle and rayon read `RAYON_NUM_THREADS`.
+fn set_threads(n: Option<usize>) -> Result<()> {
+    if let Some(n) = n {
+        if n == 0 {
+            bail!("--threads must be at least 1");
+        }
+        // SAFETY: called once at the start of `run`, before this process starts any thread
+        // (candle's and rayon's pools are created on first use, after this).
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+    }
+    Ok(())
 }
 
 /// The training device. `cuda` needs a build with the `cuda` feature (candle's CUDA backend);
@@ -167,6 +213,7 @@ fn any_done(out: &Path, stages: &[Stage]) -> bool {
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
+    set_threads(a.threads)?;
     if a.stage == "plot" {
         // redraw every stage's loss curve from its CSV
         let names = Stage::ALL.iter().map(|s| s.name());
@@ -280,6 +327,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let augment = augmentations(&a);
     let sampler =
         crate::train_data::sampler(&a.data, cfg.window, augment.clone(), cfg.canonicalization)?;
+    let factor = schedule_scale(&a, sampler.windows_per_epoch());
     println!(
         "training `{}` ({:?}) on {} clips ({} windows per pass), augment {}, out {}",
         cfg.name,
@@ -316,7 +364,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             drop_stage_parameters(t, stage);
         }
         let (e, s, b) = default_schedule(stage);
-        let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
+        let scale = |x: usize| ((x as f64 * factor).round() as usize).max(1);
         let schedule = StageSchedule::official(
             stage,
             a.epochs.unwrap_or(e),
@@ -530,7 +578,8 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
     let sampler =
         crate::train_data::sampler(&a.data, cfg.window, augment.clone(), cfg.canonicalization)?;
     let (e, s, b) = default_baseline_schedule();
-    let scale = |x: usize| ((x as f64 * a.budget).round() as usize).max(1);
+    let factor = schedule_scale(a, sampler.windows_per_epoch());
+    let scale = |x: usize| ((x as f64 * factor).round() as usize).max(1);
     let schedule = StageSchedule::official(
         Stage::Decoder,
         a.epochs.unwrap_or(e),

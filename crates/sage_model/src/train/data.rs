@@ -38,6 +38,8 @@ pub struct WindowSampler {
     weights: Vec<f64>,
     /// Set by [`Self::with_mix`]: per-dataset shares are in force.
     mixed: bool,
+    /// Usable windows of all clips (every start frame once).
+    windows_total: usize,
     /// Window length.
     pub window: usize,
     /// Augmentations.
@@ -64,10 +66,12 @@ impl WindowSampler {
             .iter()
             .map(|c| (c.num_frames() - window - 1) as f64)
             .collect();
+        let windows_total = clips.iter().map(|c| c.num_frames() - window - 1).sum();
         Self {
             clips,
             weights,
             mixed: false,
+            windows_total,
             window,
             augment,
             canonicalization,
@@ -146,7 +150,7 @@ impl WindowSampler {
 
     /// Windows in one pass over the data (every start frame once).
     pub fn windows_per_epoch(&self) -> usize {
-        self.weights.iter().sum::<f64>() as usize
+        self.windows_total
     }
 
     /// One augmented window: `(features T×54, rot6d T×22×6, positions rel. root 22×3, trackers 3×3)`.
