@@ -24,7 +24,7 @@ pub mod prelude {
     #[cfg(feature = "plugin")]
     pub use bevy_sage::prelude::*;
     pub use sage_body::{Joint, NUM_JOINTS, Skeleton};
-    pub use sage_model::{Estimator, FastModel};
+    pub use sage_model::{Engine, Estimator, FastModel};
     pub use sage_motion::{Clip, features::SparseFeatures, recording::Recording};
     pub use sage_solve::{SolveSettings, Solver};
 }

@@ -45,6 +45,12 @@
 //! 7. [`SageSystems::Apply`] updates [`BodyPose`], interpolates between model steps for the
 //!    frame's time, and writes the joints' `Transform`s (propagated in `PostUpdate`).
 //!
+//! The estimator is whatever weight file the plugin is given ([`SagePlugin::with_model`]): SAGE
+//! (the default, bundled) or the project's regression baseline (`sage train baseline`), told
+//! apart by the file's metadata ([`sage_model::Engine`]). With the baseline, steps 2 and 3 do
+//! nothing, step 4 is its single forward pass and step 5 passes it through (it has no refiner);
+//! everything else is the same. `docs/plugin.md` says when to pick which.
+//!
 //! Order your systems that move trackers `.before(SageSystems::Gather)` and systems that read
 //! [`BodyPose`] `.after(SageSystems::Apply)`.
 //!
@@ -86,7 +92,7 @@ pub use tracker::{
 
 use bevy::ecs::schedule::{InternedScheduleLabel, ScheduleLabel};
 use bevy::prelude::*;
-use sage_model::FastModel;
+use sage_model::Engine;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -115,8 +121,8 @@ pub enum ModelSource {
     File(PathBuf),
     /// Weight-file bytes, with a name for messages.
     Bytes(String, Arc<[u8]>),
-    /// An engine already loaded.
-    Loaded(Arc<FastModel>),
+    /// An engine already loaded (either kind: `Engine::from(fast_model)`).
+    Loaded(Arc<Engine>),
 }
 
 impl std::fmt::Debug for ModelSource {
@@ -126,7 +132,7 @@ impl std::fmt::Debug for ModelSource {
             Self::Bundled => write!(f, "Bundled"),
             Self::File(p) => write!(f, "File({})", p.display()),
             Self::Bytes(n, b) => write!(f, "Bytes({n}, {} bytes)", b.len()),
-            Self::Loaded(m) => write!(f, "Loaded({})", m.config.name),
+            Self::Loaded(m) => write!(f, "Loaded({})", m.name()),
         }
     }
 }
@@ -139,26 +145,28 @@ impl ModelSource {
             Self::Bundled => "bundled sage-cpu64-v1".into(),
             Self::File(p) => p.display().to_string(),
             Self::Bytes(n, _) => n.clone(),
-            Self::Loaded(m) => format!("loaded {}", m.config.name),
+            Self::Loaded(m) => format!("loaded {}", m.name()),
         }
     }
 
-    /// Loads the engine.
-    pub fn load(&self) -> Result<Arc<FastModel>, String> {
+    /// Loads the engine: a SAGE weight file or a regression-baseline one (`sage train
+    /// baseline`), told apart by its metadata.
+    pub fn load(&self) -> Result<Arc<Engine>, String> {
         let r = match self {
             #[cfg(feature = "bundled-weights")]
-            Self::Bundled => sage_model::io::load_engine_from_bytes(BUNDLED_WEIGHTS, "bundled"),
-            Self::File(p) => sage_model::io::load_engine(p),
-            Self::Bytes(n, b) => sage_model::io::load_engine_from_bytes(b, n),
+            Self::Bundled => Engine::load_from_bytes(BUNDLED_WEIGHTS, "bundled"),
+            Self::File(p) => Engine::load(p),
+            Self::Bytes(n, b) => Engine::load_from_bytes(b, n),
             Self::Loaded(m) => return Ok(m.clone()),
         };
         r.map(Arc::new).map_err(|e| e.to_string())
     }
 }
 
-/// The loaded model (absent while none loaded: avatars then hold their rest or neutral pose).
+/// The loaded model (absent while none loaded: avatars then hold their rest or neutral pose):
+/// SAGE (the default) or the regression baseline, whichever the [`ModelSource`] held.
 #[derive(Resource, Clone)]
-pub struct SageModel(pub Arc<FastModel>);
+pub struct SageModel(pub Arc<Engine>);
 
 /// Plugin settings, as built.
 #[derive(Resource, Clone, Debug)]
@@ -204,7 +212,7 @@ impl Default for SagePlugin {
 }
 
 impl SagePlugin {
-    /// Weights from a file.
+    /// Weights from a file: a SAGE model or a regression baseline (`sage train baseline`).
     pub fn with_model(mut self, path: impl Into<PathBuf>) -> Self {
         self.model = ModelSource::File(path.into());
         self

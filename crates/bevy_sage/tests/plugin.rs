@@ -12,7 +12,7 @@ use sage_body::{
     NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
     model_to_bevy_pos, model_to_bevy_rot,
 };
-use sage_model::{Estimator, FastModel};
+use sage_model::{Engine, Estimator, FastModel};
 use sage_motion::features::TrackerFrame;
 use sage_motion::metrics::evaluate_sequence;
 use sage_motion::recording::Recording;
@@ -25,12 +25,18 @@ fn asset(p: &str) -> std::path::PathBuf {
         .join(p)
 }
 
-fn model() -> Arc<FastModel> {
+fn fast() -> Arc<FastModel> {
     static M: OnceLock<Arc<FastModel>> = OnceLock::new();
     M.get_or_init(|| {
         Arc::new(sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap())
     })
     .clone()
+}
+
+fn model() -> Arc<Engine> {
+    static M: OnceLock<Arc<Engine>> = OnceLock::new();
+    M.get_or_init(|| Arc::new(Engine::Sage((*fast()).clone())))
+        .clone()
 }
 
 fn recording(name: &str, frames: usize) -> Arc<Recording> {
@@ -44,17 +50,20 @@ fn app(hz: f64) -> App {
 }
 
 fn app_with(hz: f64, async_inference: bool) -> App {
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        TransformPlugin,
+    app_with_plugin(
+        hz,
         SagePlugin::default()
             .with_model_source(bevy_sage::ModelSource::Loaded(model()))
             .with_async_inference(async_inference),
-    ))
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
-        1.0 / hz,
-    )));
+    )
+}
+
+fn app_with_plugin(hz: f64, plugin: SagePlugin) -> App {
+    let mut app = App::new();
+    app.add_plugins((MinimalPlugins, TransformPlugin, plugin))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+            1.0 / hz,
+        )));
     app.finish();
     app.cleanup();
     app
@@ -103,7 +112,11 @@ fn run_collect(app: &mut App, avatar: Entity, updates: usize) -> Vec<BodyPose> {
 }
 
 fn reference(rec: &Recording, seed: u64) -> Vec<sage_model::PoseEstimate> {
-    let mut est = Estimator::new(model(), seed);
+    reference_on(model(), rec, seed)
+}
+
+fn reference_on(engine: Arc<Engine>, rec: &Recording, seed: u64) -> Vec<sage_model::PoseEstimate> {
+    let mut est = Estimator::with_engine(engine, seed);
     rec.frames
         .iter()
         .map(|f| {
@@ -228,7 +241,7 @@ fn shipped_weights_track_as_well_as_offline_eval() {
     // what `sage eval` computes for this clip: estimate_clip on the ground-truth features
     let gt = rec.ground_truth_clip(60.0).unwrap();
     let f = sage_motion::features::SparseFeatures::from_clip(&gt, &Skeleton::smpl_mean());
-    let offline: Vec<_> = sage_model::estimate_clip(&model(), &f, 10, 64, true)
+    let offline: Vec<_> = sage_model::estimate_clip(&fast(), &f, 10, 64, true)
         .unwrap()
         .iter()
         .map(|p| p.local_rotations)
@@ -922,4 +935,52 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
         "{}",
         b.positions[20].distance(left)
     );
+}
+
+/// The estimator seam: given a regression-baseline weight file (`sage train baseline` writes
+/// these; here one with seeded weights), the plugin runs it instead of SAGE, and every tick's
+/// pose is the baseline's streamed over the same trackers.
+#[test]
+fn a_regression_baseline_file_drives_the_avatar() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
+    let (_, vm) =
+        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
+    let path = dir.path().join("baseline.safetensors");
+    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    let rec = recording("12_01", 90);
+    let mut app = app_with_plugin(60.0, SagePlugin::default().with_model(&path));
+    let (avatar, _) = spawn_played_with(
+        &mut app,
+        rec.clone(),
+        avatar_settings(10).with_solve(SolveSettings::off()),
+    );
+    let mut reference = None;
+    let mut checked = 0;
+    let mut moved = 0.0f32;
+    for _ in 0..90 {
+        app.update();
+        // the weights load in the first update
+        let reference = reference.get_or_insert_with(|| {
+            let loaded = app.world().resource::<bevy_sage::SageModel>().0.clone();
+            assert_eq!(loaded.kind(), sage_model::io::WeightKind::Regression);
+            reference_on(loaded, &rec, 10)
+        });
+        let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        if body.source != PoseSource::Estimated {
+            continue;
+        }
+        let mut want = reference[body.tick as usize].local_rotations;
+        want[0] = model_to_bevy_rot(want[0]);
+        let d = max_quat_diff(&body.local_rotations, &want);
+        assert!(d < 1e-4, "tick {}: {d}", body.tick);
+        moved = moved.max(max_quat_diff(&body.local_rotations, &{
+            let mut r = reference[0].local_rotations;
+            r[0] = model_to_bevy_rot(r[0]);
+            r
+        }));
+        checked += 1;
+    }
+    assert!(checked >= 85, "{checked} ticks checked");
+    assert!(moved > 1e-3, "the pose follows the trackers");
 }

@@ -88,17 +88,14 @@ fn latency(model: &EvalModel, frames: usize) -> Result<(f64, String)> {
             "engine".into(),
         ),
         EvalModel::Regression(m) => (
-            crate::bench::regression_latency(m.as_ref(), frames)?.median,
+            crate::bench::regression_latency(m, frames)?.median,
             "engine".into(),
         ),
     })
 }
 
 fn parameters(model: &EvalModel) -> Result<usize> {
-    Ok(match model {
-        EvalModel::Sage(m) => sage_model::io::inference_parameters(&m.config)?,
-        EvalModel::Regression(m) => m.config.parameters()?,
-    })
+    Ok(model.inference_parameters()?)
 }
 
 pub fn run(a: CompareArgs) -> Result<()> {

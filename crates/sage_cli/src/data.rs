@@ -48,6 +48,10 @@ pub struct PrepareArgs {
     /// Output .sagedata file.
     #[arg(long)]
     pub out: PathBuf,
+    /// Low-pass every clip at this cutoff (Hz; zero-phase, rotations on the rotation manifold:
+    /// `sage_motion::smooth`), e.g. to train on less noisy targets.
+    #[arg(long)]
+    pub smooth: Option<f32>,
     /// Dataset tag of every clip (statistics and training mix by it); default: the output
     /// file's stem (`data/cmu.sagedata` → `cmu`).
     #[arg(long)]
@@ -334,7 +338,10 @@ fn prepare(a: PrepareArgs) -> Result<()> {
                     );
                 }
                 *conventions.entry(conv.clone()).or_default() += 1;
-                let mut c = c;
+                let mut c = match a.smooth {
+                    Some(hz) => sage_motion::smooth::smooth_clip(&c, hz),
+                    None => c,
+                };
                 c.dataset = tag.clone();
                 clips.push(c);
             }
@@ -366,9 +373,12 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         .collect();
     let d = Dataset {
         description: format!(
-            "SMPL-22 clips at 60 fps retargeted by sage_motion {} from {}",
+            "SMPL-22 clips at 60 fps retargeted by sage_motion {} from {}{}",
             env!("CARGO_PKG_VERSION"),
-            inputs.join(", ")
+            inputs.join(", "),
+            a.smooth
+                .map(|hz| format!(", low-passed at {hz} Hz (zero-phase)"))
+                .unwrap_or_default()
         ),
         clips,
     };

@@ -3,8 +3,6 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use sage_body::Skeleton;
-use sage_model::estimator::estimate_clip;
-use sage_model::io::WeightKind;
 use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
@@ -90,52 +88,8 @@ pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
     Ok(s)
 }
 
-/// A model `sage eval` can score: a SAGE model (inference engine) or the regression baseline.
-pub enum EvalModel {
-    /// SAGE.
-    Sage(Box<sage_model::FastModel>),
-    /// The AvatarPoser-style regression baseline (inference engine; no refiner).
-    Regression(Box<sage_model::fast::FastRegressor>),
-}
-
-impl EvalModel {
-    /// Loads either kind of weight file.
-    pub fn load(path: &std::path::Path) -> Result<Self> {
-        let file = path.display().to_string();
-        let bytes = std::fs::read(path).with_context(|| format!("reading {file}"))?;
-        Ok(match sage_model::io::weight_kind(&bytes, &file)? {
-            WeightKind::Sage => Self::Sage(Box::new(sage_model::io::load_engine_from_bytes(
-                &bytes, &file,
-            )?)),
-            WeightKind::Regression => Self::Regression(Box::new(
-                sage_model::io::load_regression_engine(&bytes, &file)?,
-            )),
-        })
-    }
-
-    /// The config's name.
-    pub fn name(&self) -> &str {
-        match self {
-            Self::Sage(m) => &m.config.name,
-            Self::Regression(m) => &m.config.name,
-        }
-    }
-
-    /// Poses of a whole feature sequence (the regression baseline has no refiner).
-    pub fn estimate(
-        &self,
-        f: &SparseFeatures,
-        seed: u64,
-        refiner: bool,
-    ) -> Result<Vec<sage_model::PoseEstimate>> {
-        Ok(match self {
-            Self::Sage(m) => estimate_clip(m, f, seed, 256, refiner)?,
-            Self::Regression(m) => {
-                sage_model::baseline::estimate_clip_regression(m.as_ref(), f, 256)?
-            }
-        })
-    }
-}
+/// A model `sage eval` can score: either kind of weight file ([`sage_model::Engine`]).
+pub type EvalModel = sage_model::Engine;
 
 /// Metrics of every clip of a split, and their mean. With `solve`, the model's poses go through
 /// the solve stage first (placed by the tracked head, as in the plugin); without, they are
@@ -160,7 +114,7 @@ pub fn evaluate(
             tf = HeadsetModel::default().apply(&tf).0;
         }
         let f = SparseFeatures::from_trackers(&tf);
-        let poses = model.estimate(&f, seed, refiner)?;
+        let poses = model.estimate_clip(&f, seed, 256, refiner)?;
         let mut pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
         // pose i is of clip frame i + 1
         let trackers: Vec<_> = tf[1..]

@@ -8,12 +8,14 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod compare;
+mod convert;
 mod data;
 mod diagnose;
 mod eval;
 mod infer;
 mod plot;
 mod record;
+mod scaling;
 mod train;
 mod train_data;
 
@@ -48,6 +50,11 @@ enum Command {
     /// Where a SAGE model loses accuracy: VQ-VAE ceiling, decoder on oracle latents, decoder on
     /// sampled latents (and a regression baseline) on the same held-out windows.
     Diagnose(diagnose::DiagnoseArgs),
+    /// Convert an official SAGE checkpoint (state dicts exported to safetensors) into a weight
+    /// file of ours.
+    ConvertOfficial(convert::ConvertArgs),
+    /// The data-scaling study's table and chart (docs/data-scaling.md) from its evaluation JSON.
+    Scaling(scaling::ScalingArgs),
 }
 
 fn main() -> Result<()> {
@@ -61,5 +68,7 @@ fn main() -> Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Diagnose(a) => diagnose::run(a),
+        Command::Scaling(a) => scaling::run(a),
+        Command::ConvertOfficial(a) => convert::run(a),
     }
 }

@@ -204,14 +204,28 @@ impl StreamState {
     /// First stage of a model step: slides the window by one feature frame, canonicalises it and
     /// draws the step's noise. Non-finite features are refused and leave the state unchanged.
     pub fn prepare(&mut self, cfg: &SageConfig, f: &[f32; FEATURE_DIM]) -> Result<PreparedStep> {
+        let noise = (cfg.window / 2, cfg.latent_dim, cfg.sampler.init_noise);
+        self.prepare_window(cfg.window, cfg.canonicalization, Some(noise), f)
+    }
+
+    /// [`Self::prepare`] for any model of `window` frames: `noise` is `(T/2, latent, scale)` of
+    /// a diffusion model, `None` for one that samples nothing (the noise vectors stay empty).
+    pub fn prepare_window(
+        &mut self,
+        window: usize,
+        canonicalization: crate::Canonicalization,
+        noise: Option<(usize, usize, f32)>,
+        f: &[f32; FEATURE_DIM],
+    ) -> Result<PreparedStep> {
         if f.iter().any(|v| !v.is_finite()) {
             candle_core::bail!("non-finite tracker features (state unchanged)");
         }
-        let (half, lat) = (cfg.window / 2, cfg.latent_dim);
-        let mut window = self.push(f, cfg.window);
-        let yaw = canonicalize(&mut window, cfg.canonicalization);
-        let (noise_upper, noise_lower) =
-            window_noise(self.seed, self.frames, half, lat, cfg.sampler.init_noise);
+        let mut window = self.push(f, window);
+        let yaw = canonicalize(&mut window, canonicalization);
+        let (noise_upper, noise_lower) = match noise {
+            Some((half, lat, scale)) => window_noise(self.seed, self.frames, half, lat, scale),
+            None => (Vec::new(), Vec::new()),
+        };
         self.frames += 1;
         Ok(PreparedStep {
             window,
@@ -285,14 +299,102 @@ pub fn pose_from_output(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEst
 /// Advances many streams by one frame each, in one batched pass (one avatar per stream): the
 /// stages [`StreamState::prepare`], [`FastModel::sample_upper`], [`FastModel::sample_lower`],
 /// [`FastModel::decode_last`], [`refine_batch`]. Non-finite input is refused with an error and
-/// leaves every stream unchanged.
+/// leaves every stream unchanged. [`crate::Engine::step_batch`] does the same for either kind
+/// of model.
 pub fn step_batch(
     model: &FastModel,
     ws: &mut Workspace,
     states: &mut [&mut StreamState],
     features: &[[f32; FEATURE_DIM]],
 ) -> Result<Vec<PoseEstimate>> {
-    let cfg = &model.config;
+    step_batch_with(model, ws, states, features)
+}
+
+/// The stages one model step goes through, for [`step_batch_with`].
+pub(crate) trait Stages {
+    fn prepare(&self, state: &mut StreamState, f: &[f32; FEATURE_DIM]) -> Result<PreparedStep>;
+    fn infer(
+        &self,
+        windows: &[f32],
+        b: usize,
+        up: &mut [f32],
+        lo: &mut [f32],
+        ws: &mut Workspace,
+    ) -> Vec<f32>;
+    fn refine(
+        &self,
+        ws: &mut Workspace,
+        states: &mut [&mut StreamState],
+        unrefined: &[f32],
+    ) -> Vec<f32>;
+    fn window(&self) -> usize;
+}
+
+impl Stages for FastModel {
+    fn prepare(&self, state: &mut StreamState, f: &[f32; FEATURE_DIM]) -> Result<PreparedStep> {
+        state.prepare(&self.config, f)
+    }
+    fn infer(
+        &self,
+        windows: &[f32],
+        b: usize,
+        up: &mut [f32],
+        lo: &mut [f32],
+        ws: &mut Workspace,
+    ) -> Vec<f32> {
+        self.sample_upper(windows, b, up, ws);
+        self.sample_lower(windows, b, up, lo, ws);
+        self.decode_last(windows, b, up, lo, ws)
+    }
+    fn refine(
+        &self,
+        ws: &mut Workspace,
+        states: &mut [&mut StreamState],
+        unrefined: &[f32],
+    ) -> Vec<f32> {
+        refine_batch(self, ws, states, unrefined)
+    }
+    fn window(&self) -> usize {
+        self.config.window
+    }
+}
+
+impl Stages for crate::Engine {
+    fn prepare(&self, state: &mut StreamState, f: &[f32; FEATURE_DIM]) -> Result<PreparedStep> {
+        crate::Engine::prepare(self, state, f)
+    }
+    fn infer(
+        &self,
+        windows: &[f32],
+        b: usize,
+        up: &mut [f32],
+        lo: &mut [f32],
+        ws: &mut Workspace,
+    ) -> Vec<f32> {
+        match self {
+            crate::Engine::Sage(m) => m.infer(windows, b, up, lo, ws),
+            crate::Engine::Regression(m) => m.forward_last(windows, b, ws),
+        }
+    }
+    fn refine(
+        &self,
+        ws: &mut Workspace,
+        states: &mut [&mut StreamState],
+        unrefined: &[f32],
+    ) -> Vec<f32> {
+        self.refine_batch(ws, states, unrefined)
+    }
+    fn window(&self) -> usize {
+        crate::Engine::window(self)
+    }
+}
+
+pub(crate) fn step_batch_with<M: Stages + ?Sized>(
+    model: &M,
+    ws: &mut Workspace,
+    states: &mut [&mut StreamState],
+    features: &[[f32; FEATURE_DIM]],
+) -> Result<Vec<PoseEstimate>> {
     if states.len() != features.len() {
         candle_core::bail!(
             "{} streams but {} feature frames",
@@ -310,21 +412,19 @@ pub fn step_batch(
     if b == 0 {
         return Ok(Vec::new());
     }
-    let mut windows = Vec::with_capacity(b * cfg.window * FEATURE_DIM);
+    let mut windows = Vec::with_capacity(b * model.window() * FEATURE_DIM);
     let mut yaws = Vec::with_capacity(b);
     let mut up = Vec::new();
     let mut lo = Vec::new();
     for (s, f) in states.iter_mut().zip(features) {
-        let p = s.prepare(cfg, f)?;
+        let p = model.prepare(s, f)?;
         windows.extend(p.window);
         yaws.push(p.yaw);
         up.extend(p.noise_upper);
         lo.extend(p.noise_lower);
     }
-    model.sample_upper(&windows, b, &mut up, ws);
-    model.sample_lower(&windows, b, &up, &mut lo, ws);
-    let unrefined = model.decode_last(&windows, b, &up, &lo, ws);
-    let refined = refine_batch(model, ws, states, &unrefined);
+    let unrefined = model.infer(&windows, b, &mut up, &mut lo, ws);
+    let refined = model.refine(ws, states, &unrefined);
     Ok((0..b)
         .map(|i| {
             to_pose(
@@ -336,18 +436,27 @@ pub fn step_batch(
         .collect())
 }
 
-/// Streaming inference for one avatar.
+/// Streaming inference for one avatar, on either kind of model ([`crate::Engine`]).
 #[derive(Clone, Debug)]
 pub struct Estimator {
-    model: Arc<FastModel>,
+    model: Arc<crate::Engine>,
     ws: Workspace,
     /// The stream state.
     pub state: StreamState,
 }
 
 impl Estimator {
-    /// A new stream on `model`, sampling with `seed`.
+    /// A new stream on a SAGE `model`, sampling with `seed` (the engine's weights are copied
+    /// once into an [`crate::Engine`]).
     pub fn new(model: Arc<FastModel>, seed: u64) -> Self {
+        let engine = Arc::new(crate::Engine::Sage(
+            Arc::try_unwrap(model).unwrap_or_else(|m| (*m).clone()),
+        ));
+        Self::with_engine(engine, seed)
+    }
+
+    /// A new stream on any engine (SAGE or the regression baseline), sampling with `seed`.
+    pub fn with_engine(model: Arc<crate::Engine>, seed: u64) -> Self {
         Self {
             model,
             ws: Workspace::default(),
@@ -355,15 +464,15 @@ impl Estimator {
         }
     }
 
-    /// The model.
-    pub fn model(&self) -> &FastModel {
+    /// The engine.
+    pub fn engine(&self) -> &crate::Engine {
         &self.model
     }
 
     /// One feature frame in, one pose out.
     pub fn push_features(&mut self, f: &[f32; FEATURE_DIM]) -> Result<PoseEstimate> {
-        let mut v = step_batch(
-            &self.model,
+        let mut v = step_batch_with(
+            &*self.model,
             &mut self.ws,
             &mut [&mut self.state],
             std::slice::from_ref(f),

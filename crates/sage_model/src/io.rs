@@ -16,8 +16,11 @@
 //! | `*.pos.0.pe` | — (dropped) | positional encodings are computed, not stored |
 //! | everything else | unchanged | |
 //!
-//! One unverified assumption for official checkpoints: the diffusion `down_dim` input is taken
-//! as `[latent | condition]` (the listing gives its width, 896, not the order).
+//! Names are not all: the official denoisers feed `down_dim` with `[condition | latent]`, ours
+//! with `[latent | condition]`, so an official checkpoint converted by names alone loads without
+//! a complaint and samples wrong latents. [`crate::official::convert`] (`sage convert-official`)
+//! also moves those columns; verified against the official code's outputs at every stage
+//! (`tests/official.rs`).
 
 use crate::config::SageConfig;
 use crate::model::SageModel;

@@ -30,5 +30,6 @@ pub mod reference;
 pub mod retarget;
 pub mod sanity;
 pub mod skeleton_map;
+pub mod smooth;
 
 pub use clip::{Clip, MODEL_FPS};

@@ -203,7 +203,7 @@ pub(crate) fn gather(
         let Some(model) = model.as_ref() else {
             continue;
         };
-        let cfg = &model.0.config;
+        let engine = &*model.0;
         // the model waits for the head, and for a hand only while its samples keep coming
         // (a hand silent for more than two model steps is extrapolated until it counts as
         // lost, instead of stalling the whole body)
@@ -262,7 +262,7 @@ pub(crate) fn gather(
             let stream = rt.stream.as_mut().expect("set above");
             let prepared = stream
                 .features(&frame)
-                .and_then(|f| stream.prepare(cfg, &f));
+                .and_then(|f| engine.prepare(stream, &f));
             let prepared = match prepared {
                 Ok(p) => p,
                 Err(e) => {

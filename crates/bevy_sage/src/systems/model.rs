@@ -7,7 +7,7 @@ use super::*;
 fn model_stage(
     model: Option<Res<SageModel>>,
     mut batch: ResMut<StepBatch>,
-    f: impl FnOnce(&sage_model::FastModel, &mut StepBatch, usize),
+    f: impl FnOnce(&sage_model::Engine, &mut StepBatch, usize),
 ) {
     let (Some(model), n) = (model, batch.jobs.len()) else {
         return;
@@ -44,7 +44,7 @@ pub(crate) fn decode(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
 /// The refiner over this frame's steps, round by round (an avatar's steps in order), each round
 /// batching every avatar.
 fn refine_rounds(
-    model: &sage_model::FastModel,
+    model: &sage_model::Engine,
     ws: &mut Workspace,
     jobs: &[Job],
     unrefined: &[f32],
@@ -71,7 +71,7 @@ fn refine_rounds(
             .iter()
             .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
             .collect();
-        let y = refine_batch(model, ws, &mut st, &x);
+        let y = model.refine_batch(ws, &mut st, &x);
         for (k, &i) in idx.iter().enumerate() {
             refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
         }

@@ -1,0 +1,49 @@
+#!/bin/bash
+# docs/data-scaling.md: SAGE (cpu-64) and the regression baseline trained on CMU plus 25, 50 and
+# 100 % of the Bandai-Namco-2 train split (CC BY-NC 4.0: these runs are studies, never the bundled
+# weights), each evaluated on the CMU and the Bandai-2 test splits, clean, with the headset model,
+# and solved. The CMU-only points are the shipped v1 and runs/baseline (scripts/baseline.sh).
+# Needs data/cmu.sagedata and data/bandai2.sagedata (scripts/bandai2.sh). THREADS per run
+# (default 2, the faster for one job; two jobs of THREADS=1 side by side do 1.6× the work: docs/training.md); `--resume` everywhere, so rerunning continues where a stopped session
+# left off (within one machine: runs/ does not outlive it). RUNS="sage-b25 base-b100" picks runs.
+# SCALE (default 1) is --max-data-scale: 1 trains every size for exactly the shipped schedule's
+# steps (equal compute, about 1.5-1.75 h per run on one thread, so two runs fit beside each other
+# in one session and the CMU-only points are the shipped v1 and runs/baseline); 4 lets the
+# schedule grow with the data (up to 7 h per run).
+# (the body is one function, read whole before it runs: editing this file during a run is safe)
+main() {
+  . "$(dirname "$0")/common.sh"
+  export RAYON_NUM_THREADS=${THREADS:-2}
+  local scale="--max-data-scale ${SCALE:-1}"
+  local data="--data data/cmu.sagedata --data data/bandai2.sagedata --split data/split.toml --split data/bandai2-split.toml"
+  local runs=${RUNS:-"base-b100 sage-b100 base-b25 sage-b25 base-b50 sage-b50"} r out f
+  for r in $runs; do
+    out=runs/scale-$r
+    f=${r#*-b}
+    f=$(python3 -c "print($f / 100)")
+    echo "=== $r: start $(date)"
+    case $r in
+      sage-*) $S train all --preset cpu-64 $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
+      base-*) $S train baseline $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
+    esac
+    echo "=== $r: trained $(date)"
+    mkdir -p docs/data-scaling/$r && cp $out/*.png docs/data-scaling/$r/   # loss curves
+    evals $out docs/data-scaling/$r
+  done
+  [ -n "$NO_CMU_ONLY" ] && return 0
+  evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0
+  if [ -d runs/baseline ]; then evals runs/baseline docs/data-scaling/base-b0; fi
+}
+# evals WEIGHTS [PREFIX]: CMU and Bandai-2 test splits, clean / noise / solved, JSON per eval
+evals() {
+  local w=$1 p=${2:-$1/eval} d
+  [ -d "$w" ] && w=$w/weights.safetensors
+  for d in cmu bandai2; do
+    local split=data/split.toml
+    [ $d = bandai2 ] && split=data/bandai2-split.toml
+    [ -f "$p-$d.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --json "$p-$d.json"
+    [ -f "$p-$d-noise.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --noise --json "$p-$d-noise.json"
+    [ -f "$p-$d-solve.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --solve --json "$p-$d-solve.json"
+  done
+}
+main "$@"; exit
