@@ -29,6 +29,7 @@ main() {
     echo "=== $r: trained $(date)"
     mkdir -p docs/data-scaling/$r && cp $out/*.png docs/data-scaling/$r/   # loss curves
     evals $out docs/data-scaling/$r
+    case $r in sage-*) norefiner $out docs/data-scaling/$r ;; esac
   done
   [ -n "$NO_CMU_ONLY" ] && return 0
   evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0
@@ -44,6 +45,15 @@ evals() {
     [ -f "$p-$d.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --json "$p-$d.json"
     [ -f "$p-$d-noise.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --noise --json "$p-$d-noise.json"
     [ -f "$p-$d-solve.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --solve --json "$p-$d-solve.json"
+  done
+}
+# norefiner WEIGHTS PREFIX: the paper's refiner claim, clean, both test splits
+norefiner() {
+  local d split
+  for d in cmu bandai2; do
+    split=data/split.toml
+    [ $d = bandai2 ] && split=data/bandai2-split.toml
+    [ -f "$2-$d-norefiner.json" ] || $S eval --weights "$1/weights.safetensors" --data data/$d.sagedata --split-file $split --split test --no-refiner --json "$2-$d-norefiner.json"
   done
 }
 main "$@"; exit

@@ -166,7 +166,9 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                 if pts.is_empty() {
                     continue;
                 }
-                let style = colour.stroke_width(if dashed { 1 } else { 3 });
+                // MPJPE: thick line, filled dots; Lower PE: thin dashed line, open dots
+                let width = if dashed { 1 } else { 3 };
+                let style = colour.stroke_width(width);
                 let series = if dashed {
                     c.draw_series(DashedLineSeries::new(pts.clone(), 8, 5, style))?
                 } else {
@@ -175,13 +177,31 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                 series
                     .label(format!("{name}: {label}"))
                     .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                        let dot = if dashed {
+                            colour.stroke_width(2)
+                        } else {
+                            colour.filled()
+                        };
+                        EmptyElement::at((x, y))
+                            + PathElement::new(vec![(0, 0), (22, 0)], colour.stroke_width(width))
+                            + Circle::new((11, 0), 4, dot)
                     });
-                c.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
+                let dot = if dashed {
+                    colour.stroke_width(2)
+                } else {
+                    colour.filled()
+                };
+                c.draw_series(pts.iter().map(|&p| Circle::new(p, 5, dot)))?;
             }
         }
+        // where the lines are not: CMU's errors sit high, Bandai-2's fall to the right
+        let corner = if s == "cmu" {
+            SeriesLabelPosition::LowerRight
+        } else {
+            SeriesLabelPosition::UpperRight
+        };
         c.configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(corner)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(("sans-serif", 13))
