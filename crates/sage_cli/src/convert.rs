@@ -49,6 +49,15 @@ pub fn run(a: ConvertArgs) -> Result<()> {
         .with_context(|| format!("reading {}", a.input.display()))?;
     let (tensors, report) = sage_model::official::convert(&official, &cfg, true)
         .with_context(|| format!("converting {}", a.input.display()))?;
+    // build both the candle modules and the engine before anything is written
+    let vb = candle_nn::VarBuilder::from_tensors(
+        tensors.clone(),
+        candle_core::DType::F32,
+        &candle_core::Device::Cpu,
+    );
+    sage_model::SageModel::new(&cfg, vb)
+        .context("building the model from the converted tensors")?;
+    sage_model::FastModel::new(&cfg, &tensors).context("building the inference engine")?;
     sage_model::io::save(&a.out, &cfg, &tensors)?;
     // read back as every loader will
     sage_model::io::load_engine(&a.out)
