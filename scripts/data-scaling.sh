@@ -40,20 +40,21 @@ evals() {
   local w=$1 p=${2:-$1/eval} d
   [ -d "$w" ] && w=$w/weights.safetensors
   for d in cmu bandai2; do
-    local split=data/split.toml
-    [ $d = bandai2 ] && split=data/bandai2-split.toml
-    [ -f "$p-$d.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --json "$p-$d.json"
-    [ -f "$p-$d-noise.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --noise --json "$p-$d-noise.json"
-    [ -f "$p-$d-solve.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --solve --json "$p-$d-solve.json"
+    local split=data/split.toml m=""
+    # Bandai-2 is CC BY-NC: only its means are committed, no per-clip rows
+    [ $d = bandai2 ] && split=data/bandai2-split.toml m=--json-means-only
+    [ -f "$p-$d.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test $m --json "$p-$d.json"
+    [ -f "$p-$d-noise.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --noise $m --json "$p-$d-noise.json"
+    [ -f "$p-$d-solve.json" ] || $S eval --weights "$w" --data data/$d.sagedata --split-file $split --split test --solve $m --json "$p-$d-solve.json"
   done
 }
 # norefiner WEIGHTS PREFIX: the paper's refiner claim, clean, both test splits
 norefiner() {
   local d split
   for d in cmu bandai2; do
-    split=data/split.toml
-    [ $d = bandai2 ] && split=data/bandai2-split.toml
-    [ -f "$2-$d-norefiner.json" ] || $S eval --weights "$1/weights.safetensors" --data data/$d.sagedata --split-file $split --split test --no-refiner --json "$2-$d-norefiner.json"
+    split=data/split.toml m=""
+    [ $d = bandai2 ] && split=data/bandai2-split.toml m=--json-means-only
+    [ -f "$2-$d-norefiner.json" ] || $S eval --weights "$1/weights.safetensors" --data data/$d.sagedata --split-file $split --split test --no-refiner $m --json "$2-$d-norefiner.json"
   done
 }
 main "$@"; exit

@@ -67,6 +67,10 @@ pub struct EvalArgs {
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Only the mean metrics in `--json`, no per-clip rows (for data whose licence keeps
+    /// anything derived clip by clip out of the repository, e.g. Bandai-Namco-2).
+    #[arg(long)]
+    pub json_means_only: bool,
 }
 
 /// Solve settings from `--solve-without` names.
@@ -247,9 +251,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if let Some(j) = &a.json {
         std::fs::write(
             j,
-            serde_json::to_string_pretty(
-                &serde_json::json!({"label": label, "mean": mean, "per_sequence": per}),
-            )?,
+            serde_json::to_string_pretty(&if a.json_means_only {
+                serde_json::json!({"label": label, "mean": mean})
+            } else {
+                serde_json::json!({"label": label, "mean": mean, "per_sequence": per})
+            })?,
         )?;
     }
     Ok(())
