@@ -25,15 +25,37 @@ main() {
     case $r in
       sage-*) $S train all --preset cpu-64 $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
       base-*) $S train baseline $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
+      # claim 1 at this size: the stratified run's VQ-VAEs and upper diffusion (which do not
+      # depend on stratification), then the lower diffusion unconditioned on the upper latent and
+      # the stages after it trained from fresh parameters (its weight file holds the stratified ones)
+      par-*) parallel runs/scale-sage-b${r#*-b} $out "$data --subset bandai2=$f $scale" || return 1 ;;
+      # claim 3: one full-body VQ-VAE and one diffusion model
+      nodis-*) $S train all --preset cpu-64 --no-disentanglement $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
     esac
     echo "=== $r: trained $(date)"
     mkdir -p docs/data-scaling/$r && cp $out/*.png docs/data-scaling/$r/   # loss curves
     evals $out docs/data-scaling/$r
-    case $r in sage-*) norefiner $out docs/data-scaling/$r ;; esac
+    case $r in base-*) ;; *) norefiner $out docs/data-scaling/$r ;; esac
   done
   [ -n "$NO_CMU_ONLY" ] && return 0
   evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0
   if [ -d runs/baseline ]; then evals runs/baseline docs/data-scaling/base-b0; fi
+}
+# parallel SRC OUT "DATA ARGS": the parallel-diffusion ablation from SRC's first three stages
+parallel() {
+  local src=$1 out=$2 d=$3 st
+  [ -f $src/diffusion-upper.done.json ] || { echo "$src: no trained upper diffusion"; return 1; }
+  if [ ! -d $out ]; then
+    mkdir -p $out
+    cp $src/weights.safetensors $out/
+    for st in vqvae-upper vqvae-lower diffusion-upper; do cp $src/$st.* $out/; done
+  fi
+  for st in diffusion-lower decoder finetune refiner; do
+    [ -f $out/$st.done.json ] && continue
+    local fresh=--fresh
+    [ $st = finetune ] && fresh=""
+    $S train $st --parallel-diffusion $fresh $d --out $out --resume || return 1
+  done
 }
 # evals WEIGHTS [PREFIX]: CMU and Bandai-2 test splits, clean / noise / solved, JSON per eval
 evals() {

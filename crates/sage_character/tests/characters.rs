@@ -1,0 +1,350 @@
+//! Every test character (assets/characters, CC0) bound and driven over a recording: mapped bones
+//! point where the SMPL pose's bones point, the wrists meet their trackers after the solve, no
+//! joint goes below the ground, nothing is NaN.
+
+use glam::{Quat, Vec3};
+use sage_body::skeleton::PARENTS;
+use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics};
+use sage_character::{CharacterRig, CharacterSource, Facing, PoseTargets};
+use sage_motion::recording::Recording;
+use sage_solve::{FootClearance, JointTarget, SolveInput, SolveSettings, Solver};
+use std::path::PathBuf;
+
+fn assets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets")
+}
+
+fn character(name: &str) -> PathBuf {
+    let a = assets().join("characters");
+    match name {
+        "kaykit" => a.join("kaykit-mannequin/manny_med_mod.gltf"),
+        "robot" => a.join("robot-expressive/RobotExpressive.glb"),
+        "male" => a.join("male-base-mesh/male_base_mesh.glb"),
+        "vrm" => a.join("vrm0-sphere-fixture/sphere.vrm"),
+        "mannequin" => assets().join("mannequin/wooden_mannequin.glb"),
+        _ => unreachable!(),
+    }
+}
+
+/// SMPL children whose direction from their parent is checked (limbs, spine, neck).
+fn checked_pairs(rig: &CharacterRig) -> Vec<(usize, usize)> {
+    (1..NUM_JOINTS)
+        .filter_map(|c| {
+            let p = PARENTS[c]?;
+            // the direct SMPL bone, both ends the character's own bones; the pelvis has three
+            // children, only the spine is aimed
+            let aimed = !matches!(
+                (p, c),
+                (0, 1) | (0, 2) | (9, 13) | (9, 14) | (7, 10) | (8, 11)
+            );
+            (aimed && rig.map.bones[p].is_some() && rig.map.bones[c].is_some()).then_some((p, c))
+        })
+        .collect()
+}
+
+struct Report {
+    worst_dir_deg: f32,
+    worst_pair: (usize, usize),
+    worst_follow_mm: f32,
+    wrists_on: usize,
+    max_stretch: f32,
+    worst_wrist_mm: f32,
+    lowest_joint: f32,
+    frames: usize,
+}
+
+fn drive(rig: &CharacterRig, rec: &Recording) -> Report {
+    let w = rig.body_to_scene;
+    let smpl = Skeleton::smpl_mean();
+    // the user is the recording's performer (SMPL mean); the character is scaled to meet its head
+    let user_head = smpl.head_height() + 0.02;
+    let s = user_head / rig.head_height;
+    let skel = rig.skeleton.scaled(s);
+    let feet = FootClearance {
+        toe: rig.soles.toe * s,
+        ankle: rig.soles.ankle * s,
+    };
+    let pairs = checked_pairs(rig);
+    let mut solver = Solver::new();
+    let settings = SolveSettings::default();
+    let mut r = Report {
+        worst_dir_deg: 0.0,
+        worst_pair: (0, 0),
+        worst_follow_mm: 0.0,
+        wrists_on: 0,
+        max_stretch: 0.0,
+        worst_wrist_mm: 0.0,
+        lowest_joint: f32::INFINITY,
+        frames: 0,
+    };
+    let to_world = |p: Vec3| (w.inverse() * p) * s;
+    for f in &rec.frames {
+        let gt = f.ground_truth.as_ref().expect("ground truth");
+        let local = gt.local_rotations;
+        // 1. the retarget alone: bone directions against the SMPL pose's
+        let fk = forward_kinematics(&smpl, &local, Vec3::ZERO);
+        let pose = rig.pose(&fk.global_rotations, Vec3::ZERO, None);
+        for &(p, c) in &pairs {
+            let want = (fk.positions[c] - fk.positions[p]).normalize();
+            let (bp, bc) = (rig.map.bones[p].unwrap(), rig.map.bones[c].unwrap());
+            let got = (w.inverse() * (pose.positions[bc] - pose.positions[bp])).normalize();
+            let deg = want.dot(got).clamp(-1.0, 1.0).acos().to_degrees();
+            if deg > r.worst_dir_deg {
+                r.worst_dir_deg = deg;
+                r.worst_pair = (p, c);
+            }
+        }
+        // 2. the solve on the character's skeleton, then the character's own arms and legs
+        let mut l = local;
+        rig.share_missing(&mut l);
+        let rel = forward_kinematics(&skel, &l, Vec3::ZERO);
+        let pelvis = f.poses[0].position - rel.positions[15];
+        let target = |k: usize| JointTarget {
+            position: f.poses[k].position,
+            rotation: f.poses[k].rotation,
+            weight: 1.0,
+        };
+        let input = SolveInput {
+            skeleton: &skel,
+            scale: s * rig.head_height / user_head,
+            local: l,
+            pelvis,
+            head: Some(target(0)),
+            wrists: [Some(target(1)), Some(target(2))],
+            feet,
+            dt: 1.0 / 60.0,
+        };
+        let flat = sage_body::ground::FlatGround { height: 0.0 };
+        let out = solver.solve(&input, &flat, &settings);
+        // the character's own arms go to the trackers themselves (the skeleton's solve may be
+        // short of them on other proportions), its legs to the solved ankles
+        let targets = PoseTargets {
+            floor: Some(0.0),
+            ..PoseTargets::new(
+                [1, 2].map(|k| f.poses[k].position / s),
+                [7, 8].map(|j| out.positions[j] / s),
+            )
+        };
+        let pose = rig.pose(&out.global, out.pelvis / s, Some(&targets));
+        for (k, p) in pose.positions.iter().enumerate() {
+            assert!(p.is_finite(), "joint {k} not finite");
+            assert!(pose.rotations[k].is_finite());
+        }
+        for &x in &pose.stretch {
+            r.max_stretch = r.max_stretch.max((x - 1.0).abs());
+        }
+        for (i, j) in [20usize, 21].into_iter().enumerate() {
+            let got = to_world(pose.positions[rig.map.bones[j].unwrap()]);
+            let mm = (got - f.poses[i + 1].position).length() * 1000.0;
+            r.worst_wrist_mm = r.worst_wrist_mm.max(mm);
+            if mm <= 1.0 {
+                r.wrists_on += 1;
+            }
+            let skeleton_mm = (out.positions[j] - f.poses[i + 1].position).length() * 1000.0;
+            r.worst_follow_mm = r.worst_follow_mm.max(skeleton_mm);
+        }
+        let body = rig.map.bones[0].unwrap();
+        for k in 0..pose.positions.len() {
+            if rig.source.descends_from(k, body) {
+                r.lowest_joint = r.lowest_joint.min(to_world(pose.positions[k]).y);
+            }
+        }
+        r.frames += 1;
+    }
+    r
+}
+
+fn recording() -> Recording {
+    Recording::from_path(assets().join("recordings/05_09.sagerec")).expect("recording")
+}
+
+fn check(name: &str, facing: Facing) -> CharacterRig {
+    let rig =
+        CharacterRig::from_path(character(name), None).unwrap_or_else(|e| panic!("{name}: {e}"));
+    assert_eq!(rig.facing, facing, "{name} faces {:?}", rig.facing);
+    let r = drive(&rig, &recording());
+    println!(
+        "{name}: {} via {}, faces {:?}, arms {:.0}° below horizontal, {} frames: worst bone direction {:.3}° ({:?}), wrists on their trackers (≤ 1 mm) {:.1} % of the time, worst {:.1} mm, the solved skeleton's worst {:.1} mm, largest stretch {:.3}, lowest joint {:.4} m",
+        rig.source.origin,
+        rig.map.convention,
+        rig.facing,
+        rig.arm_angle,
+        r.frames,
+        r.worst_dir_deg,
+        r.worst_pair,
+        100.0 * r.wrists_on as f32 / (2 * r.frames) as f32,
+        r.worst_wrist_mm,
+        r.worst_follow_mm,
+        r.max_stretch,
+        r.lowest_joint
+    );
+    assert!(r.frames > 100);
+    assert!(
+        r.worst_dir_deg <= 2.0,
+        "{name}: a bone {:.2}° off the SMPL pose's",
+        r.worst_dir_deg
+    );
+    assert!(
+        r.worst_wrist_mm <= 1.0,
+        "{name}: a wrist {:.2} mm off its tracker",
+        r.worst_wrist_mm
+    );
+    assert!(
+        r.lowest_joint >= -0.001,
+        "{name}: a joint {:.3} m below the ground",
+        r.lowest_joint
+    );
+    rig
+}
+
+#[test]
+fn kaykit_mannequin() {
+    let rig = check("kaykit", Facing::PosZ);
+    assert_eq!(rig.map.convention, "humanoid");
+    // the wrist joint, not the extra hand joint below it; no neck, no collars
+    assert_eq!(
+        rig.source.joints[rig.map.bones[20].unwrap()].name,
+        "wrist.l"
+    );
+    assert!(rig.missing[12] && rig.missing[13] && rig.missing[14]);
+    assert!(rig.arm_angle.abs() < 5.0);
+}
+
+#[test]
+fn robot_expressive() {
+    let rig = check("robot", Facing::PosZ);
+    // the legs hang from Body, the parent of Hips; the IK feet hang from the root
+    assert_eq!(rig.source.joints[rig.map.bones[0].unwrap()].name, "Body");
+    assert!(rig.map.detached[7] && rig.map.detached[8]);
+    assert!(rig.weights_need_normalising);
+    // the reference comes from the inverse bind matrices (a T-pose), not the node rest (arms down)
+    assert!(rig.arm_angle.abs() < 10.0, "arms {}°", rig.arm_angle);
+    for helper in ["PoleTarget.L", "PoleTarget.R", "Bone"] {
+        let k = rig.source.joint_named(helper).unwrap();
+        assert!(!rig.map.bones.contains(&Some(k)), "{helper} mapped");
+    }
+}
+
+#[test]
+fn male_base_mesh_rigify_a_pose() {
+    let rig = check("male", Facing::PosX);
+    assert_eq!(rig.map.convention, "rigify");
+    assert!(
+        rig.arm_angle > 40.0 && rig.arm_angle < 70.0,
+        "A-pose: {}°",
+        rig.arm_angle
+    );
+}
+
+#[test]
+fn vrm0_fixture() {
+    let rig = check("vrm", Facing::NegZ);
+    assert_eq!(rig.map.convention, "vrm0");
+    assert!(
+        rig.map.bones.iter().all(Option::is_some),
+        "all 22 bones found"
+    );
+}
+
+#[test]
+fn the_wooden_mannequin_through_the_generic_path() {
+    let rig = check("mannequin", Facing::PosZ);
+    assert_eq!(rig.map.convention, "smpl");
+    assert!(rig.map.bones.iter().all(Option::is_some));
+}
+
+/// The KayKit file with its bones renamed.
+fn renamed(renames: &[(&str, &str)]) -> Result<CharacterRig, sage_character::BindError> {
+    let path = character("kaykit");
+    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    for n in j["nodes"].as_array_mut().unwrap() {
+        if let Some(name) = n["name"].as_str()
+            && let Some((_, to)) = renames.iter().find(|(from, _)| *from == name)
+        {
+            n["name"] = serde_json::Value::String((*to).to_string());
+        }
+    }
+    let bytes = serde_json::to_vec(&j).unwrap();
+    let src = CharacterSource::from_slice(&bytes, "renamed kaykit", path.parent())?;
+    CharacterRig::bind(src, None)
+}
+
+#[test]
+fn mixamo_names_are_detected() {
+    let m = |s: &str| format!("mixamorig:{s}");
+    let names: Vec<(&str, String)> = vec![
+        ("hips", m("Hips")),
+        ("spine", m("Spine")),
+        ("chest", m("Spine2")),
+        ("head", m("Head")),
+        ("upperleg.l", m("LeftUpLeg")),
+        ("upperleg.r", m("RightUpLeg")),
+        ("lowerleg.l", m("LeftLeg")),
+        ("lowerleg.r", m("RightLeg")),
+        ("foot.l", m("LeftFoot")),
+        ("foot.r", m("RightFoot")),
+        ("toes.l", m("LeftToeBase")),
+        ("toes.r", m("RightToeBase")),
+        ("upperarm.l", m("LeftArm")),
+        ("upperarm.r", m("RightArm")),
+        ("lowerarm.l", m("LeftForeArm")),
+        ("lowerarm.r", m("RightForeArm")),
+        ("wrist.l", m("LeftHand")),
+        ("wrist.r", m("RightHand")),
+        ("hand.l", m("LeftHandMiddle1")),
+        ("hand.r", m("RightHandMiddle1")),
+    ];
+    let r: Vec<(&str, &str)> = names.iter().map(|(a, b)| (*a, b.as_str())).collect();
+    let rig = renamed(&r).unwrap();
+    assert_eq!(rig.map.convention, "mixamo");
+    assert_eq!(
+        rig.source.joints[rig.map.bones[20].unwrap()].name,
+        "mixamorig:LeftHand"
+    );
+    assert_eq!(
+        rig.source.joints[rig.map.bones[9].unwrap()].name,
+        "mixamorig:Spine2"
+    );
+    let rep = drive(&rig, &recording());
+    assert!(rep.worst_wrist_mm <= 1.0 && rep.worst_dir_deg <= 2.0);
+}
+
+#[test]
+fn a_rig_without_a_required_bone_is_refused_by_name() {
+    let e = renamed(&[("lowerarm.l", "blob")]).unwrap_err().to_string();
+    assert!(e.contains("left_elbow"), "{e}");
+}
+
+#[test]
+fn a_map_with_swapped_sides_is_refused() {
+    let dir = tempdir();
+    let map = dir.join("swap.toml");
+    std::fs::write(&map, "[bones]\nleft_shoulder = \"upperarm.r\"\nright_shoulder = \"upperarm.l\"\nleft_elbow = \"lowerarm.r\"\nright_elbow = \"lowerarm.l\"\nleft_wrist = \"wrist.r\"\nright_wrist = \"wrist.l\"\n").unwrap();
+    let m = sage_character::BoneMapFile::from_path(&map).unwrap();
+    let e = CharacterRig::from_path(character("kaykit"), Some(&m))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("opposite sides"), "{e}");
+}
+
+fn tempdir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sage-character-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn the_rest_pose_is_the_reference_t_pose() {
+    // identity SMPL rotations give the reference pose: every mapped bone at its reference
+    let rig = CharacterRig::from_path(character("male"), None).unwrap();
+    let pose = rig.pose(&[Quat::IDENTITY; NUM_JOINTS], Vec3::ZERO, None);
+    for j in 0..NUM_JOINTS {
+        if let Some(k) = rig.map.bones[j] {
+            let (q, _) = rig.reference(k);
+            assert!(
+                pose.global_rotations[k].angle_between(q) < 1e-3,
+                "joint {j}"
+            );
+        }
+    }
+}
