@@ -39,6 +39,12 @@ struct Args {
     /// Seconds for `--screenshot`.
     #[arg(long, default_value_t = 4.0)]
     at: f64,
+    /// Drive your own character (a humanoid .glb / .gltf / .vrm) instead of the mannequin.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// A bone map file for `--model` (see examples/character.rs).
+    #[arg(long)]
+    map: Option<PathBuf>,
 }
 
 /// What the player asks for this frame.
@@ -78,6 +84,10 @@ struct Body {
 fn main() -> AppExit {
     let args = Args::parse();
     let mut app = App::new();
+    let character = args
+        .model
+        .as_ref()
+        .map(|m| common::prepare_character(&mut app, m, args.map.as_deref()));
     app.add_plugins(common::default_plugins("sage_avatar — keyboard trackers"))
         .add_plugins((
             SagePlugin::default(),
@@ -91,6 +101,7 @@ fn main() -> AppExit {
         .insert_resource(Pending {
             script: args.script || args.screenshot.is_some(),
             record_dir: args.record_dir,
+            character,
         })
         .add_systems(Startup, setup)
         .add_systems(
@@ -113,6 +124,7 @@ fn main() -> AppExit {
 struct Pending {
     script: bool,
     record_dir: PathBuf,
+    character: Option<common::CharacterArg>,
 }
 
 fn setup(
@@ -121,18 +133,28 @@ fn setup(
     mut meshes: ResMut<Assets<Mesh>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
     mut orbit: ResMut<Orbit>,
+    assets: Res<AssetServer>,
 ) {
     common::spawn_scene(&mut commands, &mut meshes, &mut materials);
     // the simulated player is the model's size
-    let avatar =
-        commands.spawn_sage_avatar(SageAvatar::default().with_head_height(HeadHeight::Model));
-    orbit.follow = Some(avatar.joints[0]);
+    let settings = SageAvatar::default().with_head_height(HeadHeight::Model);
+    let (root, pelvis) = match &pending.character {
+        Some(c) => {
+            let e = common::spawn_character(&mut commands, &assets, c, settings);
+            (e.avatar, e.joints[0])
+        }
+        None => {
+            let e = commands.spawn_sage_avatar(settings);
+            (e.root, e.joints[0])
+        }
+    };
+    orbit.follow = Some(pelvis);
     let trackers = TrackerRole::ALL.map(|role| {
         commands
             .spawn((
                 Name::new(format!("{role:?} (keyboard)")),
                 Transform::default(),
-                Tracker::new(role, avatar.root),
+                Tracker::new(role, root),
             ))
             .id()
     });
@@ -147,7 +169,7 @@ fn setup(
         phase: 0.0,
         reach: [0.0; 2],
         trackers,
-        avatar: avatar.root,
+        avatar: root,
         script: pending.script,
         show_help: true,
         recording: None,

@@ -9,6 +9,10 @@
 //! `libopenxr_loader.so.1` (Debian: `libopenxr-loader1`). Without a runtime bevy_mod_openxr logs
 //! an error and the app falls back to a flat window (the avatar then waits for trackers).
 //!
+//! `--model PATH` (a humanoid .glb / .gltf / .vrm, `--map FILE` for unusual bone names) makes
+//! you that character, seen in first person: its head and neck are on a layer your eyes do not
+//! render (`SageFirstPerson`); the mirror image stays the mannequin.
+//!
 //! Stand upright for the first two seconds: that is the height calibration. On the keyboard, C
 //! calibrates again (or send `Recalibrate`), R starts / stops recording the trackers to
 //! `recordings/vr-<time>.sagerec` (device poses; replay them with the playback example).
@@ -29,6 +33,7 @@ use bevy_mod_xr::camera::XrCamera;
 use bevy_mod_xr::session::{XrSessionCreated, XrTracker, session_available};
 use bevy_mod_xr::spaces::XrSpaceLocationFlags;
 use sage_avatar::body::skeleton::MIRROR;
+use sage_avatar::plugin::character::SageFirstPerson;
 use sage_avatar::plugin::{
     AvatarEntities, AvatarJoint, BodyPose, HeadHeight, PoseKind, PoseSource, Recalibrate,
     SageAvatar, SageDebugPlugin, SagePlugin, SageSystems, SpawnSageAvatar, StartRecording,
@@ -38,8 +43,29 @@ use sage_avatar::plugin::{
 /// The mirror plane is z = MIRROR_Z, facing the user (who starts at the origin looking along −Z).
 const MIRROR_Z: f32 = -1.5;
 
+/// Command line.
+#[derive(clap::Parser)]
+struct Args {
+    /// Be this character (a humanoid .glb / .gltf / .vrm) instead of the mannequin.
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
+    /// A bone map file for `--model`.
+    #[arg(long)]
+    map: Option<std::path::PathBuf>,
+}
+
+/// The `--model` character, if any.
+#[derive(Resource)]
+struct Character(Option<common::CharacterArg>);
+
 fn main() -> AppExit {
-    App::new()
+    let args = <Args as clap::Parser>::parse();
+    let mut app = App::new();
+    let character = args
+        .model
+        .as_ref()
+        .map(|m| common::prepare_character(&mut app, m, args.map.as_deref()));
+    app.insert_resource(Character(character))
         .add_plugins(add_xr_plugins(DefaultPlugins.set(common::asset_plugin())))
         .add_plugins((SagePlugin::default(), SageDebugPlugin))
         .add_systems(Startup, setup)
@@ -62,6 +88,7 @@ fn main() -> AppExit {
                 )
                     .before(SageSystems::Gather),
                 mirror_pose.after(SageSystems::Apply),
+                first_person_eyes,
                 common::draw_grid,
             ),
         )
@@ -83,13 +110,19 @@ fn setup(
     mut commands: Commands,
     mut meshes: ResMut<Assets<Mesh>>,
     mut materials: ResMut<Assets<StandardMaterial>>,
+    character: Res<Character>,
+    assets: Res<AssetServer>,
 ) {
     common::spawn_scene(&mut commands, &mut meshes, &mut materials);
-    let avatar = commands
-        .spawn_sage_avatar(
-            SageAvatar::default().with_head_height(HeadHeight::Calibrate { seconds: 2.0 }),
-        )
-        .root;
+    let settings = SageAvatar::default().with_head_height(HeadHeight::Calibrate { seconds: 2.0 });
+    let avatar = match &character.0 {
+        Some(c) => {
+            let e = common::spawn_character(&mut commands, &assets, c, settings);
+            commands.entity(e.avatar).insert(SageFirstPerson::default());
+            e.avatar
+        }
+        None => commands.spawn_sage_avatar(settings).root,
+    };
     let mirror = commands.spawn_sage_avatar(SageAvatar::default());
     // a frame for the mirror
     commands.spawn((
@@ -109,6 +142,39 @@ fn setup(
         Tracker::new(TrackerRole::Head, avatar).with_kind(PoseKind::Device),
     ));
     commands.insert_resource(Avatars { avatar, mirror });
+}
+
+/// Cameras without render layers yet, and whether each is an eye.
+type UnlayeredCameras<'w, 's> = Query<
+    'w,
+    's,
+    (Entity, Has<XrCamera>),
+    (
+        With<Camera>,
+        Without<bevy::camera::visibility::RenderLayers>,
+    ),
+>;
+
+/// With a `--model` character: the eye cameras render the first-person layer (no head), any
+/// other camera the third-person one.
+fn first_person_eyes(mut commands: Commands, character: Res<Character>, cams: UnlayeredCameras) {
+    if character.0.is_none() {
+        return;
+    }
+    let fp = SageFirstPerson::default();
+    for (e, eye) in &cams {
+        // the eyes see the headless body; the flat-window fallback camera sees all of it
+        let layer = if eye {
+            fp.first_person
+        } else {
+            fp.third_person
+        };
+        commands
+            .entity(e)
+            .insert(bevy::camera::visibility::RenderLayers::from_layers(&[
+                0, layer,
+            ]));
+    }
 }
 
 /// The head tracker follows the mean of the eye cameras (both are children of the tracking

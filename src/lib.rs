@@ -12,6 +12,7 @@
 //! * [`plugin`] (feature `plugin`, on by default) — the Bevy plugin.
 
 pub use sage_body as body;
+pub use sage_character as character;
 pub use sage_model as model;
 pub use sage_motion as motion;
 pub use sage_solve as solve;

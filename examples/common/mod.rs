@@ -185,3 +185,83 @@ pub fn take_screenshots(
         }
     }
 }
+
+/// A character for `--model` (examples/character.rs, keyboard.rs, vr.rs): the bound rig and
+/// the asset path of its first scene.
+#[allow(dead_code)]
+pub struct CharacterArg {
+    pub rig: std::sync::Arc<sage_avatar::plugin::character::CharacterRig>,
+    pub scene: String,
+}
+
+/// Binds `--model` (with an optional `--map`) and makes its folder the `character://` asset
+/// source (call before the asset plugin is added). Bevy's glTF loader knows the .glb / .gltf
+/// extensions only, so a .vrm is linked under a .glb name. Exits with the reason if the file
+/// cannot be bound.
+#[allow(dead_code)]
+pub fn prepare_character(
+    app: &mut App,
+    model: &std::path::Path,
+    map: Option<&std::path::Path>,
+) -> CharacterArg {
+    use sage_avatar::plugin::character::{BoneMapFile, CharacterRig};
+    let fail = |e: &dyn std::fmt::Display| -> ! {
+        eprintln!("{e}");
+        std::process::exit(2)
+    };
+    let map = map.map(|m| BoneMapFile::from_path(m).unwrap_or_else(|e| fail(&e)));
+    let rig = CharacterRig::from_path(model, map.as_ref()).unwrap_or_else(|e| fail(&e));
+    println!(
+        "{}: {} joints, bones by {}, faces {:?}, upper arms {:.0}° below horizontal{}",
+        model.display(),
+        rig.source.joints.len(),
+        rig.map.convention,
+        rig.facing,
+        rig.arm_angle,
+        if rig.weights_need_normalising {
+            ", skin weights normalised"
+        } else {
+            ""
+        }
+    );
+    let model = std::fs::canonicalize(model).unwrap_or_else(|e| fail(&e));
+    let (dir, file) = if model
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("vrm"))
+    {
+        let dir = std::env::temp_dir().join(format!("sage-character-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| fail(&e));
+        let link = dir.join("character.glb");
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(&model, &link).unwrap_or_else(|e| fail(&e));
+        (dir, "character.glb".to_string())
+    } else {
+        let dir = model.parent().expect("a file has a folder").to_path_buf();
+        let file = model.file_name().expect("a file name");
+        (dir, file.to_string_lossy().into_owned())
+    };
+    app.register_asset_source(
+        "character",
+        bevy::asset::io::AssetSourceBuilder::platform_default(
+            dir.to_str().expect("a UTF-8 path"),
+            None,
+        ),
+    );
+    CharacterArg {
+        rig: std::sync::Arc::new(rig),
+        scene: format!("character://{file}"),
+    }
+}
+
+/// Spawns an avatar driving the character's glTF scene.
+#[allow(dead_code)]
+pub fn spawn_character(
+    commands: &mut Commands,
+    assets: &AssetServer,
+    c: &CharacterArg,
+    settings: sage_avatar::plugin::SageAvatar,
+) -> sage_avatar::plugin::character::CharacterEntities {
+    use sage_avatar::plugin::character::SpawnSageCharacter;
+    let scene = assets.load(bevy::gltf::GltfAssetLabel::Scene(0).from_asset(c.scene.clone()));
+    commands.spawn_sage_character(settings, c.rig.clone(), Some(scene))
+}

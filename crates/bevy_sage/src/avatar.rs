@@ -67,6 +67,14 @@ pub struct SageAvatar {
     /// What happens while one hand's tracker is lost (the head and the other hand still
     /// tracked).
     pub hand_loss: HandLoss,
+    /// How far the rig's ankle and toe joints sit above its soles at rest, in the rig's units
+    /// (the mannequin's by default; a character's from its mesh, see
+    /// [`crate::character::SageCharacter`]).
+    pub feet: sage_solve::FootClearance,
+    /// SMPL joints the rig has no bone for (a character without collars, a neck or a third
+    /// spine bone): half of each one's rotation is given to its parent before the solve, so the
+    /// bend is shared out over the bones there are.
+    pub missing_joints: [bool; NUM_JOINTS],
 }
 
 /// The per-hand tracking-loss policy: the body keeps going on the head and the other hand.
@@ -150,11 +158,20 @@ impl Default for SageAvatar {
             rig: mannequin_skeleton(),
             solve: SolveSettings::default(),
             hand_loss: HandLoss::default(),
+            feet: sage_solve::FootClearance {
+                toe: crate::mannequin::TOE_CLEARANCE,
+                ankle: crate::mannequin::ANKLE_CLEARANCE,
+            },
+            missing_joints: [false; NUM_JOINTS],
         }
     }
 }
 
 impl SageAvatar {
+    /// The rig's rest head-joint height above its soles (rig units).
+    pub fn rig_head_height(&self) -> f32 {
+        self.rig.head_height() + self.feet.toe
+    }
     /// Sets the seed.
     pub fn with_seed(mut self, seed: u64) -> Self {
         self.seed = seed;
@@ -310,6 +327,9 @@ pub struct AvatarRuntime {
     pub(crate) held: Option<TimedPose>,
     /// The pose shown last frame.
     pub(crate) last_shown: Option<TimedPose>,
+    /// This frame's wrist goals of the display pass (world position, IK weight), for a
+    /// character's own arms.
+    pub(crate) display_wrists: [Option<(Vec3, f32)>; 2],
     /// Incremented at every stream restart (results of an older stream are dropped).
     pub(crate) generation: u64,
     /// Model steps run for this avatar.

@@ -63,6 +63,7 @@
 #![warn(missing_docs)]
 
 pub mod avatar;
+pub mod character;
 #[cfg(feature = "gizmos")]
 pub mod debug;
 pub mod mannequin;
@@ -407,7 +408,22 @@ impl Plugin for SagePlugin {
                     .in_set(SageSystems::Refine),
                 systems::solve.in_set(SageSystems::Solve),
                 systems::apply.in_set(SageSystems::Apply),
+                character::drive_characters
+                    .in_set(SageSystems::Apply)
+                    .after(systems::apply),
             ),
+        );
+        #[cfg(feature = "mannequin")]
+        app.add_systems(
+            s,
+            character::bind_character_joints.before(SageSystems::Gather),
+        );
+        #[cfg(feature = "render")]
+        app.add_systems(
+            s,
+            character::split_first_person
+                .after(character::bind_character_joints)
+                .before(SageSystems::Gather),
         );
         #[cfg(feature = "mannequin")]
         app.add_plugins(mannequin_mesh::MannequinPlugin);

@@ -17,5 +17,57 @@ pub mod rig;
 pub mod source;
 
 pub use bones::{BoneError, BoneMapFile, HumanoidMap};
-pub use rig::{BindError, CharacterPose, CharacterRig, Facing, PoseTargets, Soles};
+pub use rig::{BindError, CharacterPose, CharacterRig, Facing, PoseTargets, Soles, share_missing};
 pub use source::{CharacterSource, SourceError};
+
+/// The triangles (`indices`, three per triangle) none of whose vertices is mostly (over half
+/// its weight) skinned to a joint `hidden` marks; `joints` / `weights` are the vertices' four
+/// skin joints and weights. First-person bodies hide the head and neck this way.
+pub fn triangles_without_joints(
+    indices: &[u32],
+    joints: &[[u16; 4]],
+    weights: &[[f32; 4]],
+    hidden: &[bool],
+) -> Vec<u32> {
+    let on_hidden = |v: u32| {
+        let (Some(j), Some(w)) = (joints.get(v as usize), weights.get(v as usize)) else {
+            return false;
+        };
+        let hid: f32 = (0..4)
+            .filter(|&c| hidden.get(j[c] as usize).copied().unwrap_or(false))
+            .map(|c| w[c])
+            .sum();
+        let all: f32 = w.iter().sum();
+        all > 0.0 && hid > 0.5 * all
+    };
+    indices
+        .chunks_exact(3)
+        .filter(|t| t.iter().all(|&v| !on_hidden(v)))
+        .flatten()
+        .copied()
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn triangles_on_hidden_joints_are_dropped() {
+        // four vertices: 0, 1 on joint 0 (body), 2 mostly on joint 1 (head), 3 split 50/50
+        let joints = [[0, 0, 0, 0], [0, 0, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]];
+        let weights = [
+            [1.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [0.8, 0.2, 0.0, 0.0],
+            [0.5, 0.5, 0.0, 0.0],
+        ];
+        let hidden = [false, true];
+        let idx = [0, 1, 3, 0, 1, 2, 1, 3, 2];
+        let kept = super::triangles_without_joints(&idx, &joints, &weights, &hidden);
+        assert_eq!(kept, vec![0, 1, 3]);
+        // nothing hidden keeps everything
+        assert_eq!(
+            super::triangles_without_joints(&idx, &joints, &weights, &[false, false]),
+            idx.to_vec()
+        );
+    }
+}

@@ -6,6 +6,8 @@
 //! mapped bone is swung (minimal rotation, its twist kept) so that it points from its joint to
 //! its SMPL child's joint in the direction the SMPL mean skeleton's T-pose does; bones below
 //! follow. A T-pose needs almost no swing, an A-pose turns the arms up (the angle is reported).
+//! Mapped ends with nothing to aim at (the head, the toes) keep their bind orientation: the
+//! file's head looks ahead and its feet are flat, as SMPL's are at rest.
 //!
 //! **Facing.** Up is from the soles to the head, left from the right hip and shoulder to the
 //! left ones, forward is left × up; `body_to_scene` turns the SMPL body frame (Y up, +X left,
@@ -417,6 +419,12 @@ impl CharacterRig {
             if let Some(q) = anchors[k] {
                 ref_pos[k] = ref_pos[q] + delta * (bind_pos[k] - bind_pos[q]);
             }
+            if matches!(drivers[k], Driver::Bone(_)) && aim_of[k].is_none() {
+                // a mapped end (head, toes, an ankle without toes) keeps its bind orientation
+                // in the world: the file's head looks ahead and its feet are flat, as SMPL's are
+                // at rest, whatever the bones above it were swung by
+                ref_rot[k] = bind_rot[k];
+            }
             if let Some((target, dir)) = aim_of[k] {
                 let tip = if target == usize::MAX {
                     hand_centre(k)
@@ -517,18 +525,7 @@ impl CharacterRig {
     /// Moves half of each missing SMPL joint's local rotation to its parent (see the module
     /// docs): call on the model's local rotations before the solve. Joint 0 is global.
     pub fn share_missing(&self, local: &mut [Quat; NUM_JOINTS]) {
-        for j in 1..NUM_JOINTS {
-            if !self.missing[j] || matches!(j, 10 | 11) {
-                continue;
-            }
-            let p = PARENTS[j].unwrap();
-            if self.missing[p] {
-                continue;
-            }
-            let half = Quat::IDENTITY.slerp(local[j], 0.5).normalize();
-            local[p] = (local[p] * half).normalize();
-            local[j] = (half.inverse() * local[j]).normalize();
-        }
+        share_missing(&self.missing, local);
     }
 
     /// The character's pose for an SMPL-22 pose: `global` are the SMPL joints' global rotations
@@ -738,6 +735,23 @@ impl CharacterRig {
     /// The reference (T-posed) global rotation and position of joint `k` (scene space).
     pub fn reference(&self, k: usize) -> (Quat, Vec3) {
         (self.ref_rot[k], self.ref_pos[k])
+    }
+}
+
+/// Moves half of the local rotation of each SMPL joint `missing` marks to its parent (not the
+/// toes, whose rotation nothing shows): a rig with two spine bones bends like three.
+pub fn share_missing(missing: &[bool; NUM_JOINTS], local: &mut [Quat; NUM_JOINTS]) {
+    for j in 1..NUM_JOINTS {
+        if !missing[j] || matches!(j, 10 | 11) {
+            continue;
+        }
+        let p = PARENTS[j].expect("non-root");
+        if missing[p] {
+            continue;
+        }
+        let half = Quat::IDENTITY.slerp(local[j], 0.5).normalize();
+        local[p] = (local[p] * half).normalize();
+        local[j] = (half.inverse() * local[j]).normalize();
     }
 }
 

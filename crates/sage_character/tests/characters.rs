@@ -348,3 +348,45 @@ fn the_rest_pose_is_the_reference_t_pose() {
         }
     }
 }
+
+#[test]
+fn fingers_rest_relaxed_towards_the_palm() {
+    // the Rigify hand: each finger's tip below its knuckle in the reference T-pose (the palms
+    // face down in SMPL's T-pose), the fingers' own bones curled, not straight
+    let rig = CharacterRig::from_path(character("male"), None).unwrap();
+    let to_body = rig.body_to_scene.inverse();
+    let src = &rig.source;
+    let mut checked = 0;
+    for (k, j) in src.joints.iter().enumerate() {
+        if !(j.name.starts_with("f_") && j.name.contains(".01.")) {
+            continue;
+        }
+        // the finger's last joint
+        let mut tip = k;
+        while let Some(c) = (0..src.joints.len()).find(|&c| src.joints[c].parent == Some(tip)) {
+            tip = c;
+        }
+        let (_, knuckle) = rig.reference(k);
+        let (_, end) = rig.reference(tip);
+        let drop = (to_body * (end - knuckle)).y;
+        assert!(drop < 0.0, "{}: tip {drop} above the knuckle", j.name);
+        checked += 1;
+    }
+    assert_eq!(checked, 8, "four fingers per hand");
+}
+
+#[test]
+fn the_head_and_toes_keep_their_bind_orientation() {
+    // ends with nothing to aim at are not tilted by the swings of the spine and legs above them
+    // (the robot's neck is swung 29° forward to SMPL's neck direction; its head must still look
+    // ahead)
+    for name in ["robot", "kaykit", "male"] {
+        let rig = CharacterRig::from_path(character(name), None).unwrap();
+        for j in [15usize, 10, 11] {
+            let Some(k) = rig.map.bones[j] else { continue };
+            let (_, bind, _) = rig.source.joints[k].bind.to_scale_rotation_translation();
+            let (q, _) = rig.reference(k);
+            assert!(q.angle_between(bind.normalize()) < 1e-3, "{name} joint {j}");
+        }
+    }
+}

@@ -61,6 +61,7 @@ pub(crate) fn apply(
     let mut shown: HashMap<Entity, (TimedPose, f32, Affine3A)> = HashMap::default();
     for (e, a, mut rt, mut body, g) in &mut avatars {
         let scale = avatar_scale(a, &rt);
+        rt.display_wrists = [None; 2];
         let pose = match rt.status {
             TrackingStatus::Lost { since } => {
                 let Some(held) = rt.held else { continue };
@@ -142,8 +143,8 @@ pub(crate) fn apply(
                             }
                         }),
                         feet: FootClearance {
-                            toe: TOE_CLEARANCE * scale,
-                            ankle: ANKLE_CLEARANCE * scale,
+                            toe: a.feet.toe * scale,
+                            ankle: a.feet.ankle * scale,
                         },
                         dt: dt as f32,
                     };
@@ -154,6 +155,13 @@ pub(crate) fn apply(
                     };
                     let flat = sage_body::ground::FlatGround::default();
                     let out = sage_solve::Solver::new().solve(&input, &flat, &display);
+                    rt.display_wrists = [0, 1].map(|k| {
+                        if lost[k] || !a.solve.hands {
+                            None
+                        } else {
+                            at(k + 1).map(|(p, _)| (p, weights[k] * a.solve.hand_weight))
+                        }
+                    });
                     pose.local = out.local;
                 }
                 pose

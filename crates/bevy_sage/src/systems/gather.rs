@@ -187,7 +187,7 @@ pub(crate) fn gather(
                         calib_w.write(CalibrationDone {
                             avatar,
                             head_height: h,
-                            avatar_scale: h / rig_head_height(&settings_a.rig),
+                            avatar_scale: h / settings_a.rig_head_height(),
                         });
                     } else {
                         warn!(

@@ -21,11 +21,10 @@ use crate::avatar::{
     AvatarJoint, AvatarRuntime, BodyPose, HeadHeight, PoseSource, SageAvatar, SolveGround,
     TimedPose, TrackingStatus, neutral_pose,
 };
-use crate::mannequin::{ANKLE_CLEARANCE, TOE_CLEARANCE};
 use crate::tracker::{Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource};
 use crate::{
     CalibrationDone, PoseEstimated, Recalibrate, SageModel, SageSettings, TrackingLost,
-    TrackingRestored, model_head_height, rig_head_height,
+    TrackingRestored, model_head_height,
 };
 use bevy::math::Affine3A;
 use bevy::platform::collections::HashMap;
@@ -174,8 +173,8 @@ fn smoothstep(u: f32) -> f32 {
 }
 
 /// The avatar's scale relative to its rig.
-fn avatar_scale(a: &SageAvatar, rt: &AvatarRuntime) -> f32 {
-    rt.user_head_height.unwrap_or_else(model_head_height) / rig_head_height(&a.rig)
+pub(crate) fn avatar_scale(a: &SageAvatar, rt: &AvatarRuntime) -> f32 {
+    rt.user_head_height.unwrap_or_else(model_head_height) / a.rig_head_height()
 }
 
 /// FK of a display pose on the avatar's scaled rig: global rotations and positions (world).
@@ -193,8 +192,7 @@ fn pose_fk(
 /// `rel` are the joint positions relative to the pelvis (FK at the origin).
 fn keep_above_floor(a: &SageAvatar, scale: f32, rel: &[Vec3; NUM_JOINTS], pelvis: Vec3) -> Vec3 {
     let y = |j: usize| rel[j].y + pelvis.y;
-    let lowest =
-        (y(10).min(y(11)) - TOE_CLEARANCE * scale).min(y(7).min(y(8)) - ANKLE_CLEARANCE * scale);
+    let lowest = (y(10).min(y(11)) - a.feet.toe * scale).min(y(7).min(y(8)) - a.feet.ankle * scale);
     if lowest < a.floor_height {
         pelvis + Vec3::Y * (a.floor_height - lowest)
     } else {
@@ -205,7 +203,7 @@ fn keep_above_floor(a: &SageAvatar, scale: f32, rel: &[Vec3; NUM_JOINTS], pelvis
 /// The rig's rest pelvis height above its soles (unscaled).
 fn rest_pelvis_height(a: &SageAvatar) -> f32 {
     let rest = a.rig.rest_positions();
-    -(rest[10].y.min(rest[11].y)) + TOE_CLEARANCE
+    -(rest[10].y.min(rest[11].y)) + a.feet.toe
 }
 
 /// The pose at `t` between the model steps around it.

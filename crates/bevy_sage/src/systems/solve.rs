@@ -29,6 +29,9 @@ pub(crate) fn solve(
         );
         let mut local = est.local_rotations;
         local[0] = model_to_bevy_rot(local[0]);
+        if a.missing_joints.iter().any(|m| *m) {
+            sage_character::share_missing(&a.missing_joints, &mut local);
+        }
         let scale = avatar_scale(a, &rt);
         // the estimated head meets the tracked head
         let (global, rel) = pose_fk(a, scale, &local, Vec3::ZERO);
@@ -50,14 +53,14 @@ pub(crate) fn solve(
             };
             let input = SolveInput {
                 skeleton: &rig,
-                scale: scale * rig_head_height(&a.rig) / model_head_height(),
+                scale: scale * a.rig_head_height() / model_head_height(),
                 local,
                 pelvis: if s.feet { at_head } else { raw_pelvis },
                 head: Some(target(0, 1.0)),
                 wrists: [target(1, job.hand_weight[0]), target(2, job.hand_weight[1])].map(Some),
                 feet: FootClearance {
-                    toe: TOE_CLEARANCE * scale,
-                    ankle: ANKLE_CLEARANCE * scale,
+                    toe: a.feet.toe * scale,
+                    ankle: a.feet.ankle * scale,
                 },
                 dt,
             };
