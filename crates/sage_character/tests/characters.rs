@@ -390,3 +390,114 @@ fn the_head_and_toes_keep_their_bind_orientation() {
         }
     }
 }
+
+/// The VRM 0.x fixture rewritten as VRM 1.0 (`extensions.VRMC_vrm.humanoid.humanBones`, an
+/// object of `{ "node": i }` by bone name) in the GLB's JSON chunk.
+#[test]
+fn vrm1_human_bones_are_read() {
+    let bytes = std::fs::read(character("vrm")).unwrap();
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let mut j: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let bones = j["extensions"]["VRM"]["humanoid"]["humanBones"]
+        .as_array()
+        .unwrap()
+        .clone();
+    let mut map = serde_json::Map::new();
+    for b in bones {
+        map.insert(
+            b["bone"].as_str().unwrap().to_string(),
+            serde_json::json!({ "node": b["node"] }),
+        );
+    }
+    let ext = j["extensions"].as_object_mut().unwrap();
+    ext.remove("VRM");
+    ext.insert(
+        "VRMC_vrm".into(),
+        serde_json::json!({ "specVersion": "1.0", "humanoid": { "humanBones": map } }),
+    );
+    // a GLB again: header, the JSON chunk padded to 4 bytes, the binary chunk as it was
+    let mut text = serde_json::to_vec(&j).unwrap();
+    while text.len() % 4 != 0 {
+        text.push(b' ');
+    }
+    let rest = &bytes[20 + json_len..];
+    let mut glb = Vec::new();
+    glb.extend_from_slice(b"glTF");
+    glb.extend_from_slice(&2u32.to_le_bytes());
+    glb.extend_from_slice(&((12 + 8 + text.len() + rest.len()) as u32).to_le_bytes());
+    glb.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    glb.extend_from_slice(b"JSON");
+    glb.extend_from_slice(&text);
+    glb.extend_from_slice(rest);
+    let src = CharacterSource::from_slice(&glb, "vrm1 fixture", None).unwrap();
+    assert_eq!(src.vrm_version, Some(1));
+    let rig = CharacterRig::bind(src, None).unwrap();
+    assert_eq!(rig.map.convention, "vrm1");
+    assert!(rig.map.bones.iter().all(Option::is_some));
+    assert_eq!(rig.facing, Facing::NegZ);
+}
+
+/// Bones with names no convention knows, bound by a map file.
+#[test]
+fn a_map_file_binds_unknown_names() {
+    let names = [
+        ("hips", "B_Root"),
+        ("upperleg.l", "B_ThighL"),
+        ("upperleg.r", "B_ThighR"),
+        ("lowerleg.l", "B_ShinL"),
+        ("lowerleg.r", "B_ShinR"),
+        ("foot.l", "B_FootL"),
+        ("foot.r", "B_FootR"),
+        ("head", "B_Skull"),
+        ("upperarm.l", "B_ArmL"),
+        ("upperarm.r", "B_ArmR"),
+        ("lowerarm.l", "B_ElbowL"),
+        ("lowerarm.r", "B_ElbowR"),
+        ("wrist.l", "B_WristL"),
+        ("wrist.r", "B_WristR"),
+    ];
+    assert!(renamed(&names).is_err(), "no convention knows these names");
+    let dir = tempdir();
+    let map = dir.join("b.toml");
+    let smpl = [
+        "pelvis",
+        "left_hip",
+        "right_hip",
+        "left_knee",
+        "right_knee",
+        "left_ankle",
+        "right_ankle",
+        "head",
+        "left_shoulder",
+        "right_shoulder",
+        "left_elbow",
+        "right_elbow",
+        "left_wrist",
+        "right_wrist",
+    ];
+    let mut text = String::from("name = \"b-rig\"\n[bones]\n");
+    for (s, (_, b)) in smpl.iter().zip(names) {
+        text += &format!("{s} = \"{b}\"\n");
+    }
+    std::fs::write(&map, text).unwrap();
+    let m = sage_character::BoneMapFile::from_path(&map).unwrap();
+    let path = character("kaykit");
+    let mut j: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    for n in j["nodes"].as_array_mut().unwrap() {
+        if let Some(name) = n["name"].as_str()
+            && let Some((_, to)) = names.iter().find(|(from, _)| *from == name)
+        {
+            n["name"] = serde_json::Value::String((*to).to_string());
+        }
+    }
+    let src = CharacterSource::from_slice(&serde_json::to_vec(&j).unwrap(), "b-rig", path.parent())
+        .unwrap();
+    let rig = CharacterRig::bind(src, Some(&m)).unwrap();
+    assert_eq!(rig.map.convention, "b-rig");
+    assert_eq!(
+        rig.source.joints[rig.map.bones[20].unwrap()].name,
+        "B_WristL"
+    );
+    let rep = drive(&rig, &recording());
+    assert!(rep.worst_wrist_mm <= 1.0 && rep.worst_dir_deg <= 2.0);
+}
