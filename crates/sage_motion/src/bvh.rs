@@ -228,7 +228,7 @@ impl Bvh {
                     let n: usize = c[1].parse().map_err(|_| {
                         l.err(cl, format!("channel count `{}` is not a number", c[1]))
                     })?;
-                    if c.len() != n + 2 {
+                    if c.len() - 2 != n {
                         return Err(
                             l.err(cl, format!("CHANNELS says {n} but lists {}", c.len() - 2))
                         );
