@@ -75,6 +75,11 @@ pub struct SageAvatar {
     /// spine bone): half of each one's rotation is given to its parent before the solve, so the
     /// bend is shared out over the bones there are.
     pub missing_joints: [bool; NUM_JOINTS],
+    /// A head-tracker jump larger than this (metres, in one model step) that no
+    /// [`crate::TrackingOriginMoved`] announced counts as a teleport: the history moves by the
+    /// jump ([`crate::TeleportDetected`]). Default 0.5 m (30 m/s at 60 Hz, far beyond a head's
+    /// motion); `f32::INFINITY` turns it off.
+    pub teleport_distance: f32,
 }
 
 /// The per-hand tracking-loss policy: the body keeps going on the head and the other hand.
@@ -163,6 +168,7 @@ impl Default for SageAvatar {
                 ankle: crate::mannequin::ANKLE_CLEARANCE,
             },
             missing_joints: [false; NUM_JOINTS],
+            teleport_distance: 0.5,
         }
     }
 }
@@ -344,6 +350,48 @@ pub struct AvatarRuntime {
     pub(crate) hands: [HandTrack; 2],
     /// Trackers reported lost (by role index) and not yet back.
     pub(crate) reported: [bool; 3],
+    /// The head pose fed to the last model step (world), for jump detection.
+    pub(crate) last_head: Option<Vec3>,
+}
+
+impl AvatarRuntime {
+    /// Moves everything this avatar remembers in world coordinates with its tracking origin
+    /// (`p ↦ rotation · p + translation`); `floor` and the input scale give the model frame.
+    pub(crate) fn move_origin(&mut self, rotation: Quat, translation: Vec3, floor: f32) {
+        let mv = |p: Vec3| rotation * p + translation;
+        for pose in self
+            .history
+            .iter_mut()
+            .chain(self.held.as_mut())
+            .chain(self.last_shown.as_mut())
+        {
+            pose.pelvis = mv(pose.pelvis);
+            pose.local[0] = (rotation * pose.local[0]).normalize();
+        }
+        for h in &mut self.hands {
+            for (_, p, q) in h.last.iter_mut().flatten() {
+                *p = mv(*p);
+                *q = (rotation * *q).normalize();
+            }
+            if let Some((_, (p, q), _)) = &mut h.back {
+                *p = mv(*p);
+                *q = (rotation * *q).normalize();
+            }
+        }
+        if let Some(h) = &mut self.last_head {
+            *h = mv(*h);
+        }
+        self.solver.move_origin(rotation, translation);
+        let scale = self.input_scale();
+        if let Some(s) = &mut self.stream {
+            // model frame: positions are `F (p − floor·Y) · scale`
+            let f = sage_body::frames::BEVY_TO_MODEL;
+            let r_m = (f * rotation * f.conjugate()).normalize();
+            let up = Vec3::Y * floor;
+            let t_m = sage_body::bevy_to_model_pos(translation + rotation * up - up) * scale;
+            s.move_origin(r_m, t_m);
+        }
+    }
 }
 
 impl AvatarRuntime {

@@ -103,7 +103,8 @@ pub mod prelude {
         BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated, PoseKind,
         Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageModel, SagePlugin,
         SageSystems, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording, StopRecording,
-        Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingRestored,
+        TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost,
+        TrackingOriginMoved, TrackingRestored,
     };
 }
 
@@ -294,6 +295,59 @@ pub struct TrackingRestored {
     pub avatar: Entity,
 }
 
+/// The game moved an avatar's tracking origin (a teleport, a snap turn, a recenter): every
+/// tracked pose changes by `p ↦ rotation · p + translation` (world frame) from now on. Send it
+/// in the frame the origin moves, before [`SageSystems::Gather`]; the avatar's history (tracker
+/// samples, the model's input window, the shown poses, planted feet) moves with it, so the body
+/// continues instead of seeing a velocity spike. `rotation` should be about the vertical (a
+/// snap turn); an unannounced jump is handled as [`SageAvatar::teleport_distance`] says.
+#[derive(Message, Clone, Copy, Debug, PartialEq)]
+pub struct TrackingOriginMoved {
+    /// The avatar.
+    pub avatar: Entity,
+    /// Rotation of the move (world frame).
+    pub rotation: Quat,
+    /// Translation of the move (world frame, after the rotation).
+    pub translation: Vec3,
+    /// Only tracker samples older than this (virtual clock, seconds) are from before the move
+    /// (a producer that pushes [`TrackerSamples`] may already have pushed moved ones); `None`:
+    /// every sample held now (trackers that follow a `Transform` are sampled in `Gather`, after
+    /// the message is read).
+    pub before: Option<f64>,
+}
+
+impl TrackingOriginMoved {
+    /// A teleport by `by`.
+    pub fn teleport(avatar: Entity, by: Vec3) -> Self {
+        Self {
+            avatar,
+            rotation: Quat::IDENTITY,
+            translation: by,
+            before: None,
+        }
+    }
+    /// A snap turn by `angle` (radians, about +Y) around `pivot` (usually the head's position).
+    pub fn snap_turn(avatar: Entity, angle: f32, pivot: Vec3) -> Self {
+        let rotation = Quat::from_rotation_y(angle);
+        Self {
+            avatar,
+            rotation,
+            translation: pivot - rotation * pivot,
+            before: None,
+        }
+    }
+}
+
+/// A jump of the head tracker larger than [`SageAvatar::teleport_distance`] in one model step
+/// that no [`TrackingOriginMoved`] announced: handled as a teleport by that much.
+#[derive(Message, Clone, Copy, Debug, PartialEq)]
+pub struct TeleportDetected {
+    /// The avatar.
+    pub avatar: Entity,
+    /// How far the head jumped (world frame).
+    pub translation: Vec3,
+}
+
 /// Calibration finished.
 #[derive(Message, Clone, Debug, PartialEq)]
 pub struct CalibrationDone {
@@ -346,6 +400,8 @@ impl Plugin for SagePlugin {
         .add_message::<PoseEstimated>()
         .add_message::<TrackingLost>()
         .add_message::<TrackingRestored>()
+        .add_message::<TrackingOriginMoved>()
+        .add_message::<TeleportDetected>()
         .add_message::<CalibrationDone>()
         .add_message::<Recalibrate>()
         .add_message::<ModelLoadFailed>()

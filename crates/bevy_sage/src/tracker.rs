@@ -220,6 +220,19 @@ impl TrackerSamples {
     /// How many seconds of samples are kept behind the newest one.
     pub const KEEP_SECONDS: f64 = 1.0;
 
+    /// The tracking origin moved: every held sample (older than `before`, if given) becomes `(rotation · p + translation,
+    /// rotation · q)`, so resampling across the move stays continuous.
+    pub fn move_origin(&mut self, rotation: Quat, translation: Vec3, before: Option<f64>) {
+        for s in self
+            .samples
+            .iter_mut()
+            .filter(|s| before.is_none_or(|b| s.time < b))
+        {
+            s.position = rotation * s.position + translation;
+            s.rotation = (rotation * s.rotation).normalize();
+        }
+    }
+
     /// Adds a sample. Non-finite poses and out-of-order times are refused (and counted) so that
     /// bad input never reaches the model; everything already held is kept.
     pub fn push(&mut self, sample: TrackerSample) -> Result<(), SampleRejected> {

@@ -53,6 +53,13 @@ pub struct ContactDetector {
 }
 
 impl ContactDetector {
+    /// The world moved under the foot (a teleport): the remembered toe position moves along.
+    pub fn move_origin(&mut self, rotation: glam::Quat, translation: Vec3) {
+        if let Some(p) = &mut self.prev {
+            *p = rotation * *p + translation;
+        }
+    }
+
     /// Updates the state from the toe joint's position (Y up), its height above the ground less
     /// clearance, and the step `dt`. `scale` divides heights and speeds to the model's size.
     /// The first call (no speed yet) only looks at the height. Non-finite input keeps the state.
@@ -143,6 +150,13 @@ fn smoothstep(u: f32) -> f32 {
 }
 
 impl FootLock {
+    /// The world moved (a teleport): the planted point moves along.
+    pub fn move_origin(&mut self, rotation: glam::Quat, translation: Vec3) {
+        if let Some(p) = &mut self.point {
+            *p = rotation * *p + translation;
+        }
+    }
+
     /// Updates the lock and returns the foot's target: the model's position `model`, the planted
     /// point, or a blend while easing. A new lock plants the foot at `plant` (the model's foot
     /// put on the ground). `scale` scales `max_drift` to the avatar's size.

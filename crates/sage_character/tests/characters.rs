@@ -417,7 +417,7 @@ fn vrm1_human_bones_are_read() {
     );
     // a GLB again: header, the JSON chunk padded to 4 bytes, the binary chunk as it was
     let mut text = serde_json::to_vec(&j).unwrap();
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let rest = &bytes[20 + json_len..];

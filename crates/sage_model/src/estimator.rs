@@ -15,7 +15,7 @@ use crate::fast::{FastModel, Workspace};
 use crate::input::canonicalize;
 use crate::model::SageModel;
 use candle_core::{Result, Tensor};
-use glam::Quat;
+use glam::{Quat, Vec3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use sage_body::NUM_JOINTS;
@@ -92,6 +92,20 @@ impl StreamState {
             use_refiner: self.use_refiner,
             ..Self::new(self.seed)
         };
+    }
+
+    /// The tracking origin moved (a teleport, a snap turn, a recenter): every pose of the
+    /// history becomes `(rotation · R, rotation · p + translation)` in the model frame, so the
+    /// next frame continues the motion instead of arriving as a velocity spike. With the CPU
+    /// presets' head-relative, yaw-aligned input a move about the vertical axis leaves the
+    /// model's input, and so the estimate, exactly as it was.
+    pub fn move_origin(&mut self, rotation: Quat, translation: Vec3) {
+        for f in &mut self.window {
+            sage_motion::features::move_feature_origin(f, rotation, translation);
+        }
+        if let Some(t) = &mut self.last_trackers {
+            *t = t.moved(rotation, translation);
+        }
     }
 
     /// Frames pushed so far.

@@ -67,6 +67,31 @@ pub fn feature_frame(prev: &TrackerFrame, cur: &TrackerFrame) -> [f32; FEATURE_D
     out
 }
 
+/// Moves a feature frame with its tracking origin: every global pose `(R, p)` becomes
+/// `(rotation · R, rotation · p + translation)` (model frame). Rotations and positions turn,
+/// linear velocities turn, rotational velocities (`R(t−1)ᵀ R(t)`) do not change.
+pub fn move_feature_origin(f: &mut [f32; FEATURE_DIM], rotation: Quat, translation: Vec3) {
+    for k in 0..NUM_TRACKERS {
+        let o = &mut f[k * PER_TRACKER..(k + 1) * PER_TRACKER];
+        let v = |o: &[f32], i: usize| Vec3::new(o[i], o[i + 1], o[i + 2]);
+        let (c0, c1, p, vel) = (v(o, 0), v(o, 3), v(o, 12), v(o, 15));
+        o[0..3].copy_from_slice(&(rotation * c0).to_array());
+        o[3..6].copy_from_slice(&(rotation * c1).to_array());
+        o[12..15].copy_from_slice(&(rotation * p + translation).to_array());
+        o[15..18].copy_from_slice(&(rotation * vel).to_array());
+    }
+}
+
+impl TrackerFrame {
+    /// This frame seen from a moved tracking origin (see [`move_feature_origin`]).
+    pub fn moved(&self, rotation: Quat, translation: Vec3) -> Self {
+        Self {
+            rotations: self.rotations.map(|q| (rotation * q).normalize()),
+            positions: self.positions.map(|p| rotation * p + translation),
+        }
+    }
+}
+
 /// Feature frames of a whole sequence, `(N−1) × 54` flat (row-major).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SparseFeatures {

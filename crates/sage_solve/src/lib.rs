@@ -251,6 +251,17 @@ impl Solver {
         *self = Self::default();
     }
 
+    /// The tracking origin moved (`p ↦ rotation · p + translation`, Y-up world): planted feet
+    /// and remembered toe positions move along; the output filters restart.
+    pub fn move_origin(&mut self, rotation: Quat, translation: Vec3) {
+        for k in 0..2 {
+            self.contacts[k].move_origin(rotation, translation);
+            self.locks[k].move_origin(rotation, translation);
+        }
+        self.pelvis_filter = OneEuroVec3::default();
+        self.rot_filters.clear();
+    }
+
     /// Contact state of the left and right foot after the last solve.
     pub fn contacts(&self) -> [bool; 2] {
         [self.contacts[0].in_contact, self.contacts[1].in_contact]

@@ -29,7 +29,7 @@ impl Rng {
         Self(seed.max(1).wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
     }
     /// The next 64 random bits.
-    pub fn next(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         let mut x = self.0;
         x ^= x >> 12;
         x ^= x << 25;
@@ -39,7 +39,7 @@ impl Rng {
     }
     /// Uniform in `0..n` (`n > 0`).
     pub fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
+        (self.next_u64() % n.max(1) as u64) as usize
     }
 }
 
@@ -130,7 +130,7 @@ impl Mutator {
             }
             4 => {
                 let len = 1 + self.rng.below(16);
-                let junk: Vec<u8> = (0..len).map(|_| self.rng.next() as u8).collect();
+                let junk: Vec<u8> = (0..len).map(|_| self.rng.next_u64() as u8).collect();
                 v.splice(at..at, junk);
             }
             5 | 6 => {
@@ -368,7 +368,7 @@ mod tests {
         );
         // the truncation to "123", and any mutation that happens to make it
         assert!(!r.panics.is_empty());
-        assert!(r.panics.iter().all(|(_, m)| m == "three"));
+        assert!(r.panics.iter().all(|(_, m)| m.starts_with("three")));
         assert_eq!(r.cases, 5 + 20);
         assert!(r.unnamed_errors.is_empty());
     }

@@ -50,11 +50,31 @@ pub(crate) fn gather(
     mut lost_w: MessageWriter<TrackingLost>,
     mut restored_w: MessageWriter<TrackingRestored>,
     mut calib_w: MessageWriter<CalibrationDone>,
+    mut moved: MessageReader<TrackingOriginMoved>,
+    mut teleport_w: MessageWriter<TeleportDetected>,
 ) {
     let start = Instant::now();
     batch.clear();
     let now = time.elapsed_secs_f64();
     let dt = 1.0 / settings.rate;
+    // announced moves of a tracking origin: the avatar's history moves with it (before this
+    // frame's samples, which are already at the new origin)
+    for m in moved.read() {
+        if !(m.rotation.is_finite() && m.translation.is_finite()) {
+            warn!("sage: TrackingOriginMoved with a non-finite move, ignored");
+            continue;
+        }
+        let rotation = m.rotation.normalize();
+        for (_, t, mut s) in &mut trackers {
+            if t.avatar == m.avatar {
+                s.move_origin(rotation, m.translation, m.before);
+            }
+        }
+        if let Ok((_, a, mut rt)) = avatars.get_mut(m.avatar) {
+            let floor = a.floor_height;
+            rt.move_origin(rotation, m.translation, floor);
+        }
+    }
     // sample the transform-driven trackers at this frame's time
     for (e, t, mut s) in &mut trackers {
         if t.source == TrackerSource::Transform
@@ -239,6 +259,19 @@ pub(crate) fn gather(
         for (n, &tick) in due.iter().enumerate() {
             let t = t0 + tick as f64 * dt;
             let mut poses = TrackerRole::ALL.map(|r| joint_pose(r, t));
+            // an unannounced jump of the head: a teleport by that much
+            let head = poses[0].0;
+            if let Some(last) = rt.last_head
+                && head.distance(last) > settings_a.teleport_distance
+            {
+                let d = head - last;
+                rt.move_origin(Quat::IDENTITY, d, floor);
+                teleport_w.write(TeleportDetected {
+                    avatar,
+                    translation: d,
+                });
+            }
+            rt.last_head = Some(head);
             let mut hand_weight = [1.0f32; 2];
             for k in 0..2 {
                 let h = &mut rt.hands[k];

@@ -23,8 +23,8 @@ use crate::avatar::{
 };
 use crate::tracker::{Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource};
 use crate::{
-    CalibrationDone, PoseEstimated, Recalibrate, SageModel, SageSettings, TrackingLost,
-    TrackingRestored, model_head_height,
+    CalibrationDone, PoseEstimated, Recalibrate, SageModel, SageSettings, TeleportDetected,
+    TrackingLost, TrackingOriginMoved, TrackingRestored, model_head_height,
 };
 use bevy::math::Affine3A;
 use bevy::platform::collections::HashMap;
@@ -144,6 +144,7 @@ impl AvatarRuntime {
             s.reset();
         }
         self.solver.reset();
+        self.last_head = None;
         self.last_solve = None;
     }
 }

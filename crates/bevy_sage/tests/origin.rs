@@ -1,0 +1,189 @@
+//! Teleports and snap turns: announced with `TrackingOriginMoved`, the body continues exactly as
+//! if nothing had moved; unannounced, a jump beyond `teleport_distance` is detected and handled
+//! the same way (`TeleportDetected`).
+
+use bevy::ecs::system::RunSystemOnce;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_sage::{
+    BodyPose, HeadHeight, PoseKind, SageAvatar, SagePlugin, SpawnSageAvatar, TeleportDetected,
+    Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource, TrackingOriginMoved,
+};
+use sage_model::Engine;
+use sage_motion::recording::Recording;
+use std::sync::Arc;
+use std::time::Duration;
+
+fn asset(p: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets")
+        .join(p)
+}
+
+/// Feeds the recording's frame of the current time to the trackers, moved by `mv` from frame
+/// `at` on; announces the move when `announce`.
+#[derive(Resource, Clone)]
+struct Feed {
+    rec: Arc<Recording>,
+    trackers: [Entity; 3],
+    avatar: Entity,
+    at: usize,
+    mv: Option<(Quat, Vec3)>,
+    announce: bool,
+    sent: bool,
+}
+
+fn feed(
+    time: Res<Time>,
+    mut f: ResMut<Feed>,
+    mut s: Query<&mut TrackerSamples>,
+    mut w: MessageWriter<TrackingOriginMoved>,
+) {
+    let now = time.elapsed_secs_f64();
+    let i = ((now * 60.0).round() as usize).min(f.rec.frames.len() - 1);
+    let moved = f.mv.filter(|_| i >= f.at);
+    if let Some((r, t)) = moved
+        && f.announce
+        && !f.sent
+    {
+        w.write(TrackingOriginMoved {
+            avatar: f.avatar,
+            rotation: r,
+            translation: t,
+            before: Some(now),
+        });
+        f.sent = true;
+    }
+    for k in 0..3 {
+        let p = f.rec.frames[i].poses[k];
+        let (pos, rot) = match moved {
+            Some((r, t)) => (r * p.position + t, r * p.rotation),
+            None => (p.position, p.rotation),
+        };
+        let _ = s.get_mut(f.trackers[k]).unwrap().push(TrackerSample {
+            time: now,
+            position: pos,
+            rotation: rot,
+        });
+    }
+}
+
+fn run(mv: Option<(Quat, Vec3)>, announce: bool) -> (Vec<BodyPose>, usize) {
+    let engine = Arc::new(Engine::Sage(
+        sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
+    ));
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        TransformPlugin,
+        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(engine)),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        1.0 / 60.0,
+    )));
+    app.finish();
+    app.cleanup();
+    let rec = Arc::new(Recording::from_path(asset("recordings/12_01.sagerec")).unwrap());
+    let (avatar, trackers) = app
+        .world_mut()
+        .run_system_once(|mut commands: Commands| {
+            let a = commands
+                .spawn_sage_avatar(
+                    SageAvatar::default()
+                        .with_head_height(HeadHeight::Model)
+                        .with_interpolation(false),
+                )
+                .root;
+            let t = TrackerRole::ALL.map(|role| {
+                commands
+                    .spawn((
+                        Tracker::new(role, a)
+                            .with_kind(PoseKind::Joint)
+                            .with_source(TrackerSource::Samples),
+                        TrackerSamples::default(),
+                    ))
+                    .id()
+            });
+            (a, t)
+        })
+        .unwrap();
+    app.insert_resource(Feed {
+        rec,
+        trackers,
+        avatar,
+        at: 120,
+        mv,
+        announce,
+        sent: false,
+    })
+    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather));
+    let mut out = Vec::new();
+    let mut detected = 0;
+    for _ in 0..220 {
+        app.update();
+        let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
+        if b.estimate.is_some() && out.last().is_none_or(|l: &BodyPose| l.tick != b.tick) {
+            out.push(b);
+        }
+        detected += app
+            .world_mut()
+            .resource_mut::<Messages<TeleportDetected>>()
+            .drain()
+            .count();
+    }
+    (out, detected)
+}
+
+fn angle(a: Quat, b: Quat) -> f32 {
+    2.0 * (a.conjugate() * b).xyz().length().min(1.0).asin()
+}
+
+/// The worst joint-rotation difference (joints 1–21, the model's raw estimate) after the move.
+fn worst(a: &[BodyPose], b: &[BodyPose]) -> f32 {
+    let mut w = 0.0f32;
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.tick, y.tick);
+        let (ex, ey) = (x.estimate.as_ref().unwrap(), y.estimate.as_ref().unwrap());
+        for j in 1..22 {
+            w = w.max(angle(ex.local_rotations[j], ey.local_rotations[j]));
+        }
+    }
+    w
+}
+
+#[test]
+fn an_announced_snap_turn_and_teleport_change_nothing() {
+    let (still, _) = run(None, false);
+    let mv = (Quat::from_rotation_y(1.2), Vec3::new(4.0, 0.0, -3.0));
+    let (told, _) = run(Some(mv), true);
+    let (untold, detected) = run(Some(mv), false);
+    let (w_told, w_untold) = (worst(&still, &told), worst(&still, &untold));
+    println!(
+        "announced: worst {w_told} rad; a 5 m jump with a turn unannounced: {w_untold} rad, detected {detected}×"
+    );
+    assert!(still.len() > 150);
+    assert!(w_told < 1e-4, "{w_told}");
+    // the unannounced jump is caught as a teleport (translation only: the turn is not known)
+    assert_eq!(detected, 1);
+    // and the body after the move follows the new origin: the shown pelvis moved with it
+    let last = told.last().unwrap();
+    let last_still = still.last().unwrap();
+    let want = mv.0 * last_still.positions[0] + mv.1;
+    assert!(
+        last.positions[0].distance(want) < 0.02,
+        "{} vs {}",
+        last.positions[0],
+        want
+    );
+}
+
+#[test]
+fn an_unannounced_teleport_is_detected_and_leaves_the_pose() {
+    let (still, _) = run(None, false);
+    let (jumped, detected) = run(Some((Quat::IDENTITY, Vec3::new(6.0, 0.0, 2.0))), false);
+    let w = worst(&still, &jumped);
+    println!("unannounced 6.3 m teleport: detected {detected}×, worst joint {w} rad");
+    assert_eq!(detected, 1);
+    // interpolation of the samples around the jump can leave one step partly moved
+    assert!(w < 0.05, "{w}");
+}
