@@ -283,6 +283,18 @@ impl TrackerSamples {
         self.unchanged_since.map_or(0.0, |t| now - t)
     }
 
+    /// Drops (and counts as refused) samples stamped after `limit`: a clock far ahead of the
+    /// app's would otherwise block every later sample as out of order.
+    pub fn drop_after(&mut self, limit: f64) -> usize {
+        let mut n = 0;
+        while self.samples.back().is_some_and(|s| s.time > limit) {
+            self.samples.pop_back();
+            n += 1;
+        }
+        self.rejected += n as u64;
+        n
+    }
+
     /// Forgets every sample.
     pub fn clear(&mut self) {
         self.samples.clear();

@@ -37,6 +37,11 @@ fn ease(u: f32) -> f32 {
 }
 
 /// Stage 1: sample trackers, check tracking, calibrate, prepare the due model steps.
+/// Samples stamped more than this many seconds after the app's clock are dropped.
+const FUTURE_LIMIT: f64 = 1.0;
+/// A gap between model steps longer than this (seconds) restarts the stream.
+const MAX_GAP: f64 = 1.0;
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gather(
     time: Res<Time>,
@@ -87,6 +92,13 @@ pub(crate) fn gather(
                 position,
                 rotation,
             });
+        }
+    }
+    // samples stamped more than a second ahead of the app's clock are dropped (a producer's clock
+    // gone wrong), so the trackers' later, good samples are not refused as out of order
+    for (_, _, mut s) in &mut trackers {
+        if s.drop_after(now + FUTURE_LIMIT) > 0 {
+            warn!("sage: tracker samples stamped over {FUTURE_LIMIT} s ahead of the clock dropped");
         }
     }
     let roles = tracker_slots(trackers.iter().map(|(e, t, _)| (e, t)));
@@ -239,6 +251,13 @@ pub(crate) fn gather(
             .map(|r| newest(r).unwrap_or(f64::NEG_INFINITY));
         if !latest.is_finite() {
             continue;
+        }
+        // a gap of over MAX_GAP seconds since the last step (a pause, a long hitch) starts a new
+        // stream rather than sliding the window through every missed tick
+        if let Some(t0) = rt.t0
+            && latest - (t0 + rt.next_tick as f64 * dt) > MAX_GAP
+        {
+            rt.restart();
         }
         let t0 = *rt.t0.get_or_insert(latest);
         let scale = rt.input_scale();

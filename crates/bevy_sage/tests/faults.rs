@@ -1,0 +1,234 @@
+//! Seeded fault injection into the plugin's inputs (headless): a walking avatar fed by tracker
+//! samples, and every few frames a fault — NaN / Inf / 1e30 positions, zero, denormal and
+//! non-unit quaternions, time stamps backwards, repeated and far in the future, hitches of 1 ms
+//! to 2 s, 100 m teleports, trackers despawned and respawned, a tracker pointing at a despawned
+//! or a non-avatar entity, a second avatar despawned mid-stream. No panic, every pose finite,
+//! and once good input returns the body tracks again within a stated time.
+
+use bevy::ecs::system::RunSystemOnce;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use bevy_sage::{
+    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SagePlugin, SpawnSageAvatar, Tracker,
+    TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
+};
+use sage_model::Engine;
+use sage_motion::recording::Recording;
+use sage_testkit::Rng;
+use std::sync::Arc;
+use std::time::Duration;
+
+fn asset(p: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../assets")
+        .join(p)
+}
+
+#[derive(Resource)]
+struct Feed {
+    rec: Arc<Recording>,
+    avatar: Entity,
+    trackers: [Entity; 3],
+    rng: Rng,
+    /// Faults are injected while `frame < faults_until`.
+    faults_until: usize,
+    frame: usize,
+    /// Faults injected, by kind.
+    injected: [usize; 12],
+}
+
+const KINDS: [&str; 12] = [
+    "NaN position",
+    "Inf / 1e30 position",
+    "zero quaternion",
+    "denormal / non-unit quaternion",
+    "time backwards",
+    "time repeated",
+    "time far in the future",
+    "hitch 1 ms - 2 s",
+    "100 m teleport",
+    "tracker despawned and respawned",
+    "tracker for a despawned entity",
+    "tracker for a non-avatar entity",
+];
+
+#[allow(clippy::too_many_arguments)]
+fn feed(
+    mut commands: Commands,
+    time: Res<Time>,
+    mut f: ResMut<Feed>,
+    mut samples: Query<&mut TrackerSamples>,
+    mut step: ResMut<TimeUpdateStrategy>,
+) {
+    let now = time.elapsed_secs_f64();
+    f.frame += 1;
+    *step = TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(1.0 / 72.0));
+    let i = ((now * 60.0) as usize) % f.rec.frames.len();
+    let frame = f.rec.frames[i].clone();
+    let mut poses: Vec<(f64, Vec3, Quat)> = frame
+        .poses
+        .iter()
+        .map(|p| (now, p.position, p.rotation))
+        .collect();
+    if f.frame < f.faults_until && f.rng.below(3) == 0 {
+        let kind = f.rng.below(KINDS.len());
+        let k = f.rng.below(3);
+        f.injected[kind] += 1;
+        match kind {
+            0 => poses[k].1.x = f32::NAN,
+            1 => {
+                poses[k].1 = Vec3::splat(if f.rng.below(2) == 0 {
+                    f32::INFINITY
+                } else {
+                    1e30
+                })
+            }
+            2 => poses[k].2 = Quat::from_xyzw(0.0, 0.0, 0.0, 0.0),
+            3 => {
+                poses[k].2 = if f.rng.below(2) == 0 {
+                    Quat::from_xyzw(1e-40, 0.0, 0.0, 1e-40)
+                } else {
+                    Quat::from_xyzw(3.0, -2.0, 0.5, 7.0)
+                }
+            }
+            4 => poses[k].0 = now - 0.5,
+            5 => poses[k].0 = now - 1.0 / 72.0,
+            6 => poses[k].0 = now + 1e6,
+            7 => {
+                let secs = [0.001, 0.05, 0.3, 2.0][f.rng.below(4)];
+                *step = TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(secs));
+            }
+            8 => {
+                for p in &mut poses {
+                    p.1 += Vec3::new(100.0, 0.0, 0.0);
+                }
+            }
+            9 => {
+                let role = TrackerRole::ALL[k];
+                commands.entity(f.trackers[k]).despawn();
+                let avatar = f.avatar;
+                f.trackers[k] = commands
+                    .spawn((
+                        Tracker::new(role, avatar)
+                            .with_kind(PoseKind::Joint)
+                            .with_source(TrackerSource::Samples),
+                        TrackerSamples::default(),
+                    ))
+                    .id();
+                return;
+            }
+            10 => {
+                let gone = commands.spawn_empty().id();
+                commands.entity(gone).despawn();
+                commands.spawn((
+                    Tracker::new(TrackerRole::ALL[k], gone).with_source(TrackerSource::Samples),
+                    TrackerSamples::default(),
+                ));
+            }
+            _ => {
+                let plain = commands.spawn(Transform::default()).id();
+                commands.spawn((
+                    Tracker::new(TrackerRole::ALL[k], plain).with_source(TrackerSource::Samples),
+                    TrackerSamples::default(),
+                ));
+            }
+        }
+    }
+    for (k, (t, p, q)) in poses.into_iter().enumerate() {
+        if let Ok(mut s) = samples.get_mut(f.trackers[k]) {
+            let _ = s.push(TrackerSample {
+                time: t,
+                position: p,
+                rotation: q,
+            });
+        }
+    }
+}
+
+#[test]
+fn faults_never_panic_and_tracking_recovers() {
+    let engine = Arc::new(Engine::Sage(
+        sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
+    ));
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        TransformPlugin,
+        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(engine)),
+    ))
+    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
+        1.0 / 72.0,
+    )));
+    app.finish();
+    app.cleanup();
+    let rec = Arc::new(Recording::from_path(asset("recordings/12_01.sagerec")).unwrap());
+    let (avatar, trackers, doomed) = app
+        .world_mut()
+        .run_system_once(|mut commands: Commands| {
+            let settings = SageAvatar::default().with_head_height(HeadHeight::Model);
+            let a = commands.spawn_sage_avatar(settings.clone()).root;
+            let t = TrackerRole::ALL.map(|role| {
+                commands
+                    .spawn((
+                        Tracker::new(role, a)
+                            .with_kind(PoseKind::Joint)
+                            .with_source(TrackerSource::Samples),
+                        TrackerSamples::default(),
+                    ))
+                    .id()
+            });
+            // a second avatar, despawned mid-stream below, with its trackers left behind
+            let b = commands.spawn_sage_avatar(settings).root;
+            for role in TrackerRole::ALL {
+                commands.spawn((Transform::default(), Tracker::new(role, b)));
+            }
+            (a, t, b)
+        })
+        .unwrap();
+    let faults_until = 1500;
+    app.insert_resource(Feed {
+        rec,
+        avatar,
+        trackers,
+        rng: Rng::new(2026),
+        faults_until,
+        frame: 0,
+        injected: [0; 12],
+    })
+    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather));
+    let mut recovered_at = None;
+    for frame in 0..2200 {
+        if frame == 300 {
+            app.world_mut().entity_mut(doomed).despawn();
+        }
+        app.update();
+        let body = app.world().get::<BodyPose>(avatar).unwrap();
+        assert!(
+            body.positions.iter().all(|p| p.is_finite())
+                && body.local_rotations.iter().all(|q| q.is_finite()),
+            "frame {frame}: a non-finite pose"
+        );
+        if frame > faults_until && recovered_at.is_none() && body.source == PoseSource::Estimated {
+            // estimating again, with the wrists near the hand samples
+            let f = app.world().resource::<Feed>();
+            let ok = [1, 2].iter().all(|&k| {
+                app.world()
+                    .get::<TrackerSamples>(f.trackers[k])
+                    .and_then(|s| s.latest().copied())
+                    .is_some_and(|s| s.position.distance(body.positions[19 + k]) < 0.05)
+            });
+            if ok {
+                recovered_at = Some(frame);
+            }
+        }
+    }
+    let f = app.world().resource::<Feed>();
+    for (k, n) in KINDS.iter().zip(f.injected) {
+        println!("{k}: {n}");
+    }
+    let rec = recovered_at.expect("tracking recovers after the faults stop");
+    let secs = (rec - faults_until) as f64 / 72.0;
+    println!("recovered {secs:.2} s after the last fault");
+    assert!(f.injected.iter().all(|&n| n > 5), "every kind injected");
+    assert!(secs < 3.0, "recovery took {secs} s");
+}
