@@ -16,12 +16,15 @@
 
 mod common;
 
+use bevy::camera::visibility::RenderLayers;
 use bevy::gltf::GltfAssetLabel;
 use bevy::prelude::*;
 use clap::Parser;
 use common::{CharacterArg, Orbit};
 use sage_avatar::motion::recording::Recording;
-use sage_avatar::plugin::character::{CharacterRig, SageCharacter, SpawnSageCharacter};
+use sage_avatar::plugin::character::{
+    CharacterRig, SageCharacter, SageFirstPerson, SpawnSageCharacter,
+};
 use sage_avatar::plugin::{
     HeadHeight, SageAvatar, SageDebugPlugin, SageGizmos, SagePlugin, SageSystems, SpawnSageAvatar,
     Tracker, TrackerRole, spawn_playback_trackers,
@@ -49,6 +52,10 @@ struct Args {
     /// The mannequin and the three test characters side by side, on the same recording.
     #[arg(long)]
     lineup: bool,
+    /// Show what the player's own eyes would see of a first-person character
+    /// (`SageFirstPerson`): this camera renders the first-person layer, without the head.
+    #[arg(long)]
+    first_person_layer: bool,
 }
 
 /// The lineup: the test characters (assets/characters), left to right after the mannequin.
@@ -64,6 +71,7 @@ struct Setup {
     character: CharacterArg,
     recording: Arc<Recording>,
     lineup: Vec<(Arc<CharacterRig>, String)>,
+    first_person: bool,
 }
 
 /// The recording moved sideways by `dx` (the model does not depend on where the player stands).
@@ -117,6 +125,7 @@ fn main() -> AppExit {
         character,
         recording: Arc::new(rec),
         lineup,
+        first_person: args.first_person_layer,
     })
     .init_resource::<Orbit>()
     .add_systems(Startup, setup)
@@ -126,12 +135,28 @@ fn main() -> AppExit {
             common::orbit_camera.after(SageSystems::Apply),
             common::draw_grid,
             report.after(SageSystems::Apply),
+            camera_layers,
         ),
     );
     if let Some(path) = args.screenshot {
         common::plan_screenshot(&mut app, path, args.at, 15.0);
     }
     app.run()
+}
+
+/// Render layers the example's camera gets (`--first-person-layer`).
+#[derive(Resource)]
+struct CameraLayers(RenderLayers);
+
+fn camera_layers(
+    mut commands: Commands,
+    layers: Option<Res<CameraLayers>>,
+    cams: Query<Entity, (With<Camera3d>, Without<RenderLayers>)>,
+) {
+    let Some(l) = layers else { return };
+    for e in &cams {
+        commands.entity(e).insert(l.0.clone());
+    }
 }
 
 fn setup(
@@ -149,6 +174,14 @@ fn setup(
     let settings = SageAvatar::default().with_head_height(HeadHeight::Model);
     if s.lineup.is_empty() {
         let c = common::spawn_character(&mut commands, &assets, &s.character, settings);
+        if s.first_person {
+            let fp = SageFirstPerson::default();
+            commands.entity(c.avatar).insert(fp);
+            commands.insert_resource(CameraLayers(RenderLayers::from_layers(&[
+                0,
+                fp.first_person,
+            ])));
+        }
         spawn_playback_trackers(&mut commands, c.avatar, s.recording.clone());
         orbit.follow = Some(c.joints[0]);
         orbit.distance = 3.5;
