@@ -4,47 +4,22 @@
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
-use bevy::time::TimeUpdateStrategy;
 use bevy_sage::character::{CharacterRig, SageCharacter, SpawnSageCharacter};
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseSource, SageAvatar, SagePlugin, TrackerSamples,
-    spawn_playback_trackers,
+    BodyPose, HeadHeight, PoseSource, SageAvatar, TrackerSamples, spawn_playback_trackers,
 };
-use sage_model::Engine;
 use sage_motion::recording::Recording;
 use std::sync::Arc;
-use std::time::Duration;
 
-fn asset(p: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets")
-        .join(p)
-}
-
-fn app() -> App {
-    let engine = Arc::new(Engine::Sage(
-        sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
-    ));
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        TransformPlugin,
-        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(engine)),
-    ))
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
-        1.0 / 72.0,
-    )));
-    app.finish();
-    app.cleanup();
-    app
-}
+mod common;
+use common::{app, asset};
 
 fn drive(file: &str) {
     let rig = Arc::new(CharacterRig::from_path(asset(file), None).unwrap());
     let mut rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
     rec.frames.truncate(240);
     let rec = Arc::new(rec);
-    let mut app = app();
+    let mut app = app(72.0);
     let r2 = rig.clone();
     let (avatar, player) = app
         .world_mut()
@@ -174,7 +149,7 @@ fn a_character_avatar_gets_the_mannequins_estimate() {
         }
     }
     let (rec, moved) = (Arc::new(rec), Arc::new(moved));
-    let mut app = app();
+    let mut app = app(72.0);
     let (m, c) = app
         .world_mut()
         .run_system_once(move |mut commands: Commands| {

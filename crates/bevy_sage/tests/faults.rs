@@ -9,20 +9,16 @@ use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SagePlugin, SpawnSageAvatar, Tracker,
-    TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
+    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SpawnSageAvatar, Tracker, TrackerRole,
+    TrackerSample, TrackerSamples, TrackerSource,
 };
-use sage_model::Engine;
 use sage_motion::recording::Recording;
 use sage_testkit::Rng;
 use std::sync::Arc;
 use std::time::Duration;
 
-fn asset(p: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets")
-        .join(p)
-}
+mod common;
+use common::{app, asset};
 
 #[derive(Resource)]
 struct Feed {
@@ -147,20 +143,7 @@ fn feed(
 
 #[test]
 fn faults_never_panic_and_tracking_recovers() {
-    let engine = Arc::new(Engine::Sage(
-        sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
-    ));
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        TransformPlugin,
-        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(engine)),
-    ))
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
-        1.0 / 72.0,
-    )));
-    app.finish();
-    app.cleanup();
+    let mut app = app(72.0);
     let rec = Arc::new(Recording::from_path(asset("recordings/12_01.sagerec")).unwrap());
     let (avatar, trackers, doomed) = app
         .world_mut()

@@ -4,21 +4,15 @@
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
-use bevy::time::TimeUpdateStrategy;
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseKind, SageAvatar, SagePlugin, SpawnSageAvatar, TeleportDetected,
-    Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource, TrackingOriginMoved,
+    BodyPose, HeadHeight, PoseKind, SageAvatar, SpawnSageAvatar, TeleportDetected, Tracker,
+    TrackerRole, TrackerSample, TrackerSamples, TrackerSource, TrackingOriginMoved,
 };
-use sage_model::Engine;
 use sage_motion::recording::Recording;
 use std::sync::Arc;
-use std::time::Duration;
 
-fn asset(p: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets")
-        .join(p)
-}
+mod common;
+use common::{app, asset};
 
 /// Feeds the recording's frame of the current time to the trackers, moved by `mv` from frame
 /// `at` on; announces the move when `announce`.
@@ -69,20 +63,7 @@ fn feed(
 }
 
 fn run(mv: Option<(Quat, Vec3)>, announce: bool) -> (Vec<BodyPose>, usize) {
-    let engine = Arc::new(Engine::Sage(
-        sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
-    ));
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        TransformPlugin,
-        SagePlugin::default().with_model_source(bevy_sage::ModelSource::Loaded(engine)),
-    ))
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
-        1.0 / 60.0,
-    )));
-    app.finish();
-    app.cleanup();
+    let mut app = app(60.0);
     let rec = Arc::new(Recording::from_path(asset("recordings/12_01.sagerec")).unwrap());
     let (avatar, trackers) = app
         .world_mut()
