@@ -9,18 +9,11 @@ use sage_model::baseline::{RegressionConfig, Regressor};
 use sage_model::config::SageConfig;
 use sage_model::io::{save, save_regression, varmap_tensors};
 use sage_model::model::SageModel;
-use sage_testkit::{LimitAlloc, fuzz};
+use sage_testkit::{LimitAlloc, fuzz, per_fixture};
 use std::time::Duration;
 
 #[global_allocator]
 static ALLOC: LimitAlloc = LimitAlloc::new(1 << 30);
-
-fn per_fixture(default: usize) -> usize {
-    std::env::var("FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 fn fixtures() -> Vec<Vec<u8>> {
     let dir = tempfile::tempdir().unwrap();
@@ -71,22 +64,5 @@ fn weight_files() {
             Ok(())
         },
     );
-    println!(
-        "weights: {} cases, {} accepted, {} refused, {} panics, slowest {:.1} ms, largest allocation {} MB",
-        r.cases,
-        r.accepted,
-        r.refused,
-        r.panics.len(),
-        r.slowest * 1e3,
-        ALLOC.largest() >> 20
-    );
-    for (i, m) in r.panics.iter().take(5) {
-        println!("  panic in case {i}: {m}");
-    }
-    for e in &r.unnamed_errors {
-        println!("  error without the file name: {e}");
-    }
-    assert!(r.panics.is_empty());
-    assert!(r.unnamed_errors.is_empty());
-    assert!(r.cases >= 10_000, "{}", r.cases);
+    r.check("weights", 10_000, &ALLOC);
 }

@@ -6,7 +6,7 @@
 //! mutations per fixture) raises it for a long run:
 //! `FUZZ_CASES=200000 cargo test --release -p sage_motion --test fuzz -- --nocapture`.
 
-use sage_testkit::{FuzzReport, LimitAlloc, fuzz};
+use sage_testkit::{LimitAlloc, fuzz, per_fixture};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -19,38 +19,6 @@ fn root() -> PathBuf {
 
 fn read(p: impl AsRef<Path>) -> Vec<u8> {
     std::fs::read(root().join(p)).unwrap()
-}
-
-/// Cases per fixture beyond the truncations.
-fn per_fixture(default: usize) -> usize {
-    std::env::var("FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
-
-fn check(what: &str, r: &FuzzReport, min_cases: usize) {
-    println!(
-        "{what}: {} cases, {} accepted, {} refused, {} panics, slowest {:.1} ms, largest allocation {} MB",
-        r.cases,
-        r.accepted,
-        r.refused,
-        r.panics.len(),
-        r.slowest * 1e3,
-        ALLOC.largest() >> 20
-    );
-    for (i, m) in r.panics.iter().take(5) {
-        println!("  panic in case {i}: {m}");
-    }
-    for e in &r.unnamed_errors {
-        println!("  error without the file name: {e}");
-    }
-    assert!(r.panics.is_empty(), "{what}: {} panics", r.panics.len());
-    assert!(
-        r.unnamed_errors.is_empty(),
-        "{what}: errors that do not name the file"
-    );
-    assert!(r.cases >= min_cases, "{what}: only {} cases", r.cases);
 }
 
 /// The first `lines` lines of a file.
@@ -148,7 +116,7 @@ fn bvh_reader_and_import() {
         "fuzz.bvh",
         |b| import_bvh(b, &path),
     );
-    check("BVH", &r, 10_000);
+    r.check("BVH", 10_000, &ALLOC);
 }
 
 fn recording_fixture() -> Vec<Vec<u8>> {
@@ -170,7 +138,7 @@ fn recording_reader() {
                 .map_err(|e| e.to_string())
         },
     );
-    check("recording", &r, 10_000);
+    r.check("recording", 10_000, &ALLOC);
 }
 
 fn dataset_fixture() -> Vec<Vec<u8>> {
@@ -202,7 +170,7 @@ fn dataset_reader() {
                 .map_err(|e| e.to_string())
         },
     );
-    check("sagedata", &r, 10_000);
+    r.check("sagedata", 10_000, &ALLOC);
 }
 
 #[test]
@@ -232,7 +200,7 @@ fn amass_npz_reader() {
                 .map_err(|e| e.to_string())
         },
     );
-    check("AMASS npz", &r, 10_000);
+    r.check("AMASS npz", 10_000, &ALLOC);
 }
 
 #[test]
@@ -259,7 +227,7 @@ fn map_quirks_and_split_files() {
             Ok(())
         },
     );
-    check("map file", &r, 10_000);
+    r.check("map file", 10_000, &ALLOC);
 
     let quirks = head(&read("data/quirks.toml"), 60);
     let r = fuzz(
@@ -275,7 +243,7 @@ fn map_quirks_and_split_files() {
                 .map_err(|e| format!("fuzz-quirks.toml: {e}"))
         },
     );
-    check("quirks table", &r, 10_000);
+    r.check("quirks table", 10_000, &ALLOC);
 
     let split = head(&read("data/split.toml"), 40);
     let path = scratch("fuzz-split.toml");
@@ -292,7 +260,7 @@ fn map_quirks_and_split_files() {
                 .map_err(|e| format!("fuzz-split.toml: {e}"))
         },
     );
-    check("split manifest", &r, 10_000);
+    r.check("split manifest", 10_000, &ALLOC);
 }
 
 #[test]

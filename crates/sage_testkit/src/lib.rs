@@ -202,6 +202,47 @@ pub struct FuzzReport {
     pub slowest: f64,
 }
 
+impl FuzzReport {
+    /// Prints the report (with the largest allocation so far, from `alloc`) and asserts a clean
+    /// run: no panic, every error naming the file, at least `min_cases` cases.
+    pub fn check(&self, what: &str, min_cases: usize, alloc: &LimitAlloc) {
+        println!(
+            "{what}: {} cases, {} accepted, {} refused, {} panics, slowest {:.1} ms, largest allocation {} MB",
+            self.cases,
+            self.accepted,
+            self.refused,
+            self.panics.len(),
+            self.slowest * 1e3,
+            alloc.largest() >> 20
+        );
+        for (i, m) in self.panics.iter().take(5) {
+            println!("  panic in case {i}: {m}");
+        }
+        for e in &self.unnamed_errors {
+            println!("  error without the file name: {e}");
+        }
+        assert!(
+            self.panics.is_empty(),
+            "{what}: {} panics",
+            self.panics.len()
+        );
+        assert!(
+            self.unnamed_errors.is_empty(),
+            "{what}: errors that do not name the file"
+        );
+        assert!(self.cases >= min_cases, "{what}: only {} cases", self.cases);
+    }
+}
+
+/// The `FUZZ_CASES` environment variable (random mutations per fixture, for a long run), else
+/// `default`.
+pub fn per_fixture(default: usize) -> usize {
+    std::env::var("FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
 /// Runs `read` on every fixture's truncations and on `per_fixture` random mutations of it.
 /// `read` returns `Ok` or the error message; every error message must contain `name_in_errors`
 /// (the file name given to the reader). A case over `limit` seconds aborts the process with a
