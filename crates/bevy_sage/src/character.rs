@@ -88,6 +88,14 @@ impl SageAvatar {
     }
 }
 
+/// A character's glTF scene (`Handle<WorldAsset>`, e.g. `GltfAssetLabel::Scene(0)`) with the
+/// `mannequin` feature; without it there is no scene to give (`None`: bare joints).
+#[cfg(feature = "mannequin")]
+pub type CharacterScene = Handle<bevy::world_serialization::WorldAsset>;
+/// Without the `mannequin` feature there is no scene type: pass `None`.
+#[cfg(not(feature = "mannequin"))]
+pub type CharacterScene = std::convert::Infallible;
+
 /// Spawns avatars that drive a character.
 pub trait SpawnSageCharacter {
     /// Spawns an avatar on the character's proportions and the character under it: its glTF
@@ -97,8 +105,7 @@ pub trait SpawnSageCharacter {
         &mut self,
         avatar: SageAvatar,
         rig: Arc<CharacterRig>,
-        #[cfg(feature = "mannequin")] scene: Option<Handle<bevy::world_serialization::WorldAsset>>,
-        #[cfg(not(feature = "mannequin"))] scene: Option<()>,
+        scene: Option<CharacterScene>,
     ) -> CharacterEntities;
 }
 
@@ -107,8 +114,7 @@ impl SpawnSageCharacter for Commands<'_, '_> {
         &mut self,
         avatar: SageAvatar,
         rig: Arc<CharacterRig>,
-        #[cfg(feature = "mannequin")] scene: Option<Handle<bevy::world_serialization::WorldAsset>>,
-        #[cfg(not(feature = "mannequin"))] scene: Option<()>,
+        scene: Option<CharacterScene>,
     ) -> CharacterEntities {
         use crate::avatar::SpawnSageAvatar;
         let avatar = avatar.with_character(&rig);
@@ -123,17 +129,18 @@ impl SpawnSageCharacter for Commands<'_, '_> {
             .id();
         #[cfg(feature = "render")]
         self.entity(root).insert(Visibility::default());
-        let mut joints = Vec::new();
-        match scene {
+        // the scene's joints are found once it has spawned (`bind_character_joints`)
+        let joints = match scene {
             #[cfg(feature = "mannequin")]
             Some(h) => {
                 self.entity(root)
                     .insert(bevy::world_serialization::WorldAssetRoot(h));
+                Vec::new()
             }
             #[cfg(not(feature = "mannequin"))]
-            Some(()) => {}
-            None => joints = spawn_skeleton(self, &rig, root),
-        }
+            Some(never) => match never {},
+            None => spawn_skeleton(self, &rig, root),
+        };
         self.entity(e.root).insert(SageCharacter {
             rig,
             root,

@@ -150,6 +150,8 @@ pub struct CharacterRig {
     drivers: Vec<Driver>,
     /// Joints in evaluation order: parents first, a detached bone after the bone it moves with.
     order: Vec<usize>,
+    /// Joints below the knees or a detached ankle (what must stay above the floor).
+    leg: Vec<bool>,
     /// The frame each joint hangs from in the reference (its parent, or a detached bone's
     /// SMPL parent's bone).
     anchors: Vec<Option<usize>>,
@@ -184,9 +186,10 @@ const AIM: [Option<usize>; NUM_JOINTS] = [
 /// Relaxed finger curl per finger joint, radians (thumb, others).
 const CURL: (f32, f32) = (0.12, 0.30);
 
+/// The rotation of a transform with a uniform scale.
 fn rot(a: &Affine3A) -> Quat {
-    Quat::from_mat3(&Mat3::from(a.matrix3).mul_scalar(1.0 / Mat3::from(a.matrix3).x_axis.length()))
-        .normalize()
+    let m = Mat3::from(a.matrix3);
+    Quat::from_mat3(&(m * (1.0 / m.x_axis.length()))).normalize()
 }
 
 impl CharacterRig {
@@ -253,10 +256,14 @@ impl CharacterRig {
             .iter()
             .map(|&k| bind_pos[k].dot(up))
             .fold(f32::INFINITY, f32::min);
+        let leg_mask: Vec<bool> = (0..src.joints.len())
+            .map(|k| {
+                knees.iter().any(|&kn| src.descends_from(k, kn))
+                    || feet_joints.iter().any(|&f| src.descends_from(k, f))
+            })
+            .collect();
         for v in &src.vertices {
-            let on_leg = knees.iter().any(|&kn| src.descends_from(v.joint, kn))
-                || feet_joints.iter().any(|&f| src.descends_from(v.joint, f));
-            if on_leg {
+            if leg_mask[v.joint] {
                 sole = sole.min(v.position.dot(up));
             }
         }
@@ -519,6 +526,7 @@ impl CharacterRig {
             drivers,
             order,
             anchors,
+            leg: leg_mask,
         })
     }
 
@@ -558,19 +566,12 @@ impl CharacterRig {
     /// The lowest joint of the legs (below the knees), height in the body frame.
     pub fn lowest_leg_point(&self, pose: &CharacterPose) -> f32 {
         let to_body = self.body_to_scene.inverse();
-        let knees = [self.map.bones[4].unwrap(), self.map.bones[5].unwrap()];
-        let mut low = f32::INFINITY;
-        for (k, p) in pose.positions.iter().enumerate() {
-            let leg = knees.iter().any(|&kn| self.source.descends_from(k, kn))
-                || [7usize, 8].iter().any(|&j| {
-                    self.map.detached[j]
-                        && self.map.bones[j].is_some_and(|f| self.source.descends_from(k, f))
-                });
-            if leg {
-                low = low.min((to_body * *p).y);
-            }
-        }
-        low
+        pose.positions
+            .iter()
+            .zip(&self.leg)
+            .filter(|(_, leg)| **leg)
+            .map(|(p, _)| (to_body * *p).y)
+            .fold(f32::INFINITY, f32::min)
     }
 
     fn solve_limbs(
