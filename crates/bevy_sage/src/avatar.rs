@@ -229,7 +229,7 @@ pub enum PoseSource {
 pub struct BodyPose {
     /// Model step (tick) of the estimate.
     pub tick: u64,
-    /// Time of that step (virtual clock, seconds).
+    /// Time of that step (the plugin's clock, [`crate::SageTime`], seconds).
     pub time: f64,
     /// Where the pose comes from.
     pub source: PoseSource,
@@ -302,7 +302,7 @@ pub enum TrackingStatus {
     Tracking,
     /// At least one tracker lost since `since`.
     Lost {
-        /// When tracking was lost (virtual clock).
+        /// When tracking was lost (the plugin's clock).
         since: f64,
     },
 }

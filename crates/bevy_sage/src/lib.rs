@@ -101,10 +101,10 @@ use std::sync::Arc;
 pub mod prelude {
     pub use crate::{
         BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated, PoseKind,
-        Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageModel, SagePlugin,
-        SageSystems, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording, StopRecording,
-        TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost,
-        TrackingOriginMoved, TrackingRestored,
+        Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock, SageModel, SagePlugin,
+        SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording,
+        StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource,
+        TrackingLost, TrackingOriginMoved, TrackingRestored,
     };
 }
 
@@ -181,6 +181,60 @@ pub struct SageSettings {
     /// Run the model stages on Bevy's `AsyncComputeTaskPool` (needs Bevy's `multi_threaded`
     /// feature to leave the main thread), applying each frame's steps one frame later.
     pub async_inference: bool,
+    /// The clock that stamps tracker samples and times the model steps.
+    pub clock: SageClock,
+}
+
+/// The clock the plugin runs on: it stamps the samples of transform-driven trackers, times the
+/// model steps, the tracking checks and the interpolation between steps, and drives
+/// [`RecordingPlayer`]s. Systems that push [`TrackerSamples`] themselves stamp them with
+/// [`SageTime::now`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum SageClock {
+    /// `Time<Real>` (the default): the player's body is real, so pausing the game
+    /// (`Time<Virtual>::pause`) or slowing it (`set_relative_speed`) neither freezes nor
+    /// distorts it, and a hitch is seen at its real length (`Time<Virtual>` clamps every frame
+    /// to its `max_delta`, 250 ms by default, so a 2 s hitch would look like 0.25 s of motion).
+    #[default]
+    Real,
+    /// `Time<Virtual>`: the body follows the game's clock, pausing and slowing with it — for
+    /// replays and simulations whose trackers live in game time.
+    Virtual,
+}
+
+/// The plugin's clock ([`SageClock`]) as a system parameter: stamp pushed tracker samples with
+/// [`Self::now`].
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_sage::{SageTime, TrackerSample, TrackerSamples};
+/// fn push_poses(time: SageTime, mut samples: Query<&mut TrackerSamples>) {
+///     for mut s in &mut samples {
+///         let _ = s.push(TrackerSample { time: time.now(), position: Vec3::ZERO, rotation: Quat::IDENTITY });
+///     }
+/// }
+/// ```
+#[derive(bevy::ecs::system::SystemParam)]
+pub struct SageTime<'w> {
+    settings: Option<Res<'w, SageSettings>>,
+    real: Res<'w, Time<Real>>,
+    virt: Res<'w, Time<Virtual>>,
+}
+
+impl SageTime<'_> {
+    /// Seconds on the plugin's clock since the app started.
+    pub fn now(&self) -> f64 {
+        match self.clock() {
+            SageClock::Real => self.real.elapsed_secs_f64(),
+            SageClock::Virtual => self.virt.elapsed_secs_f64(),
+        }
+    }
+    /// Which clock that is (the default before the plugin is built).
+    pub fn clock(&self) -> SageClock {
+        self.settings
+            .as_ref()
+            .map_or_else(SageClock::default, |s| s.clock)
+    }
 }
 
 /// The plugin. `SagePlugin::default()` loads the bundled weights and runs in `Update` at 60 Hz.
@@ -194,6 +248,8 @@ pub struct SagePlugin {
     pub max_catch_up: usize,
     /// Inference off the main thread (see [`SageSettings::async_inference`]).
     pub async_inference: bool,
+    /// The plugin's clock (see [`SageClock`]).
+    pub clock: SageClock,
     /// Schedule the systems run in.
     pub schedule: InternedScheduleLabel,
 }
@@ -208,6 +264,7 @@ impl Default for SagePlugin {
             rate: 60.0,
             max_catch_up: 8,
             async_inference: false,
+            clock: SageClock::Real,
             schedule: Update.intern(),
         }
     }
@@ -238,6 +295,11 @@ impl SagePlugin {
     /// see `docs/plugin.md` for the measurements).
     pub fn with_async_inference(mut self, on: bool) -> Self {
         self.async_inference = on;
+        self
+    }
+    /// The clock the plugin runs on (`SageClock::Real` by default).
+    pub fn with_clock(mut self, clock: SageClock) -> Self {
+        self.clock = clock;
         self
     }
     /// Runs the systems in another schedule.
@@ -309,7 +371,7 @@ pub struct TrackingOriginMoved {
     pub rotation: Quat,
     /// Translation of the move (world frame, after the rotation).
     pub translation: Vec3,
-    /// Only tracker samples older than this (virtual clock, seconds) are from before the move
+    /// Only tracker samples older than this (the plugin's clock, [`SageTime`], seconds) are from before the move
     /// (a producer that pushes [`TrackerSamples`] may already have pushed moved ones); `None`:
     /// every sample held now (trackers that follow a `Transform` are sampled in `Gather`, after
     /// the message is read).
@@ -394,6 +456,7 @@ impl Plugin for SagePlugin {
             rate: self.rate,
             max_catch_up: self.max_catch_up,
             async_inference: self.async_inference,
+            clock: self.clock,
         })
         .init_resource::<StepBatch>()
         .init_resource::<systems::InFlight>()

@@ -120,12 +120,12 @@ fn lerp_pose(a: &Pose, b: &Pose, u: f32) -> Pose {
 
 /// Advances every player and feeds its trackers (runs before [`crate::SageSystems::Gather`]).
 pub(crate) fn drive_players(
-    time: Res<Time>,
+    time: crate::SageTime,
     mut players: Query<&mut RecordingPlayer>,
     mut trackers: Query<(&mut Transform, &mut TrackerSamples)>,
     mut avatars: Query<&mut AvatarRuntime>,
 ) {
-    let now = time.elapsed_secs_f64();
+    let now = time.now();
     for mut p in &mut players {
         let p = &mut *p;
         let frames = &p.recording.frames;

@@ -189,7 +189,7 @@ impl Tracker {
 /// One timestamped tracked pose (Bevy world frame, before the tracker's offset).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackerSample {
-    /// Seconds on the app's virtual clock (`Time<Virtual>::elapsed_secs_f64`).
+    /// Seconds on the plugin's clock ([`crate::SageTime::now`]; `Time<Real>` by default).
     pub time: f64,
     /// Position, metres.
     pub position: Vec3,

@@ -49,7 +49,7 @@ fn drive(file: &str) {
         if body.source != PoseSource::Estimated || body.tick < 2 {
             continue;
         }
-        let now = app.world().resource::<Time>().elapsed_secs_f64();
+        let now = app.world().resource::<Time<Real>>().elapsed_secs_f64();
         let c = app.world().get::<SageCharacter>(avatar).unwrap().clone();
         let g = |e: Entity| {
             app.world()

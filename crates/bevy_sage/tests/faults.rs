@@ -9,8 +9,8 @@ use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SpawnSageAvatar, Tracker, TrackerRole,
-    TrackerSample, TrackerSamples, TrackerSource,
+    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SageTime, SpawnSageAvatar, Tracker,
+    TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
 };
 use sage_motion::recording::Recording;
 use sage_testkit::Rng;
@@ -51,12 +51,12 @@ const KINDS: [&str; 12] = [
 #[allow(clippy::too_many_arguments)]
 fn feed(
     mut commands: Commands,
-    time: Res<Time>,
+    time: SageTime,
     mut f: ResMut<Feed>,
     mut samples: Query<&mut TrackerSamples>,
     mut step: ResMut<TimeUpdateStrategy>,
 ) {
-    let now = time.elapsed_secs_f64();
+    let now = time.now();
     f.frame += 1;
     *step = TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(1.0 / 72.0));
     let i = ((now * 60.0) as usize) % f.rec.frames.len();

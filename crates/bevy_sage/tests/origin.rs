@@ -1,12 +1,15 @@
 //! Teleports and snap turns: announced with `TrackingOriginMoved`, the body continues exactly as
 //! if nothing had moved; unannounced, a jump beyond `teleport_distance` is detected and handled
-//! the same way (`TeleportDetected`).
+//! the same way (`TeleportDetected`). Time: on the real clock (`SageClock::Real`, the default)
+//! pausing or slowing the game's virtual time changes no pose; on the virtual clock the body
+//! pauses and slows with the game.
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseKind, SageAvatar, SpawnSageAvatar, TeleportDetected, Tracker,
-    TrackerRole, TrackerSample, TrackerSamples, TrackerSource, TrackingOriginMoved,
+    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SageClock, SageTime, SpawnSageAvatar,
+    TeleportDetected, Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
+    TrackingLost, TrackingOriginMoved, spawn_playback_trackers,
 };
 use sage_motion::recording::Recording;
 use std::sync::Arc;
@@ -28,12 +31,12 @@ struct Feed {
 }
 
 fn feed(
-    time: Res<Time>,
+    time: SageTime,
     mut f: ResMut<Feed>,
     mut s: Query<&mut TrackerSamples>,
     mut w: MessageWriter<TrackingOriginMoved>,
 ) {
-    let now = time.elapsed_secs_f64();
+    let now = time.now();
     let i = ((now * 60.0).round() as usize).min(f.rec.frames.len() - 1);
     let moved = f.mv.filter(|_| i >= f.at);
     if let Some((r, t)) = moved
@@ -167,4 +170,114 @@ fn an_unannounced_teleport_is_detected_and_leaves_the_pose() {
     assert_eq!(detected, 1);
     // interpolation of the samples around the jump can leave one step partly moved
     assert!(w < 0.05, "{w}");
+}
+
+// ---- time: the plugin's clock (`SageClock`) ------------------------------------------------
+
+/// What the game does to its virtual clock at an update.
+#[derive(Clone, Copy)]
+enum Game {
+    Run,
+    Pause,
+    Resume,
+    Speed(f64),
+}
+
+/// A recording player on the shipped weights at 60 Hz for `updates` frames, with `events[i]`
+/// applied to `Time<Virtual>` before update `i`: the model-rate poses and the TrackingLost count.
+fn clock_run(clock: SageClock, updates: usize, events: &[(usize, Game)]) -> (Vec<BodyPose>, usize) {
+    let mut app = common::app_with(60.0, |p| p.with_clock(clock));
+    let rec = Arc::new(Recording::from_path(asset("recordings/12_01.sagerec")).unwrap());
+    let avatar = app
+        .world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands
+                .spawn_sage_avatar(
+                    SageAvatar::default()
+                        .with_head_height(HeadHeight::Model)
+                        .with_interpolation(false),
+                )
+                .root;
+            spawn_playback_trackers(&mut commands, a, rec.clone());
+            a
+        })
+        .unwrap();
+    let mut out: Vec<BodyPose> = Vec::new();
+    let mut lost = 0;
+    for i in 0..updates {
+        for (_, g) in events.iter().filter(|(at, _)| *at == i) {
+            let mut v = app.world_mut().resource_mut::<Time<Virtual>>();
+            match g {
+                Game::Run => {}
+                Game::Pause => v.pause(),
+                Game::Resume => v.unpause(),
+                Game::Speed(s) => v.set_relative_speed_f64(*s),
+            }
+        }
+        app.update();
+        let b = app.world().get::<BodyPose>(avatar).unwrap();
+        if b.source == PoseSource::Estimated && out.last().is_none_or(|l| l.tick != b.tick) {
+            out.push(b.clone());
+        }
+        lost += app
+            .world_mut()
+            .resource_mut::<Messages<TrackingLost>>()
+            .drain()
+            .count();
+    }
+    (out, lost)
+}
+
+fn same_poses(a: &[BodyPose], b: &[BodyPose]) {
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.tick, y.tick);
+        assert_eq!(x.local_rotations, y.local_rotations, "tick {}", x.tick);
+        assert_eq!(x.positions, y.positions, "tick {}", x.tick);
+    }
+}
+
+#[test]
+fn on_the_real_clock_pausing_or_slowing_the_game_changes_nothing() {
+    let (free, lost) = clock_run(SageClock::Real, 200, &[(0, Game::Run)]);
+    assert_eq!(lost, 0);
+    assert!(free.len() >= 190, "{} steps", free.len());
+    // paused for 1.5 s in the middle: the body goes on, step for step the same
+    let (paused, lost) = clock_run(
+        SageClock::Real,
+        200,
+        &[(60, Game::Pause), (150, Game::Resume)],
+    );
+    assert_eq!(lost, 0, "pausing the game lost tracking");
+    same_poses(&free, &paused);
+    // the game at a quarter of its speed: the same
+    let (slow, _) = clock_run(SageClock::Real, 200, &[(40, Game::Speed(0.25))]);
+    same_poses(&free, &slow);
+}
+
+#[test]
+fn on_the_virtual_clock_the_body_pauses_and_slows_with_the_game() {
+    let (free, _) = clock_run(SageClock::Virtual, 200, &[(0, Game::Run)]);
+    let (paused, lost) = clock_run(
+        SageClock::Virtual,
+        200,
+        &[(60, Game::Pause), (150, Game::Resume)],
+    );
+    // no steps while paused (90 frames), no loss reported (its clock stood still), and the
+    // steps it did run are the unpaused run's (the recording pauses with the game)
+    assert_eq!(lost, 0);
+    assert!(
+        paused.len() + 85 <= free.len() && paused.len() + 95 >= free.len(),
+        "{} steps paused against {} free",
+        paused.len(),
+        free.len()
+    );
+    same_poses(&free[..paused.len()], &paused);
+    // at a quarter of the speed: a quarter of the steps after the change
+    let (slow, _) = clock_run(SageClock::Virtual, 200, &[(40, Game::Speed(0.25))]);
+    let after = slow.len() - free.iter().filter(|p| p.tick < 40).count();
+    assert!(
+        (35..=45).contains(&after),
+        "{after} steps after slowing down"
+    );
 }

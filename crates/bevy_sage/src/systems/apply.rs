@@ -6,7 +6,7 @@ use super::*;
 /// Stage 7: update [`BodyPose`], then write every avatar's joints for this frame's time.
 #[allow(clippy::type_complexity)]
 pub(crate) fn apply(
-    time: Res<Time>,
+    time: crate::SageTime,
     settings: Res<SageSettings>,
     mut batch: ResMut<StepBatch>,
     mut avatars: Query<(
@@ -21,7 +21,7 @@ pub(crate) fn apply(
     mut estimated: MessageWriter<PoseEstimated>,
 ) {
     let start = Instant::now();
-    let now = time.elapsed_secs_f64();
+    let now = time.now();
     let dt = 1.0 / settings.rate;
     let roles = tracker_slots(trackers.iter().map(|(e, t, _)| (e, t)));
     let b = &*batch;

@@ -44,7 +44,7 @@ const MAX_GAP: f64 = 1.0;
 
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gather(
-    time: Res<Time>,
+    time: crate::SageTime,
     settings: Res<SageSettings>,
     model: Option<Res<SageModel>>,
     mut batch: ResMut<StepBatch>,
@@ -60,7 +60,7 @@ pub(crate) fn gather(
 ) {
     let start = Instant::now();
     batch.clear();
-    let now = time.elapsed_secs_f64();
+    let now = time.now();
     let dt = 1.0 / settings.rate;
     // announced moves of a tracking origin: the avatar's history moves with it (before this
     // frame's samples, which are already at the new origin)

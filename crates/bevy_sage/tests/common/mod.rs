@@ -26,12 +26,18 @@ pub fn engine() -> Arc<sage_model::Engine> {
 
 /// MinimalPlugins + TransformPlugin + the plugin on the shipped weights, `hz` frames per second.
 pub fn app(hz: f64) -> App {
+    app_with(hz, |p| p)
+}
+
+/// [`app`] with the plugin changed by `f` (its model source is the shipped weights).
+#[allow(dead_code)] // not every test binary uses it
+pub fn app_with(hz: f64, f: impl FnOnce(bevy_sage::SagePlugin) -> bevy_sage::SagePlugin) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
         TransformPlugin,
-        bevy_sage::SagePlugin::default()
-            .with_model_source(bevy_sage::ModelSource::Loaded(engine())),
+        f(bevy_sage::SagePlugin::default()
+            .with_model_source(bevy_sage::ModelSource::Loaded(engine()))),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / hz,
