@@ -342,11 +342,10 @@ fn record(
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
             let path = body.record_dir.join(format!("keyboard-{stamp}.sagerec"));
-            start.write(StartRecording {
-                avatar: body.avatar,
-                path: path.clone(),
-                description: "trackers simulated from keyboard and mouse".into(),
-            });
+            start.write(
+                StartRecording::new(body.avatar, path.clone())
+                    .with_description("trackers simulated from keyboard and mouse"),
+            );
             body.recording = Some(path);
         }
     }

@@ -320,11 +320,10 @@ fn recalibrate_key(
             let stamp = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
-            start.write(StartRecording {
-                avatar: avatars.avatar,
-                path: format!("recordings/vr-{stamp}.sagerec").into(),
-                description: "OpenXR view and grip poses".into(),
-            });
+            start.write(
+                StartRecording::new(avatars.avatar, format!("recordings/vr-{stamp}.sagerec"))
+                    .with_description("OpenXR view and grip poses"),
+            );
         }
         *recording = !*recording;
     }

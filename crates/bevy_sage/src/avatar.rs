@@ -352,6 +352,9 @@ pub struct AvatarRuntime {
     pub(crate) reported: [bool; 3],
     /// The head pose fed to the last model step (world), for jump detection.
     pub(crate) last_head: Option<Vec3>,
+    /// Which [`crate::SageModel`] the stream belongs to (counted per insertion or change of
+    /// the resource): another one restarts the stream.
+    pub(crate) engine: Option<u64>,
 }
 
 impl AvatarRuntime {

@@ -83,7 +83,7 @@ pub use avatar::{
 #[cfg(feature = "mannequin")]
 pub use mannequin_mesh::{MannequinMesh, SageMannequin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
-pub use record::{RecordingSaved, StartRecording, StopRecording, TrackerRecorder};
+pub use record::{RecordingSaved, RecordingSink, StartRecording, StopRecording, TrackerRecorder};
 pub use sage_solve::{SolveSettings, Solver};
 pub use systems::StepBatch;
 pub use tracker::{

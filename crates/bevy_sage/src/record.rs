@@ -4,24 +4,86 @@
 //! Send [`StartRecording`] to start and [`StopRecording`] to stop; [`RecordingSaved`] reports the
 //! result. Every frame with a new tracker sample appends one line and flushes it, so a crash loses
 //! at most the line being written. A tracker without a fresh sample is written with its last pose
-//! marked invalid.
+//! marked invalid. A write that fails (a full disk, a closed stream) ends that recording with
+//! the error in [`RecordingSaved`]: the lines flushed before it stay, and nothing else in the
+//! app is affected. [`StartRecording::to_writer`] records into any `Write` (a network stream, a
+//! buffer) instead of a file.
 
 use crate::tracker::{Tracker, TrackerSamples};
 use bevy::prelude::*;
 use sage_motion::recording::{
     FORMAT_TAG, Pose, PoseKind, RecordingFrame, RecordingHeader, RecordingWriter, VERSION,
 };
+use std::io::Write;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+/// A writer to record into instead of a file (see [`StartRecording::to_writer`]); taken by the
+/// first recording that starts with it.
+#[derive(Clone)]
+pub struct RecordingSink(Arc<Mutex<Option<Box<dyn Write + Send + Sync>>>>);
+
+impl RecordingSink {
+    /// Wraps a writer.
+    pub fn new(w: impl Write + Send + Sync + 'static) -> Self {
+        Self(Arc::new(Mutex::new(Some(Box::new(w)))))
+    }
+    fn take(&self) -> Option<Box<dyn Write + Send + Sync>> {
+        self.0.lock().ok()?.take()
+    }
+}
+
+impl std::fmt::Debug for RecordingSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RecordingSink")
+    }
+}
+
+impl PartialEq for RecordingSink {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+}
 
 /// Start recording `avatar`'s three trackers to `path` (replacing a recording in progress).
 #[derive(Message, Clone, Debug, PartialEq)]
 pub struct StartRecording {
     /// The avatar.
     pub avatar: Entity,
-    /// The file to write.
+    /// The file to write (with a [`Self::sink`], only its name in messages).
     pub path: PathBuf,
     /// Free text for the header.
     pub description: String,
+    /// Record into this writer instead of creating `path`.
+    pub sink: Option<RecordingSink>,
+}
+
+impl StartRecording {
+    /// Record `avatar` to the file `path`.
+    pub fn new(avatar: Entity, path: impl Into<PathBuf>) -> Self {
+        Self {
+            avatar,
+            path: path.into(),
+            description: String::new(),
+            sink: None,
+        }
+    }
+    /// Record `avatar` into `writer`; `name` stands for it in [`RecordingSaved`] and warnings.
+    pub fn to_writer(
+        avatar: Entity,
+        name: impl Into<PathBuf>,
+        writer: impl Write + Send + Sync + 'static,
+    ) -> Self {
+        Self {
+            sink: Some(RecordingSink::new(writer)),
+            ..Self::new(avatar, name)
+        }
+    }
+    /// Free text for the header.
+    pub fn with_description(mut self, description: impl Into<String>) -> Self {
+        self.description = description.into();
+        self
+    }
 }
 
 /// Stop recording `avatar`.
@@ -47,7 +109,7 @@ pub struct RecordingSaved {
 /// An avatar's recording in progress.
 #[derive(Component)]
 pub struct TrackerRecorder {
-    writer: RecordingWriter<std::io::BufWriter<std::fs::File>>,
+    writer: RecordingWriter<Box<dyn Write + Send + Sync>>,
     path: PathBuf,
     start: Option<f64>,
     last: [Option<(f64, Pose)>; 3],
@@ -163,7 +225,14 @@ pub(crate) fn record_trackers(
         {
             finish(&mut commands, e, r, None);
         }
-        match RecordingWriter::create(&s.path, &header(kind, &s.description)) {
+        let opened: std::io::Result<Box<dyn Write + Send + Sync>> = match &s.sink {
+            Some(sink) => sink.take().ok_or_else(|| {
+                std::io::Error::other("its writer was already taken by another recording")
+            }),
+            None => std::fs::File::create(&s.path)
+                .map(|f| Box::new(std::io::BufWriter::new(f)) as Box<dyn Write + Send + Sync>),
+        };
+        match opened.and_then(|w| RecordingWriter::new(w, &header(kind, &s.description))) {
             Ok(writer) => {
                 commands.entity(s.avatar).insert(TrackerRecorder {
                     writer,

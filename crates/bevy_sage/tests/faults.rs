@@ -2,19 +2,24 @@
 //! samples, and every few frames a fault — NaN / Inf / 1e30 positions, zero, denormal and
 //! non-unit quaternions, time stamps backwards, repeated and far in the future, hitches of 1 ms
 //! to 2 s, 100 m teleports, trackers despawned and respawned, a tracker pointing at a despawned
-//! or a non-avatar entity, a second avatar despawned mid-stream. No panic, every pose finite,
-//! and once good input returns the body tracks again within a stated time.
+//! or a non-avatar entity, a second avatar despawned mid-stream, the weights swapped at run time
+//! (SAGE, SAGE loaded again, a regression baseline) and recordings started into writers that
+//! fail after a few bytes. No panic, every pose finite, every failed recording reported once with
+//! every line it wrote readable, and once good input returns the body tracks again within a
+//! stated time.
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::{
-    BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SageTime, SpawnSageAvatar, Tracker,
-    TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
+    BodyPose, HeadHeight, PoseKind, PoseSource, RecordingSaved, SageAvatar, SageModel, SageTime,
+    SpawnSageAvatar, StartRecording, Tracker, TrackerRole, TrackerSample, TrackerSamples,
+    TrackerSource,
 };
+use sage_model::Engine;
 use sage_motion::recording::Recording;
 use sage_testkit::Rng;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 mod common;
@@ -30,10 +35,46 @@ struct Feed {
     faults_until: usize,
     frame: usize,
     /// Faults injected, by kind.
-    injected: [usize; 12],
+    injected: [usize; KINDS.len()],
+    /// Engines the weights are swapped between.
+    engines: Vec<Arc<Engine>>,
+    /// What each failing recording writer received, by its name.
+    writers: Vec<(String, Arc<Mutex<Vec<u8>>>)>,
 }
 
-const KINDS: [&str; 12] = [
+/// Every `RecordingSaved` of the run.
+#[derive(Resource, Default)]
+struct Saved(Vec<RecordingSaved>);
+
+fn collect_saved(mut r: MessageReader<RecordingSaved>, mut saved: ResMut<Saved>) {
+    saved.0.extend(r.read().cloned());
+}
+
+/// A writer that takes `left` more bytes, then fails every write (a disk filling up).
+struct FailAfter {
+    written: Arc<Mutex<Vec<u8>>>,
+    left: usize,
+}
+
+impl std::io::Write for FailAfter {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                "no space left",
+            ));
+        }
+        let n = b.len().min(self.left);
+        self.written.lock().unwrap().extend_from_slice(&b[..n]);
+        self.left -= n;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+const KINDS: [&str; 14] = [
     "NaN position",
     "Inf / 1e30 position",
     "zero quaternion",
@@ -46,6 +87,8 @@ const KINDS: [&str; 12] = [
     "tracker despawned and respawned",
     "tracker for a despawned entity",
     "tracker for a non-avatar entity",
+    "weights swapped (SAGE, SAGE reloaded, a baseline)",
+    "recording started whose writes fail",
 ];
 
 #[allow(clippy::too_many_arguments)]
@@ -55,6 +98,7 @@ fn feed(
     mut f: ResMut<Feed>,
     mut samples: Query<&mut TrackerSamples>,
     mut step: ResMut<TimeUpdateStrategy>,
+    mut start: MessageWriter<StartRecording>,
 ) {
     let now = time.now();
     f.frame += 1;
@@ -121,11 +165,28 @@ fn feed(
                     TrackerSamples::default(),
                 ));
             }
-            _ => {
+            11 => {
                 let plain = commands.spawn(Transform::default()).id();
                 commands.spawn((
                     Tracker::new(TrackerRole::ALL[k], plain).with_source(TrackerSource::Samples),
                     TrackerSamples::default(),
+                ));
+            }
+            12 => {
+                let n = f.engines.len();
+                let i = f.rng.below(n);
+                let e = f.engines[i].clone();
+                commands.insert_resource(SageModel(e));
+            }
+            _ => {
+                let written = Arc::new(Mutex::new(Vec::new()));
+                let name = format!("failing-{}.sagerec", f.writers.len());
+                let left = f.rng.below(4000);
+                f.writers.push((name.clone(), written.clone()));
+                start.write(StartRecording::to_writer(
+                    f.avatar,
+                    name,
+                    FailAfter { written, left },
                 ));
             }
         }
@@ -139,6 +200,22 @@ fn feed(
             });
         }
     }
+}
+
+/// The engines the run swaps between: the shipped SAGE weights, the same file loaded again (a
+/// new engine of the same kind) and a regression baseline with seeded weights.
+fn swap_engines() -> Vec<Arc<Engine>> {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
+    let (_, vm) =
+        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
+    let path = dir.path().join("baseline.safetensors");
+    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    vec![
+        common::engine(),
+        Arc::new(Engine::load(asset("models/sage-cpu64-v1.safetensors")).unwrap()),
+        Arc::new(Engine::load(&path).unwrap()),
+    ]
 }
 
 #[test]
@@ -176,13 +253,23 @@ fn faults_never_panic_and_tracking_recovers() {
         rng: Rng::new(2026),
         faults_until,
         frame: 0,
-        injected: [0; 12],
+        injected: [0; KINDS.len()],
+        engines: swap_engines(),
+        writers: Vec::new(),
     })
-    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather));
+    .init_resource::<Saved>()
+    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather))
+    .add_systems(Update, collect_saved.after(bevy_sage::SageSystems::Apply));
     let mut recovered_at = None;
     for frame in 0..2200 {
         if frame == 300 {
             app.world_mut().entity_mut(doomed).despawn();
+        }
+        if frame == faults_until {
+            // good input returns: the shipped weights again (the last swap may have left the
+            // seeded baseline in place)
+            let e = common::engine();
+            app.insert_resource(SageModel(e));
         }
         app.update();
         let body = app.world().get::<BodyPose>(avatar).unwrap();
@@ -209,6 +296,26 @@ fn faults_never_panic_and_tracking_recovers() {
     for (k, n) in KINDS.iter().zip(f.injected) {
         println!("{k}: {n}");
     }
+    // every failing recording: reported once, with its error, and every line it got reads back
+    let saved = &app.world().resource::<Saved>().0;
+    for (name, bytes) in &f.writers {
+        let s: Vec<&RecordingSaved> = saved
+            .iter()
+            .filter(|s| s.path.to_str() == Some(name))
+            .collect();
+        assert_eq!(s.len(), 1, "{name}: {s:?}");
+        let bytes = bytes.lock().unwrap();
+        match Recording::read(&bytes[..], name) {
+            Ok(back) => assert_eq!(back.frames.len(), s[0].frames, "{name}"),
+            // cut inside the header line: nothing was recorded
+            Err(_) => assert_eq!(s[0].frames, 0, "{name}"),
+        }
+    }
+    println!(
+        "{} failing recordings, {} frames kept in all",
+        f.writers.len(),
+        saved.iter().map(|s| s.frames).sum::<usize>()
+    );
     let rec = recovered_at.expect("tracking recovers after the faults stop");
     let secs = (rec - faults_until) as f64 / 72.0;
     println!("recovered {secs:.2} s after the last fault");

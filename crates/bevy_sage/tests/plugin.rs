@@ -692,11 +692,8 @@ fn recording_the_trackers_writes_what_they_were_fed() {
     let mut app = app(60.0);
     let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
     let path = std::env::temp_dir().join(format!("bevy_sage_rec_{}.sagerec", std::process::id()));
-    app.world_mut().write_message(StartRecording {
-        avatar,
-        path: path.clone(),
-        description: "test".into(),
-    });
+    app.world_mut()
+        .write_message(StartRecording::new(avatar, path.clone()).with_description("test"));
     for _ in 0..60 {
         app.update();
     }
@@ -724,6 +721,98 @@ fn recording_the_trackers_writes_what_they_were_fed() {
         }
     }
     let _ = std::fs::remove_file(&path);
+}
+
+/// A writer that takes `left` more bytes, then fails every write (a disk filling up).
+#[derive(Clone)]
+struct FailAfter {
+    written: Arc<std::sync::Mutex<Vec<u8>>>,
+    left: usize,
+}
+
+impl std::io::Write for FailAfter {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                "no space left",
+            ));
+        }
+        let n = b.len().min(self.left);
+        self.written.lock().unwrap().extend_from_slice(&b[..n]);
+        self.left -= n;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+#[test]
+fn a_recording_whose_writes_fail_keeps_what_it_wrote_and_the_body_goes_on() {
+    let rec = recording("12_01", 200);
+    let mut app = app(60.0);
+    let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+    let w = FailAfter {
+        written: Default::default(),
+        left: 9000,
+    };
+    app.world_mut().write_message(StartRecording::to_writer(
+        avatar,
+        "full-disk.sagerec",
+        w.clone(),
+    ));
+    let mut cursor = Default::default();
+    let mut saved = Vec::new();
+    let mut estimated = 0;
+    for _ in 0..120 {
+        app.update();
+        saved.extend(drain::<RecordingSaved>(&app, &mut cursor));
+        let b = app.world().get::<BodyPose>(avatar).unwrap();
+        estimated += usize::from(b.source == PoseSource::Estimated);
+    }
+    // the recording ended once, with the error, while the body went on
+    assert_eq!(saved.len(), 1, "{saved:?}");
+    let err = saved[0]
+        .error
+        .as_deref()
+        .expect("the failed write is reported");
+    assert!(
+        err.contains("full-disk.sagerec") && err.contains("no space left"),
+        "{err}"
+    );
+    assert!(
+        app.world()
+            .get::<bevy_sage::TrackerRecorder>(avatar)
+            .is_none()
+    );
+    assert!(estimated >= 110, "{estimated} estimated frames");
+    // every line written before the failure reads back (the cut one is dropped)
+    let bytes = w.written.lock().unwrap().clone();
+    assert_eq!(bytes.len(), 9000);
+    let back = Recording::read(&bytes[..], "full-disk.sagerec").unwrap();
+    assert!(saved[0].frames >= 10, "{} frames", saved[0].frames);
+    assert_eq!(back.frames.len(), saved[0].frames);
+    assert_eq!(back.warnings.len(), 1, "{:?}", back.warnings);
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_recording_that_cannot_be_created_is_reported() {
+    let mut app = app(60.0);
+    let (avatar, _) = spawn_played(&mut app, recording("12_01", 30), 10);
+    // /dev/full: opening works, the header's write fails (ENOSPC)
+    app.world_mut()
+        .write_message(StartRecording::new(avatar, "/dev/full"));
+    let mut cursor = Default::default();
+    app.update();
+    let saved = drain::<RecordingSaved>(&app, &mut cursor);
+    assert_eq!(saved.len(), 1, "{saved:?}");
+    assert_eq!(saved[0].frames, 0);
+    let err = saved[0].error.as_deref().unwrap();
+    assert!(err.starts_with("creating /dev/full"), "{err}");
+    app.update();
+    assert!(app.world().get::<BodyPose>(avatar).is_some());
 }
 
 /// The tracked wrist joint poses at a time (recordings are joint poses: no offset).
@@ -983,4 +1072,75 @@ fn a_regression_baseline_file_drives_the_avatar() {
     }
     assert!(checked >= 85, "{checked} ticks checked");
     assert!(moved > 1e-3, "the pose follows the trackers");
+}
+
+/// Replacing the `SageModel` resource at run time (SAGE → a baseline → SAGE loaded again):
+/// every swap starts the avatar's stream again on the new engine (the tick count restarts),
+/// estimates resume within a few frames, and nothing of the old engine's state leaks: after the
+/// swap back, the poses are those of a run that started fresh on SAGE at that moment.
+#[test]
+fn swapping_the_weights_at_run_time_restarts_the_streams_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
+    let (_, vm) =
+        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
+    let path = dir.path().join("baseline.safetensors");
+    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    let baseline = Arc::new(Engine::load(&path).unwrap());
+    let rec = recording("12_01", 200);
+    let run = |swaps: &[(usize, Arc<Engine>)]| {
+        let mut app = app(60.0);
+        let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
+        let mut poses: Vec<(usize, BodyPose)> = Vec::new();
+        for frame in 0..170 {
+            if let Some((_, e)) = swaps.iter().find(|(at, _)| *at == frame) {
+                app.insert_resource(bevy_sage::SageModel(e.clone()));
+            }
+            app.update();
+            let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
+            assert!(b.positions.iter().all(|p| p.is_finite()));
+            if b.source == PoseSource::Estimated
+                && poses.last().is_none_or(|(_, l)| l.tick != b.tick)
+            {
+                poses.push((frame, b));
+            }
+        }
+        poses
+    };
+    let sage_again = Arc::new(Engine::load(asset("models/sage-cpu64-v1.safetensors")).unwrap());
+    let swapped = run(&[(60, baseline.clone()), (110, sage_again.clone())]);
+    // a run on SAGE from the start, swapped only once at 110 (to the same weights loaded again)
+    let fresh = run(&[(110, sage_again)]);
+    for at in [60, 110] {
+        let after: Vec<&(usize, BodyPose)> = swapped.iter().filter(|(f, _)| *f >= at).collect();
+        let (f, first) = after[0];
+        assert!(
+            f - at <= 3,
+            "estimates resume {} frames after the swap",
+            f - at
+        );
+        assert_eq!(first.tick, 0, "the stream restarts at a swap");
+    }
+    // the baseline ran between the swaps
+    let between: Vec<&BodyPose> = swapped
+        .iter()
+        .filter(|(f, _)| (60..110).contains(f))
+        .map(|(_, p)| p)
+        .collect();
+    assert!(between.len() >= 45, "{} baseline steps", between.len());
+    // after the swap back: exactly the poses of the run that was on SAGE all along and also
+    // restarted at 110 (no refiner state, window or noise of the baseline left)
+    let tail = |v: &[(usize, BodyPose)]| -> Vec<BodyPose> {
+        v.iter()
+            .filter(|(f, _)| *f >= 110)
+            .map(|(_, p)| p.clone())
+            .collect()
+    };
+    let (a, b) = (tail(&swapped), tail(&fresh));
+    assert!(a.len() >= 55);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.tick, y.tick);
+        assert_eq!(x.local_rotations, y.local_rotations, "tick {}", x.tick);
+    }
 }

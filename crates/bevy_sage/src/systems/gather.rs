@@ -57,9 +57,13 @@ pub(crate) fn gather(
     mut calib_w: MessageWriter<CalibrationDone>,
     mut moved: MessageReader<TrackingOriginMoved>,
     mut teleport_w: MessageWriter<TeleportDetected>,
+    mut model_generation: Local<u64>,
 ) {
     let start = Instant::now();
     batch.clear();
+    if model.as_ref().is_some_and(|m| m.is_changed()) {
+        *model_generation += 1; // a model inserted or replaced
+    }
     let now = time.now();
     let dt = 1.0 / settings.rate;
     // announced moves of a tracking origin: the avatar's history moves with it (before this
@@ -236,6 +240,14 @@ pub(crate) fn gather(
             continue;
         };
         let engine = &*model.0;
+        // weights swapped at run time: this avatar's stream starts again on the new engine
+        // (its window, noise and refiner state belong to the old one)
+        let key = *model_generation;
+        if rt.engine.is_some_and(|k| k != key) {
+            rt.restart();
+            rt.stream = None;
+        }
+        rt.engine = Some(key);
         // the model waits for the head, and for a hand only while its samples keep coming
         // (a hand silent for more than two model steps is extrapolated until it counts as
         // lost, instead of stalling the whole body)
@@ -340,6 +352,9 @@ pub(crate) fn gather(
             );
             round += 1;
         }
+    }
+    if !batch.jobs.is_empty() {
+        batch.engine = model.map(|m| m.0.clone());
     }
     batch.steps = batch.jobs.len();
     batch.total_steps += batch.steps as u64;

@@ -76,6 +76,9 @@ pub(crate) struct StepPose {
 #[derive(Resource, Default)]
 pub struct StepBatch {
     pub(crate) jobs: Vec<Job>,
+    /// The engine the jobs were prepared for (the model stages run on it, so a
+    /// [`crate::SageModel`] replaced mid-frame cannot meet a window of the other model).
+    engine: Option<std::sync::Arc<sage_model::Engine>>,
     windows: Vec<f32>,
     upper: Vec<f32>,
     lower: Vec<f32>,
@@ -105,6 +108,7 @@ pub struct StepBatch {
 impl StepBatch {
     fn clear(&mut self) {
         self.jobs.clear();
+        self.engine = None;
         self.windows.clear();
         self.upper.clear();
         self.lower.clear();

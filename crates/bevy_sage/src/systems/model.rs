@@ -3,40 +3,40 @@
 #[allow(unused_imports)]
 use super::*;
 
-/// Runs a model stage on this frame's steps (if there are any and a model), timing it.
+/// Runs a model stage on this frame's steps (if there are any), on the engine they were
+/// prepared for, timing it.
 fn model_stage(
-    model: Option<Res<SageModel>>,
     mut batch: ResMut<StepBatch>,
     f: impl FnOnce(&sage_model::Engine, &mut StepBatch, usize),
 ) {
-    let (Some(model), n) = (model, batch.jobs.len()) else {
+    let (Some(engine), n) = (batch.engine.clone(), batch.jobs.len()) else {
         return;
     };
     if n == 0 {
         return;
     }
     let start = Instant::now();
-    f(&model.0, &mut batch, n);
+    f(&engine, &mut batch, n);
     batch.model_time(start);
 }
 
 /// Stage 2: upper-body latent diffusion of every prepared step.
-pub(crate) fn upper(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
-    model_stage(model, batch, |m, b, n| {
+pub(crate) fn upper(batch: ResMut<StepBatch>) {
+    model_stage(batch, |m, b, n| {
         m.sample_upper(&b.windows, n, &mut b.upper, &mut b.ws)
     });
 }
 
 /// Stage 3: lower-body latent diffusion, conditioned on the upper latents.
-pub(crate) fn lower(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
-    model_stage(model, batch, |m, b, n| {
+pub(crate) fn lower(batch: ResMut<StepBatch>) {
+    model_stage(batch, |m, b, n| {
         m.sample_lower(&b.windows, n, &b.upper, &mut b.lower, &mut b.ws)
     });
 }
 
 /// Stage 4: the full-body decoder.
-pub(crate) fn decode(model: Option<Res<SageModel>>, batch: ResMut<StepBatch>) {
-    model_stage(model, batch, |m, b, n| {
+pub(crate) fn decode(batch: ResMut<StepBatch>) {
+    model_stage(batch, |m, b, n| {
         b.unrefined = m.decode_last(&b.windows, n, &b.upper, &b.lower, &mut b.ws);
     });
 }
@@ -81,12 +81,8 @@ fn refine_rounds(
 
 /// Stage 5: the refiner, round by round (an avatar's steps of this frame in order), each round
 /// batching every avatar.
-pub(crate) fn refine(
-    model: Option<Res<SageModel>>,
-    batch: ResMut<StepBatch>,
-    mut avatars: Query<(Entity, &mut AvatarRuntime)>,
-) {
-    model_stage(model, batch, |m, b, _| {
+pub(crate) fn refine(batch: ResMut<StepBatch>, mut avatars: Query<(Entity, &mut AvatarRuntime)>) {
+    model_stage(batch, |m, b, _| {
         let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
         let mut states: HashMap<Entity, &mut StreamState> = rts
             .iter_mut()
@@ -121,14 +117,10 @@ pub(crate) struct InFlight {
 /// it if it is still running), hands its results to `Apply`, and starts this frame's steps on
 /// the `AsyncComputeTaskPool`: all four model stages in one task, one frame of latency.
 pub(crate) fn run_async(
-    model: Option<Res<SageModel>>,
     mut batch: ResMut<StepBatch>,
     mut inflight: ResMut<InFlight>,
     mut avatars: Query<(Entity, &mut AvatarRuntime)>,
 ) {
-    let Some(model) = model else {
-        return;
-    };
     let start = Instant::now();
     let previous = inflight.task.take().map(block_on);
     // the refiner state moves on from the previous task's
@@ -144,7 +136,7 @@ pub(crate) fn run_async(
     }
     let b = &mut *batch;
     let jobs = std::mem::take(&mut b.jobs);
-    if !jobs.is_empty() {
+    if let (false, Some(model)) = (jobs.is_empty(), b.engine.clone()) {
         let windows = std::mem::take(&mut b.windows);
         let mut up = std::mem::take(&mut b.upper);
         let mut lo = std::mem::take(&mut b.lower);
@@ -156,7 +148,6 @@ pub(crate) fn run_async(
                 states.insert(j.avatar, (rt.generation, s.clone()));
             }
         }
-        let model = model.0.clone();
         let mut ws = inflight.ws.take().unwrap_or_default();
         inflight.task = Some(AsyncComputeTaskPool::get().spawn(async move {
             let t = Instant::now();
