@@ -5,7 +5,13 @@
 //! cargo run --release --example headless                      # real time, one avatar
 //! cargo run --release --example headless -- --fast            # as fast as possible
 //! cargo run --release --example headless -- --fast --avatars 16
+//! cargo run --release --example headless -- --soak 3600        # one simulated hour, 4 avatars
 //! ```
+//!
+//! `--soak SECONDS` is the long-play check of docs/reliability.md: simulated time at 60 Hz,
+//! avatars on looping recordings with seeded tracker dropouts, memory and step time logged every
+//! simulated minute, a CSV and a PNG of both curves (`--soak-out`), exit code 1 unless memory
+//! stayed flat (≤ 1 MiB after the warm-up minute) and every pose finite.
 
 use bevy::app::ScheduleRunnerPlugin;
 use bevy::prelude::*;
@@ -21,6 +27,9 @@ use sage_avatar::plugin::{
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+#[path = "common/soak.rs"]
+mod soak;
 
 #[derive(Parser)]
 struct Args {
@@ -51,6 +60,16 @@ struct Args {
     /// Weight file (default: the bundled weights).
     #[arg(long)]
     weights: Option<PathBuf>,
+    /// Soak: this many simulated seconds on looping recordings with dropouts (`--avatars`
+    /// defaults to 4 here); see the file's header.
+    #[arg(long)]
+    soak: Option<f64>,
+    /// Where the soak writes `soak.csv` and `soak.png`.
+    #[arg(long, default_value = "out/soak")]
+    soak_out: PathBuf,
+    /// Seed of the soak's dropouts.
+    #[arg(long, default_value_t = 2026)]
+    soak_seed: u64,
 }
 
 /// Every model-rate pose of every avatar.
@@ -108,6 +127,22 @@ fn main() -> anyhow::Result<()> {
         plugin = plugin.with_model(w);
     }
     let mut app = App::new();
+    if let Some(secs) = args.soak {
+        app.add_plugins((MinimalPlugins, TransformPlugin, plugin));
+        let avatars = if args.avatars == 1 { 4 } else { args.avatars };
+        let ok = soak::run(
+            app,
+            soak::SoakArgs {
+                seconds: secs,
+                avatars,
+                recordings,
+                seed: args.soak_seed,
+                csv: args.soak_out.join("soak.csv"),
+                png: args.soak_out.join("soak.png"),
+            },
+        )?;
+        std::process::exit(if ok { 0 } else { 1 });
+    }
     app.add_plugins((
         MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::from_secs_f64(
             1.0 / 240.0,

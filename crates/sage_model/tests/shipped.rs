@@ -35,3 +35,67 @@ fn shipped_model_loads_and_tracks_a_held_out_walk() {
     // guard with margin
     assert!(m.mpjpe < 8.0 && m.hand_pe < 5.0, "{m:?}");
 }
+
+/// Features of a recording's ground truth, and the recording's name.
+fn features(name: &str) -> SparseFeatures {
+    let rec = Recording::from_path(asset(&format!("recordings/{name}.sagerec"))).unwrap();
+    SparseFeatures::from_clip(
+        &rec.ground_truth_clip(60.0).unwrap(),
+        &Skeleton::smpl_mean(),
+    )
+}
+
+/// Streams `clips[i]` with seed `seeds[i]` for `frames` frames, every stream in one batched
+/// `step_batch` per frame: the bits of every output, per stream.
+fn stream_bits(
+    engine: &sage_model::Engine,
+    clips: &[&SparseFeatures],
+    seeds: &[u64],
+    frames: usize,
+) -> Vec<Vec<u32>> {
+    let mut states: Vec<sage_model::estimator::StreamState> = seeds
+        .iter()
+        .map(|&s| sage_model::estimator::StreamState::new(s))
+        .collect();
+    let mut ws = sage_model::fast::Workspace::default();
+    let mut out = vec![Vec::new(); clips.len()];
+    for t in 0..frames {
+        let f: Vec<[f32; sage_motion::features::FEATURE_DIM]> = clips
+            .iter()
+            .map(|c| c.frame(t).try_into().unwrap())
+            .collect();
+        let mut refs: Vec<&mut sage_model::estimator::StreamState> = states.iter_mut().collect();
+        let poses = engine.step_batch(&mut ws, &mut refs, &f).unwrap();
+        for (k, p) in poses.iter().enumerate() {
+            out[k].extend(p.rot6d.iter().map(|v| v.to_bits()));
+        }
+    }
+    out
+}
+
+/// Determinism of the inference engine: the same seed and input give bit-identical outputs in
+/// a second run, in a batch of one or of four (with other streams beside it, in any slot), and
+/// with a workspace that served another batch size before.
+#[test]
+fn streaming_is_bit_identical_across_runs_and_batch_sizes() {
+    let engine = sage_model::Engine::load(asset("models/sage-cpu64-v1.safetensors")).unwrap();
+    let names = ["12_01", "02_04", "05_09", "135_09"];
+    let clips: Vec<SparseFeatures> = names.iter().map(|n| features(n)).collect();
+    let frames = 40;
+    let alone = stream_bits(&engine, &[&clips[0]], &[10], frames);
+    let again = stream_bits(&engine, &[&clips[0]], &[10], frames);
+    assert_eq!(alone, again, "a second run differs");
+    let all: Vec<&SparseFeatures> = clips.iter().collect();
+    let four = stream_bits(&engine, &all, &[10, 11, 12, 13], frames);
+    assert_eq!(alone[0], four[0], "batch 1 and batch 4 differ");
+    let mut rev = all.clone();
+    rev.reverse();
+    let four_rev = stream_bits(&engine, &rev, &[13, 12, 11, 10], frames);
+    assert_eq!(
+        alone[0], four_rev[3],
+        "the stream's slot in the batch matters"
+    );
+    // a different seed does change the output (the check above can fail)
+    let other = stream_bits(&engine, &[&clips[0]], &[11], frames);
+    assert_ne!(alone[0], other[0]);
+}
