@@ -61,8 +61,9 @@ pub struct SageAvatar {
     pub ease_for: f32,
     /// The rig the joints use (rest offsets); the mannequin's by default.
     pub rig: Skeleton,
-    /// The solve stage ([`crate::SageSystems::Solve`]): hands on the trackers, feet planted.
-    /// [`SolveSettings::off`] shows the model's pose as it is.
+    /// The solve stage ([`crate::SageSystems::Solve`]): hands on the trackers, feet planted;
+    /// [`SolveSettings::game`] by default (floating feet grounded). [`SolveSettings::default`]
+    /// is the evaluation protocol's, [`SolveSettings::off`] shows the model's pose as it is.
     pub solve: SolveSettings,
     /// What happens while one hand's tracker is lost (the head and the other hand still
     /// tracked).
@@ -161,7 +162,7 @@ impl Default for SageAvatar {
             hold_for: 0.5,
             ease_for: 1.0,
             rig: mannequin_skeleton(),
-            solve: SolveSettings::default(),
+            solve: SolveSettings::game(),
             hand_loss: HandLoss::default(),
             feet: sage_solve::FootClearance {
                 toe: crate::mannequin::TOE_CLEARANCE,

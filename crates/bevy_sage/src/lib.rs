@@ -100,11 +100,11 @@ use std::sync::Arc;
 /// The names most users need.
 pub mod prelude {
     pub use crate::{
-        BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated, PoseKind,
-        Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock, SageModel, SagePlugin,
-        SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording,
-        StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource,
-        TrackingLost, TrackingOriginMoved, TrackingRestored,
+        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated,
+        PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock,
+        SageModel, SagePlugin, SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar,
+        StartRecording, StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole,
+        TrackerSource, TrackingLost, TrackingOriginMoved, TrackingRestored, TrackingStatus,
     };
 }
 

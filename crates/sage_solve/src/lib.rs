@@ -91,8 +91,10 @@ pub struct SolveSettings {
     /// Bring floating feet down: when the lower foot is above the ground by less than
     /// [`SolveSettings::max_float`], both feet are lowered by that much (the legs reach down, the
     /// pelvis drops if they cannot), so the avatar stands on the ground instead of hovering.
-    /// Off by default: on the CMU test split it costs MPJPE +0.5 cm and Jitter +2.3
-    /// (`docs/solve.md`).
+    /// Off in [`SolveSettings::default`] (the evaluation protocol: on the CMU test split it
+    /// costs MPJPE +0.5 cm and Jitter +2.3, `docs/solve.md`), on in [`SolveSettings::game`], the
+    /// plugin's default: without it the avatar hovers when the model's pose is shorter than the
+    /// user (6–12 cm on a walk).
     pub ground_feet: bool,
     /// Above this (metres at the model's size) the lower foot counts as in the air (a jump) and
     /// is left there.
@@ -133,6 +135,17 @@ impl Default for SolveSettings {
 }
 
 impl SolveSettings {
+    /// What a game shows (the plugin's default, `SageAvatar::default`): [`Self::default`] with
+    /// [`Self::ground_feet`] on, so the feet stand on the ground instead of hovering; the price
+    /// is a pelvis (and head) up to [`Self::max_pelvis_drop`] lower than the model's placement
+    /// and +0.5 cm MPJPE against motion capture.
+    pub fn game() -> Self {
+        Self {
+            ground_feet: true,
+            ..Self::default()
+        }
+    }
+
     /// Everything off: the solve returns the model pose unchanged.
     pub fn off() -> Self {
         Self {
