@@ -132,6 +132,28 @@ fn the_readme_app_runs_headless_and_puts_the_wrists_on_the_controllers() {
         };
         assert!(d < limit, "{role:?}: {d} m from its tracker");
     }
+    // replicated to another player in 144 bytes: the same body, rebuilt by FK on the rig
+    let bytes = last.packed().to_bytes();
+    assert_eq!(bytes.len(), 144);
+    let (rotations, pelvis) = sage_avatar::body::PackedPose::from_bytes(&bytes)
+        .unwrap()
+        .unpack();
+    let player = app.world().resource::<Player>().0;
+    let avatar = app.world().get::<SageAvatar>(player).unwrap();
+    let runtime = app
+        .world()
+        .get::<sage_avatar::plugin::AvatarRuntime>(player)
+        .unwrap();
+    let scale = runtime
+        .user_head_height
+        .unwrap_or_else(sage_avatar::plugin::model_head_height)
+        / avatar.rig_head_height();
+    let rebuilt =
+        sage_avatar::body::forward_kinematics(&avatar.rig.scaled(scale), &rotations, pelvis);
+    for j in 0..22 {
+        let d = rebuilt.positions[j].distance(last.positions[j]);
+        assert!(d < 1e-3, "joint {j}: {d} m");
+    }
     // a body: the pelvis under the head, a foot on the floor
     for p in &estimated {
         let y = |j: Joint| p.positions[j.index()].y;

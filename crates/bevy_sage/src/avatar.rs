@@ -256,6 +256,13 @@ pub struct BodyPose {
 }
 
 impl BodyPose {
+    /// The pose in 144 bytes for replicating it to other players
+    /// ([`sage_body::PackedPose`]: local rotations within 1.5·10⁻⁴ rad, the pelvis exact). A
+    /// receiver unpacks it and runs forward kinematics on its copy of the avatar's rig
+    /// (`sage_body::forward_kinematics(&rig.scaled(scale), &rotations, pelvis)`).
+    pub fn packed(&self) -> sage_body::PackedPose {
+        sage_body::PackedPose::pack(&self.local_rotations, self.positions[0])
+    }
     /// World position of a joint.
     pub fn position(&self, joint: sage_body::Joint) -> Vec3 {
         self.positions[joint.index()]

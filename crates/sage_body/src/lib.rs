@@ -10,6 +10,7 @@
 //!   and joint positions, for a frame or a clip, with the rest offsets as a parameter;
 //! * [`frames`]: the one conversion between the Bevy frame (Y up) and the model frame (Z up, as
 //!   AMASS). Every I/O boundary calls it; nothing re-derives it;
+//! * [`packed`]: [`PackedPose`], a pose in 144 bytes for replicating bodies over the network;
 //! * [`ik`], [`contact`], [`ground`], [`filter`]: the primitives of the solve stage (analytic
 //!   two-bone IK, foot contact and locking, the ground under the feet, the One-Euro filter),
 //!   pure functions on world-space chains, used by `sage_solve`.
@@ -28,6 +29,7 @@ pub mod fk;
 pub mod frames;
 pub mod ground;
 pub mod ik;
+pub mod packed;
 pub mod rotation;
 pub mod skeleton;
 
@@ -35,6 +37,7 @@ pub use fk::{FkFrame, forward_kinematics, forward_kinematics_clip, global_to_loc
 pub use frames::{
     BEVY_TO_MODEL, bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot,
 };
+pub use packed::PackedPose;
 pub use skeleton::{Joint, NUM_JOINTS, Skeleton};
 
 pub use glam;
