@@ -175,19 +175,11 @@ impl PackedPose {
 mod tests {
     use super::*;
 
-    /// A tiny seeded generator (splitmix64).
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn unit(&mut self) -> f32 {
-            (self.next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
-        }
+    use sage_testkit::Rng;
+
+    /// Uniform in [−1, 1).
+    fn signed(rng: &mut Rng) -> f32 {
+        (rng.unit() * 2.0 - 1.0) as f32
     }
 
     fn angle(a: Quat, b: Quat) -> f32 {
@@ -198,7 +190,7 @@ mod tests {
 
     #[test]
     fn round_trip_error_is_within_the_stated_bound() {
-        let mut rng = Rng(7);
+        let mut rng = Rng::new(7);
         let mut worst = 0.0f32;
         let mut special = vec![
             Quat::IDENTITY,
@@ -210,8 +202,15 @@ mod tests {
             Quat::from_rotation_y(std::f32::consts::PI),
         ];
         for _ in 0..100_000 {
-            special
-                .push(Quat::from_xyzw(rng.unit(), rng.unit(), rng.unit(), rng.unit()).normalize());
+            special.push(
+                Quat::from_xyzw(
+                    signed(&mut rng),
+                    signed(&mut rng),
+                    signed(&mut rng),
+                    signed(&mut rng),
+                )
+                .normalize(),
+            );
         }
         for chunk in special.chunks(NUM_JOINTS) {
             let mut q = [Quat::IDENTITY; NUM_JOINTS];
@@ -257,9 +256,11 @@ mod tests {
         assert_eq!(r[1], Quat::IDENTITY);
         assert!(angle(r[2], Quat::from_xyzw(RANGE, RANGE, 0.0, 0.0)) < 1.5e-4);
         // any bytes at all: finite unit rotations
-        let mut rng = Rng(3);
+        let mut rng = Rng::new(3);
         for _ in 0..10_000 {
-            let bytes: Vec<u8> = (0..PackedPose::BYTES).map(|_| rng.next() as u8).collect();
+            let bytes: Vec<u8> = (0..PackedPose::BYTES)
+                .map(|_| rng.next_u64() as u8)
+                .collect();
             let (r, _) = PackedPose::from_bytes(&bytes).unwrap().unpack();
             for q in r {
                 assert!(q.is_finite() && (q.length() - 1.0).abs() < 1e-5, "{q}");
