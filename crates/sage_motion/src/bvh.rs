@@ -318,7 +318,11 @@ impl Bvh {
         if !(frame_time.is_finite() && frame_time > 0.0) {
             return Err(l.err(tl, format!("frame time must be positive, got {frame_time}")));
         }
-        let mut motion = Vec::with_capacity(num_frames * num_channels);
+        // reserve only what the file can hold: a frame count from a corrupt header (say
+        // 10^12) must not allocate before the frames are read (found by the long fuzz run)
+        let frames_left = l.lines.len().saturating_sub(l.pos);
+        let mut motion =
+            Vec::with_capacity(num_frames.min(frames_left).saturating_mul(num_channels));
         for frame in 0..num_frames {
             let (ml, m) = l
                 .next(&format!("frame {} of {num_frames}", frame + 1))
@@ -732,6 +736,18 @@ mod tests {
         // duplicate joint names
         let e = err_of(&good.replace("JOINT Child", "JOINT Hips"));
         assert!(e.message.contains("duplicate"));
+    }
+
+    #[test]
+    fn a_huge_frame_count_is_refused_without_allocating_for_it() {
+        // found by the long fuzz run: `Frames: 274877906944` reserved 1.6 TB up front
+        let text = two_joint("Zrotation Xrotation Yrotation", "0 0 0 0 0 0 0 0 0")
+            .replace("Frames: 1", "Frames: 274877906944");
+        let e = Bvh::parse(&text, "huge.bvh").unwrap_err().to_string();
+        assert!(e.contains("huge.bvh") && e.contains("truncated"), "{e}");
+        let text = two_joint("Zrotation Xrotation Yrotation", "0 0 0 0 0 0 0 0 0")
+            .replace("Frames: 1", &format!("Frames: {}", usize::MAX));
+        assert!(Bvh::parse(&text, "max.bvh").is_err());
     }
 
     #[test]
