@@ -1,9 +1,10 @@
 //! `examples/headless.rs --soak SECONDS`: long play in simulated time. Avatars walk on looping
 //! recordings (each loop continues where the last one ended), with seeded tracker dropouts (one
 //! tracker for 0.1–3 s, or the whole headset for up to 5 s); every simulated minute the process's
-//! resident memory, the update and model-step times, non-finite poses and tracking events are
-//! logged. At the end: a CSV and a PNG of the memory and time curves, and a verdict (memory flat
-//! after the warm-up minute within 1 MB, no non-finite pose).
+//! resident heap (`RssAnon`) and whole resident memory (`VmRSS`), the update and model-step
+//! times, non-finite poses and tracking events are logged. At the end: a CSV and a PNG of the
+//! memory and time curves, and a verdict (heap flat after the warm-up minute within 1 MiB, no
+//! non-finite pose).
 
 use bevy::prelude::{
     App, Entity, IntoScheduleConfigs, MessageReader, PostUpdate, Query, ResMut, Resource, Update,
@@ -154,17 +155,24 @@ fn watch(
     m.restored += restored.read().count() as u64;
 }
 
-/// Resident memory of this process, KiB (Linux; `None` elsewhere).
-fn rss_kib() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
+/// A field of /proc/self/status in MiB (Linux; NaN elsewhere): `VmRSS` (all resident memory)
+/// or `RssAnon` (the resident heap and stacks: what a leak grows; the code's file-backed pages
+/// can be evicted under memory pressure from other processes, which makes VmRSS drop).
+fn status_mib(field: &str) -> f64 {
+    let read = || -> Option<f64> {
+        let s = std::fs::read_to_string("/proc/self/status").ok()?;
+        let line = s.lines().find(|l| l.starts_with(field))?;
+        let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+        Some(kib / 1024.0)
+    };
+    read().unwrap_or(f64::NAN)
 }
 
 /// One logged minute.
 struct Row {
     minute: f64,
     rss_mib: f64,
+    anon_mib: f64,
     update_mean_ms: f64,
     update_p99_ms: f64,
     model_ms_per_step: f64,
@@ -233,9 +241,9 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
         a.avatars, a.seconds
     );
     println!(
-        "| minute | RSS (MiB) | update mean (ms) | update p99 (ms) | model per step (ms) | estimated | lost / restored | non-finite |"
+        "| minute | heap RSS (MiB) | RSS (MiB) | update mean (ms) | update p99 (ms) | model per step (ms) | estimated | lost / restored | non-finite |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for u in 1..=updates {
         let t = Instant::now();
         app.update();
@@ -248,7 +256,8 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
             times.sort_by(f64::total_cmp);
             let row = Row {
                 minute: u as f64 / per_minute as f64,
-                rss_mib: rss_kib().map_or(f64::NAN, |k| k as f64 / 1024.0),
+                rss_mib: status_mib("VmRSS:"),
+                anon_mib: status_mib("RssAnon:"),
                 update_mean_ms: times.iter().sum::<f64>() / times.len() as f64,
                 update_p99_ms: times[(times.len() * 99 / 100).min(times.len() - 1)],
                 model_ms_per_step: 1e3 * model / steps.max(1) as f64,
@@ -260,8 +269,9 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
             };
             times.clear();
             println!(
-                "| {:.1} | {:.2} | {:.3} | {:.3} | {:.3} | {:.1} % | {} / {} | {} |",
+                "| {:.1} | {:.2} | {:.2} | {:.3} | {:.3} | {:.3} | {:.1} % | {} / {} | {} |",
                 row.minute,
+                row.anon_mib,
                 row.rss_mib,
                 row.update_mean_ms,
                 row.update_p99_ms,
@@ -278,16 +288,16 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
     write_csv(&a.csv, &rows)?;
     draw(&a.png, &rows, a.avatars)?;
     // memory after the warm-up minute
-    let warm = rows.iter().find(|r| r.minute >= 1.0).map(|r| r.rss_mib);
+    let warm = rows.iter().find(|r| r.minute >= 1.0).map(|r| r.anon_mib);
     let growth = match (warm, rows.last()) {
-        (Some(w), Some(l)) => l.rss_mib - w,
+        (Some(w), Some(l)) => l.anon_mib - w,
         _ => f64::NAN,
     };
-    let peak = rows.iter().map(|r| r.rss_mib).fold(f64::NAN, f64::max);
+    let peak = rows.iter().map(|r| r.anon_mib).fold(f64::NAN, f64::max);
     let non_finite: u64 = rows.iter().map(|r| r.non_finite).sum();
     let flat = growth.abs() <= 1.0;
     println!(
-        "{} model steps in {:.1} min wall; {dropouts} dropouts; RSS after minute 1 → end: {:+.2} MiB (peak {peak:.1} MiB); non-finite poses: {non_finite}",
+        "{} model steps in {:.1} min wall; {dropouts} dropouts; heap RSS after minute 1 → end: {:+.2} MiB (peak {peak:.1} MiB); non-finite poses: {non_finite}",
         app.world().resource::<StepBatch>().total_steps,
         wall.elapsed().as_secs_f64() / 60.0,
         growth
@@ -308,12 +318,13 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
 
 fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
     let mut s = String::from(
-        "minute,rss_mib,update_mean_ms,update_p99_ms,model_ms_per_step,steps,estimated_share,lost,restored,non_finite\n",
+        "minute,anon_mib,rss_mib,update_mean_ms,update_p99_ms,model_ms_per_step,steps,estimated_share,lost,restored,non_finite\n",
     );
     for r in rows {
         s += &format!(
-            "{:.3},{:.3},{:.4},{:.4},{:.4},{},{:.4},{},{},{}\n",
+            "{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{},{:.4},{},{},{}\n",
             r.minute,
+            r.anon_mib,
             r.rss_mib,
             r.update_mean_ms,
             r.update_p99_ms,
@@ -346,7 +357,7 @@ fn draw(path: &Path, rows: &[Row], avatars: usize) -> anyhow::Result<()> {
     let end = rows.last().map_or(1.0, |r| r.minute).max(1.0);
     let (lo, hi) = rows
         .iter()
-        .map(|r| r.rss_mib)
+        .flat_map(|r| [r.rss_mib, r.anon_mib])
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
         });
@@ -362,17 +373,30 @@ fn draw(path: &Path, rows: &[Row], avatars: usize) -> anyhow::Result<()> {
         .build_cartesian_2d(0f64..end, (lo - pad)..(hi + pad))?;
     c.configure_mesh()
         .x_desc("simulated minutes")
-        .y_desc("RSS (MiB)")
+        .y_desc("MiB")
         .label_style(("sans-serif", 13))
         .draw()?;
-    c.draw_series(LineSeries::new(
-        rows.iter().map(|r| (r.minute, r.rss_mib)),
-        BLUE.stroke_width(2),
-    ))?;
-    c.draw_series(
-        rows.iter()
-            .map(|r| plotters::element::Circle::new((r.minute, r.rss_mib), 3, BLUE.filled())),
-    )?;
+    let memory: [(&str, RGBColor, fn(&Row) -> f64); 2] = [
+        ("heap RSS (RssAnon)", BLUE, |r| r.anon_mib),
+        ("RSS (VmRSS)", RGBColor(150, 150, 150), |r| r.rss_mib),
+    ];
+    for (name, color, f) in memory {
+        c.draw_series(LineSeries::new(
+            rows.iter().map(|r| (r.minute, f(r))),
+            color.stroke_width(2),
+        ))?
+        .label(name)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
+        c.draw_series(
+            rows.iter()
+                .map(|r| plotters::element::Circle::new((r.minute, f(r)), 3, color.filled())),
+        )?;
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()?;
     let top_ms = rows
         .iter()
         .map(|r| r.update_p99_ms)

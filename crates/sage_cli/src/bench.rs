@@ -78,6 +78,61 @@ pub fn streaming_latency(model: &FastModel, frames: usize) -> Result<Latency> {
     Ok(stats(times))
 }
 
+/// FLOPs of one streaming step at batch 1 (counted by the engine, `sage_model::fast::flops`).
+pub fn flops_per_frame(model: &FastModel) -> Result<u64> {
+    let mut s = StreamState::new(1);
+    let mut ws = Workspace::default();
+    for i in 0..3 {
+        step_batch(model, &mut ws, &mut [&mut s], &[frame(i)])?;
+    }
+    let (r, n) =
+        sage_model::fast::flops::count(|| step_batch(model, &mut ws, &mut [&mut s], &[frame(3)]));
+    r?;
+    Ok(n)
+}
+
+/// One core's single-precision peak, GFLOP/s, and how it was derived: the widest vector unit
+/// the engine's kernels can use (`matrixmultiply` has AVX2 + FMA kernels, none for AVX-512),
+/// × 2 FMA units × 2 FLOPs per lane (without FMA: an add and a multiply unit) × the clock (the CPU's rated maximum where the OS says, else
+/// the current reading of /proc/cpuinfo).
+pub fn core_peak() -> (f64, String) {
+    // (f32 lanes, FLOPs per lane per cycle: 2 FMA units × 2, or an add and a multiply unit)
+    #[cfg(target_arch = "x86_64")]
+    let (lanes, per_lane, isa) =
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            (8.0, 4.0, "AVX2+FMA: 8 f32 lanes, 2 FMA units")
+        } else if is_x86_feature_detected!("avx") {
+            (8.0, 2.0, "AVX: 8 f32 lanes, an add and a multiply unit")
+        } else {
+            (4.0, 2.0, "SSE: 4 f32 lanes, an add and a multiply unit")
+        };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (lanes, per_lane, isa) = (4.0, 4.0, "128-bit vectors with FMA assumed");
+    let max_khz = std::fs::read_to_string("/sys/devices/system/cpu/cpu0/cpufreq/cpuinfo_max_freq")
+        .ok()
+        .and_then(|s| s.trim().parse::<f64>().ok());
+    let (ghz, clock) = match max_khz {
+        Some(k) => (k / 1e6, "rated maximum (cpufreq)"),
+        None => {
+            let mhz = std::fs::read_to_string("/proc/cpuinfo")
+                .ok()
+                .and_then(|s| {
+                    s.lines()
+                        .find(|l| l.starts_with("cpu MHz"))
+                        .and_then(|l| l.split(':').nth(1))
+                        .and_then(|v| v.trim().parse::<f64>().ok())
+                })
+                .unwrap_or(2000.0);
+            (mhz / 1e3, "current clock (/proc/cpuinfo; no cpufreq)")
+        }
+    };
+    let per_cycle = lanes * per_lane;
+    (
+        per_cycle * ghz,
+        format!("{isa} → {per_cycle:.0} FLOP/cycle × {ghz:.2} GHz ({clock})"),
+    )
+}
+
 /// Throughput with `b` avatars: (ms per step, avatar-frames per second).
 pub fn throughput(model: &FastModel, b: usize, steps: usize) -> Result<(f64, f64)> {
     let mut states: Vec<StreamState> = (0..b).map(|i| StreamState::new(i as u64)).collect();
@@ -151,16 +206,31 @@ pub fn run(a: BenchArgs) -> Result<()> {
         )?;
         reference_times(&reference, a.frames.min(100), &a.batch)?;
     }
-    let l = streaming_latency(&model, a.frames)?;
+    let fl = flops_per_frame(&model)? as f64;
+    let (peak, how) = core_peak();
     println!(
-        "streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames)",
-        l.median, l.p99, l.mean, a.frames
+        "work: {:.2} MFLOP per frame (matrix products, attention, convolutions; counted by the engine)",
+        fl / 1e6
+    );
+    println!("one core's peak: {peak:.1} GFLOP/s ({how})");
+    let l = streaming_latency(&model, a.frames)?;
+    let rate = |ms: f64| fl / (ms * 1e-3) / 1e9;
+    println!(
+        "streaming, batch 1: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms per frame ({} frames) = {:.2} GFLOP/s, {:.1} % of one core's peak",
+        l.median,
+        l.p99,
+        l.mean,
+        a.frames,
+        rate(l.median),
+        100.0 * rate(l.median) / peak
     );
     for &b in &a.batch {
         let (ms, fps) = throughput(&model, b, a.batch_steps)?;
+        let g = rate(1e3 / fps);
         println!(
-            "batch {b:>3}: {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame)",
-            1e3 / fps
+            "batch {b:>3}: {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame) = {g:.2} GFLOP/s, {:.1} % of one core's peak",
+            1e3 / fps,
+            100.0 * g / peak
         );
     }
     Ok(())

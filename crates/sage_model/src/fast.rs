@@ -16,6 +16,38 @@ use candle_core::{Device, Result, Tensor};
 use sage_motion::features::FEATURE_DIM;
 use std::collections::HashMap;
 
+/// Counting the floating-point work the engine does: 2 FLOPs per multiply-add in its matrix
+/// products, attention and time convolutions (elementwise work — norms, activations, softmax,
+/// the DDIM update — is not counted; it is a few percent of the products). Off unless a
+/// [`flops::count`] is running on the thread; one thread-local check per product otherwise.
+pub mod flops {
+    use std::cell::Cell;
+
+    thread_local! {
+        static COUNT: Cell<Option<u64>> = const { Cell::new(None) };
+    }
+
+    /// Adds `n` FLOPs to the running count of this thread, if any.
+    #[inline]
+    pub(crate) fn add(n: usize) {
+        COUNT.with(|c| {
+            if let Some(v) = c.get() {
+                c.set(Some(v + n as u64));
+            }
+        });
+    }
+
+    /// Runs `f` and returns its result with the FLOPs the engine did in it on this thread.
+    pub fn count<R>(f: impl FnOnce() -> R) -> (R, u64) {
+        let outer = COUNT.with(|c| c.replace(Some(0)));
+        let r = f();
+        let n = COUNT.with(|c| c.get()).unwrap_or(0);
+        // a count running outside this one goes on with this one's work in it
+        COUNT.with(|c| c.set(outer.map(|o| o + n)));
+        (r, n)
+    }
+}
+
 fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
     let v = t
         .get(name)
@@ -30,6 +62,7 @@ fn linear(x: &[f32], n: usize, k: usize, w: &[f32], b: Option<&[f32]>, m: usize,
         x.len() >= n * k && w.len() == m * k && out.len() >= n * m,
         "linear: bad buffer sizes"
     );
+    flops::add(2 * n * k * m);
     // SAFETY: the asserts above keep every index sgemm touches inside the three slices: A is
     // n×k with row stride k, B = wᵀ is k×m read through w (m×k, strides 1 and k), C is n×m with
     // row stride m.
@@ -109,6 +142,8 @@ fn attention(
     let d = width / heads;
     let scale = 1.0 / (d as f32).sqrt();
     scores.resize(len, 0.0);
+    // q·k and p·v: 2 multiply-adds per (sequence, head, query, key, channel)
+    flops::add(4 * batch * heads * len * len * d);
     for b in 0..batch {
         for h in 0..heads {
             for i in 0..len {
@@ -151,6 +186,7 @@ fn time_conv(
     bias: &[f32],
     out: &mut [f32],
 ) {
+    flops::add(2 * batch * t_out * t_in * width);
     for b in 0..batch {
         for o in 0..t_out {
             let dst = &mut out[(b * t_out + o) * width..][..width];
@@ -213,6 +249,7 @@ impl CondEncoder {
         let j = self.joints;
         ws.resize(n * j * 18 + n * self.out, 0.0);
         let (virt, enc) = ws.split_at_mut(n * j * 18);
+        flops::add(2 * n * j * 18 * 3);
         for r in 0..n {
             let x = &sparse[r * 54..][..54];
             for jj in 0..j {
@@ -1085,5 +1122,55 @@ fn scaled(x: &[f32], s: f32) -> std::borrow::Cow<'_, [f32]> {
         std::borrow::Cow::Borrowed(x)
     } else {
         std::borrow::Cow::Owned(x.iter().map(|v| v * s).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flops_are_counted_per_product_and_only_inside_count() {
+        let (n, k, m) = (3, 5, 7);
+        let (x, w) = (vec![1.0; n * k], vec![0.5; m * k]);
+        let mut out = vec![0.0; n * m];
+        linear(&x, n, k, &w, None, m, &mut out); // not counting: nothing happens
+        let ((), c) = flops::count(|| linear(&x, n, k, &w, None, m, &mut out));
+        assert_eq!(c, 2 * 3 * 5 * 7);
+        // nested counts: the outer one includes the inner one's work
+        let ((), outer) = flops::count(|| {
+            linear(&x, n, k, &w, None, m, &mut out);
+            let ((), inner) = flops::count(|| linear(&x, n, k, &w, None, m, &mut out));
+            assert_eq!(inner, 210);
+        });
+        assert_eq!(outer, 420);
+        let mut scores = Vec::new();
+        let qkv = vec![0.1; 2 * 4 * 3 * 8];
+        let mut att = vec![0.0; 2 * 4 * 8];
+        let ((), a) =
+            flops::count(|| attention(&qkv, 24, (0, 8, 16), 2, 4, 8, 2, &mut att, &mut scores));
+        assert_eq!(a, 4 * 2 * 2 * 4 * 4 * 4);
+    }
+
+    #[test]
+    fn a_step_of_b_streams_is_b_times_the_work_of_one() {
+        let cfg = SageConfig::preset("tiny").unwrap();
+        let (_, vm) = crate::model::SageModel::random(&cfg, 1, &Device::Cpu).unwrap();
+        let model = FastModel::new(&cfg, &crate::io::varmap_tensors(&vm)).unwrap();
+        let work = |b: usize| {
+            let mut states: Vec<crate::estimator::StreamState> = (0..b)
+                .map(|i| crate::estimator::StreamState::new(i as u64))
+                .collect();
+            let mut ws = Workspace::default();
+            let f = vec![[0.01f32; FEATURE_DIM]; b];
+            let mut refs: Vec<&mut crate::estimator::StreamState> = states.iter_mut().collect();
+            let (r, n) =
+                flops::count(|| crate::estimator::step_batch(&model, &mut ws, &mut refs, &f));
+            r.unwrap();
+            n
+        };
+        let one = work(1);
+        assert!(one > 100_000, "{one} FLOPs");
+        assert_eq!(work(4), 4 * one);
     }
 }

@@ -289,9 +289,10 @@ pub fn fuzz(
     let mut case = 0usize;
     for (i, f) in fixtures.iter().enumerate() {
         let mut m = Mutator::new(f, seed.wrapping_add(i as u64 * 7919));
-        let mut inputs = m.truncations();
-        inputs.extend((0..per_fixture).map(|_| m.mutate()));
-        for input in inputs {
+        // one case at a time (a long run's cases all at once took 14 GB)
+        let truncations = m.truncations();
+        let mutations = (0..per_fixture).map(|_| m.mutate());
+        for input in truncations.into_iter().chain(mutations) {
             let start = Instant::now();
             started_ms.store(t0.elapsed().as_millis() as usize + 1, Ordering::SeqCst);
             let out = catch_unwind(AssertUnwindSafe(|| read(&input)));
