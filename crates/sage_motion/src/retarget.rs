@@ -98,7 +98,23 @@ pub enum RetargetError {
     /// No pose of the file can serve as the reference ([`crate::reference`]).
     #[error("no reference pose: {0}")]
     Reference(String),
+    /// The clip would last longer than [`MAX_CLIP_HOURS`] at its frame time (a corrupt
+    /// `Frame Time`); resampling it would allocate without bound.
+    #[error(
+        "{frames} frames at a frame time of {frame_time} s last {hours:.3e} h, over {MAX_CLIP_HOURS} h: the frame time looks wrong"
+    )]
+    TooLong {
+        /// Frames in the file.
+        frames: usize,
+        /// Its frame time, seconds.
+        frame_time: f64,
+        /// How long that lasts.
+        hours: f64,
+    },
 }
+
+/// The longest clip an import accepts, hours (motion capture takes are minutes long).
+pub const MAX_CLIP_HOURS: f64 = 24.0;
 
 /// How the target bone of a single-chain joint is found in the source.
 #[derive(Clone, Copy, Debug)]
@@ -764,6 +780,16 @@ pub fn retarget_bvh(
             bvh.num_frames,
             opts.drop_first_frames,
         ));
+    }
+    // found by the long fuzz run: `Frame Time: 1e9` resampled to 60 fps asked for 7 TB
+    let frame_time = opts.frame_time.unwrap_or(bvh.frame_time);
+    let hours = bvh.num_frames as f64 * frame_time / 3600.0;
+    if !(hours <= MAX_CLIP_HOURS) {
+        return Err(RetargetError::TooLong {
+            frames: bvh.num_frames,
+            frame_time,
+            hours,
+        });
     }
     let r = Retargeter::with_reference(bvh, map, Skeleton::smpl_mean(), opts.reference)?;
     let clip = r.clip(bvh, name, subject, source, opts);

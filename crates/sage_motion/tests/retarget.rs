@@ -130,6 +130,30 @@ fn smpl_shaped_source_round_trips_exactly() {
     assert!(angle_between(clip.local_rotations[5][16], rots[10][16]) < 2e-3);
 }
 
+/// Found by the long fuzz run: a corrupt `Frame Time` (1e9 s) made the 60 fps resampling ask
+/// for terabytes. The import refuses a clip over 24 h and says why.
+#[test]
+fn an_absurd_frame_time_is_refused_before_resampling() {
+    let (bvh, _, _) = smpl_as_bvh(40);
+    let text = bvh.to_text().replace(
+        &format!("Frame Time: {:.8}", bvh.frame_time),
+        "Frame Time: 1000000000",
+    );
+    let bvh = Bvh::parse(&text, "slow.bvh").unwrap();
+    assert_eq!(bvh.frame_time, 1e9);
+    let e = retarget_bvh(
+        &bvh,
+        detect(&bvh).unwrap(),
+        "syn",
+        "s",
+        "mem",
+        &RetargetOptions::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("frame time looks wrong"), "{e}");
+}
+
 #[test]
 fn a_pose_source_keeps_bone_directions_and_twist() {
     // Same motion, but the source's arms rest 40° down (an A-pose) and its hands have their own
