@@ -343,6 +343,9 @@ fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A curve of the PNG: its name, colour and value per row.
+type Series = (&'static str, RGBColor, fn(&Row) -> f64);
+
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSansMono.ttf");
 
 /// Two panels over simulated minutes: resident memory, and the update / model-step times.
@@ -376,7 +379,7 @@ fn draw(path: &Path, rows: &[Row], avatars: usize) -> anyhow::Result<()> {
         .y_desc("MiB")
         .label_style(("sans-serif", 13))
         .draw()?;
-    let memory: [(&str, RGBColor, fn(&Row) -> f64); 2] = [
+    let memory: [Series; 2] = [
         ("heap RSS (RssAnon)", BLUE, |r| r.anon_mib),
         ("RSS (VmRSS)", RGBColor(150, 150, 150), |r| r.rss_mib),
     ];
@@ -417,7 +420,7 @@ fn draw(path: &Path, rows: &[Row], avatars: usize) -> anyhow::Result<()> {
         .y_desc("ms")
         .label_style(("sans-serif", 13))
         .draw()?;
-    let series: [(&str, RGBColor, fn(&Row) -> f64); 3] = [
+    let series: [Series; 3] = [
         ("update, mean", BLUE, |r| r.update_mean_ms),
         ("update, p99", RED, |r| r.update_p99_ms),
         ("model per step", GREEN, |r| r.model_ms_per_step),

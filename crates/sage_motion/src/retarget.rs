@@ -784,7 +784,7 @@ pub fn retarget_bvh(
     // found by the long fuzz run: `Frame Time: 1e9` resampled to 60 fps asked for 7 TB
     let frame_time = opts.frame_time.unwrap_or(bvh.frame_time);
     let hours = bvh.num_frames as f64 * frame_time / 3600.0;
-    if !(hours <= MAX_CLIP_HOURS) {
+    if hours.is_nan() || hours > MAX_CLIP_HOURS {
         return Err(RetargetError::TooLong {
             frames: bvh.num_frames,
             frame_time,
