@@ -186,7 +186,8 @@ pub fn import_file(file: &FoundFile, opts: &ImportOptions) -> Result<Imported, S
     };
     let (clip, r) = retarget_bvh(&bvh, map, &name, &subject, &file.relative, &ropts)
         .map_err(|e| format!("{}: {e}", file.path.display()))?;
-    clip.validate().map_err(|e| e.to_string())?;
+    clip.validate()
+        .map_err(|e| format!("{}: {e}", file.path.display()))?;
     let problems = crate::sanity::check_import(&clip, &r, &bvh, q.allow_lying, &Default::default())
         .err()
         .unwrap_or_default();

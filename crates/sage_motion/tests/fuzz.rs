@@ -119,6 +119,29 @@ fn bvh_reader_and_import() {
     r.check("BVH", 10_000, &ALLOC);
 }
 
+/// Found by the long run: a clip that retargets to a non-finite value (a huge root position)
+/// was refused with a message naming the clip but not the file.
+#[test]
+fn an_import_that_turns_non_finite_names_the_file() {
+    let path = scratch("huge.bvh");
+    let text = String::from_utf8(bvh_fixtures()[0].clone()).unwrap();
+    // the first motion line's first value (the root's X position) → 3e38
+    let motion = text.find("Frame Time:").unwrap();
+    let line = motion + text[motion..].find('\n').unwrap() + 1;
+    let end = line + text[line..].find(|c: char| c.is_whitespace()).unwrap();
+    let bad = format!("{}3e38{}", &text[..line], &text[end..]);
+    std::fs::write(&path, &bad).unwrap();
+    let found = sage_motion::import::FoundFile {
+        path: path.clone(),
+        relative: "huge.bvh".into(),
+    };
+    let e = match sage_motion::import::import_file(&found, &Default::default()) {
+        Err(e) => e,
+        Ok(_) => panic!("a 3e38 m root position imported"),
+    };
+    assert!(e.contains("huge.bvh"), "{e}");
+}
+
 fn recording_fixture() -> Vec<Vec<u8>> {
     let r = read("assets/recordings/12_01.sagerec");
     vec![head(&r, 12), head(&r, 40)]
