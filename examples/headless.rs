@@ -21,8 +21,8 @@ use sage_avatar::body::{Skeleton, bevy_to_model_rot};
 use sage_avatar::motion::metrics::{Metrics, evaluate_sequence};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SpawnSageAvatar,
-    StepBatch, spawn_playback_trackers,
+    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SageStats,
+    SpawnSageAvatar, spawn_playback_trackers,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -204,8 +204,8 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let wall = start.elapsed().as_secs_f64();
-    let batch = app.world().resource::<StepBatch>();
-    let steps = batch.total_steps;
+    let batch = app.world().resource::<SageStats>();
+    let steps = batch.total_steps();
     println!(
         "{} avatar(s), {:.2} s of app time in {:.2} s wall ({frames} updates, {}, inference {})",
         args.avatars,
@@ -225,9 +225,9 @@ fn main() -> anyhow::Result<()> {
     );
     println!(
         "per model step: model {:.3} ms, plugin gather+solve+apply {:.3} ms (solve stage {:.4} ms), whole update {:.3} ms",
-        1e3 * batch.total_model_seconds / steps.max(1) as f64,
-        1e3 * batch.total_plugin_seconds / steps.max(1) as f64,
-        1e3 * batch.total_solve_seconds / steps.max(1) as f64,
+        1e3 * batch.total_model_seconds() / steps.max(1) as f64,
+        1e3 * batch.total_plugin_seconds() / steps.max(1) as f64,
+        1e3 * batch.total_solve_seconds() / steps.max(1) as f64,
         1e3 * update_time / steps.max(1) as f64,
     );
     println!(

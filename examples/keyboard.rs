@@ -18,8 +18,8 @@ use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use clap::Parser;
 use common::Orbit;
 use sage_avatar::plugin::{
-    HeadHeight, RecordingSaved, SageAvatar, SageDebugPlugin, SageGizmos, SagePlugin, SageSystems,
-    SpawnSageAvatar, StartRecording, StepBatch, StopRecording, Tracker, TrackerRole,
+    HeadHeight, RecordingSaved, SageAvatar, SageDebugPlugin, SageGizmos, SagePlugin, SageStats,
+    SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker, TrackerRole,
     model_head_height,
 };
 use std::f32::consts::PI;
@@ -354,7 +354,7 @@ fn record(
 fn help(
     mut contexts: EguiContexts,
     body: Res<Body>,
-    batch: Res<StepBatch>,
+    batch: Res<SageStats>,
     mut orbit: ResMut<Orbit>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
@@ -398,8 +398,8 @@ fn help(
                 }
                 ui.label(format!(
                     "model: {} steps, {:.2} ms this frame",
-                    batch.total_steps,
-                    batch.model_seconds * 1e3
+                    batch.total_steps(),
+                    batch.frame_model_seconds() * 1e3
                 ));
             });
     }

@@ -21,9 +21,9 @@ use sage_avatar::body::skeleton::METRIC_LOWER;
 use sage_avatar::body::{NUM_JOINTS, Skeleton, forward_kinematics};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    AvatarEntities, AvatarJoint, HeadHeight, PoseEstimated, RecordingPlayer, SageAvatar,
-    SageDebugPlugin, SageGizmos, SageMannequin, SagePlugin, SageSystems, SpawnSageAvatar,
-    StepBatch, model_head_height, rig_head_height, spawn_playback_trackers,
+    AvatarEntities, AvatarJoint, HeadHeight, Joint, PoseEstimated, RecordingPlayer, SageAvatar,
+    SageDebugPlugin, SageGizmos, SageMannequin, SagePlugin, SageStats, SageSystems,
+    SpawnSageAvatar, model_head_height, rig_head_height, spawn_playback_trackers,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -219,8 +219,8 @@ fn pose_ghost(
         if j.avatar != demo.ghost.root {
             continue;
         }
-        tf.rotation = gt.local_rotations[j.joint];
-        if j.joint == 0 {
+        tf.rotation = gt.local_rotations[j.joint.index()];
+        if j.joint == Joint::Pelvis {
             tf.translation = gt.root_position;
             tf.scale = Vec3::splat(scale);
         }
@@ -241,10 +241,10 @@ fn statistics(
     mut demo: ResMut<Demo>,
     players: Query<&RecordingPlayer>,
     mut steps: MessageReader<PoseEstimated>,
-    batch: Res<StepBatch>,
+    batch: Res<SageStats>,
 ) {
     let k = 1.0 - (-0.05f64).exp();
-    demo.model_ms += (batch.model_seconds * 1e3 - demo.model_ms) * k;
+    demo.model_ms += (batch.frame_model_seconds() * 1e3 - demo.model_ms) * k;
     let Some(player) = demo.player.and_then(|p| players.get(p).ok()) else {
         return;
     };
@@ -306,7 +306,7 @@ fn ui(
     mut gizmo_settings: ResMut<SageGizmos>,
     mut time: ResMut<Time<Virtual>>,
     mut orbit: ResMut<Orbit>,
-    batch: Res<StepBatch>,
+    batch: Res<SageStats>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?;
     let demo = &mut *demo;
@@ -404,7 +404,7 @@ fn ui(
                 ui.label(format!("{:.2} ms", demo.model_ms));
                 ui.end_row();
                 ui.label("model steps");
-                ui.label(format!("{}", batch.total_steps));
+                ui.label(format!("{}", batch.total_steps()));
                 ui.end_row();
             });
             ui.label("MPJPE per model step (cm)");

@@ -35,7 +35,7 @@ use bevy_mod_xr::spaces::XrSpaceLocationFlags;
 use sage_avatar::body::skeleton::MIRROR;
 use sage_avatar::plugin::character::SageFirstPerson;
 use sage_avatar::plugin::{
-    AvatarEntities, AvatarJoint, BodyPose, HeadHeight, PoseKind, PoseSource, Recalibrate,
+    AvatarEntities, AvatarJoint, BodyPose, HeadHeight, Joint, PoseKind, PoseSource, Recalibrate,
     SageAvatar, SageDebugPlugin, SagePlugin, SageSystems, SpawnSageAvatar, StartRecording,
     StopRecording, Tracker, TrackerRole, TrackerSource, head_from_eyes,
 };
@@ -348,7 +348,7 @@ fn mirror_pose(
     let pelvis = Vec3::new(p.x, p.y, 2.0 * MIRROR_Z - p.z);
     let mut scale = None;
     for (j, t) in &joints {
-        if j.avatar == avatars.avatar && j.joint == 0 {
+        if j.avatar == avatars.avatar && j.joint == Joint::Pelvis {
             scale = Some(t.scale);
         }
     }
@@ -358,14 +358,14 @@ fn mirror_pose(
         }
         // the reflection maps the body's own left axis too, so the joint frames are mirrored
         // SMPL frames: swap sides and conjugate by the body-frame reflection x ↦ −x as well
-        let q = body.local_rotations[MIRROR[j.joint]];
-        let q = if j.joint == 0 {
+        let q = body.local_rotations[MIRROR[j.joint.index()]];
+        let q = if j.joint == Joint::Pelvis {
             reflect(q) * Quat::from_rotation_y(std::f32::consts::PI)
         } else {
             Quat::from_xyzw(q.x, -q.y, -q.z, q.w)
         };
         t.rotation = q.normalize();
-        if j.joint == 0 {
+        if j.joint == Joint::Pelvis {
             t.translation = pelvis;
             if let Some(s) = scale {
                 t.scale = s;

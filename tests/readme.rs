@@ -145,7 +145,7 @@ fn the_readme_app_runs_headless_and_puts_the_wrists_on_the_controllers() {
         .get::<sage_avatar::plugin::AvatarRuntime>(player)
         .unwrap();
     let scale = runtime
-        .user_head_height
+        .user_head_height()
         .unwrap_or_else(sage_avatar::plugin::model_head_height)
         / avatar.rig_head_height();
     let rebuilt =

@@ -14,7 +14,7 @@ use bevy::time::TimeUpdateStrategy;
 use plotters::prelude::*;
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    BodyPose, HeadHeight, PoseKind, SageAvatar, SageSystems, SageTime, SpawnSageAvatar, StepBatch,
+    BodyPose, HeadHeight, PoseKind, SageAvatar, SageStats, SageSystems, SageTime, SpawnSageAvatar,
     Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource, TrackingLost,
     TrackingRestored,
 };
@@ -249,9 +249,9 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
         app.update();
         times.push(t.elapsed().as_secs_f64() * 1e3);
         if u % per_minute == 0 || u == updates {
-            let b = app.world().resource::<StepBatch>();
-            let (steps, model) = (b.total_steps - steps0, b.total_model_seconds - model0);
-            (steps0, model0) = (b.total_steps, b.total_model_seconds);
+            let b = app.world().resource::<SageStats>();
+            let (steps, model) = (b.total_steps() - steps0, b.total_model_seconds() - model0);
+            (steps0, model0) = (b.total_steps(), b.total_model_seconds());
             let m = std::mem::take(&mut *app.world_mut().resource_mut::<Minute>());
             times.sort_by(f64::total_cmp);
             let row = Row {
@@ -298,7 +298,7 @@ pub fn run(mut app: App, a: SoakArgs) -> anyhow::Result<bool> {
     let flat = growth.abs() <= 1.0;
     println!(
         "{} model steps in {:.1} min wall; {dropouts} dropouts; heap RSS after minute 1 → end: {:+.2} MiB (peak {peak:.1} MiB); non-finite poses: {non_finite}",
-        app.world().resource::<StepBatch>().total_steps,
+        app.world().resource::<SageStats>().total_steps(),
         wall.elapsed().as_secs_f64() / 60.0,
         growth
     );

@@ -2,16 +2,19 @@
 //! ([`AvatarJoint`]) and the spawn helper ([`SpawnSageAvatar`]).
 
 use crate::mannequin::{MANNEQUIN_JOINTS, mannequin_skeleton};
+use crate::reflect::{FootClearanceReflect, JointReflect, SkeletonReflect, SolveSettingsReflect};
 use bevy::prelude::*;
 use sage_body::skeleton::JOINT_NAMES;
-use sage_body::{NUM_JOINTS, Skeleton};
+use sage_body::{Joint, NUM_JOINTS, Skeleton};
 use sage_model::StreamState;
 use sage_solve::{SolveSettings, Solver};
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
 /// How the user's size is known.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Default, Clone)]
 pub enum HeadHeight {
     /// Standing calibration: the median head-joint height above the floor over `seconds` of
     /// tracking, taken when tracking starts and again on [`crate::Recalibrate`]. Until it is
@@ -36,7 +39,14 @@ impl Default for HeadHeight {
 /// the joints) or add it to an entity that already has [`AvatarJoint`] children.
 ///
 /// The avatar's entity should stay at the play-space origin (trackers are read in world space).
-#[derive(Component, Clone, Debug)]
+///
+/// It is `Reflect` (inspectors edit it live; the solve stage reads it every step) and
+/// `Serialize`/`Deserialize` (`#[serde(default)]`: a settings file names only what it changes;
+/// a partial `solve` table starts from [`SolveSettings::default`], not [`SolveSettings::game`],
+/// so give `ground_feet` in it explicitly).
+#[derive(Component, Clone, Debug, Reflect, Serialize, Deserialize)]
+#[reflect(Component, Debug, Default, Clone)]
+#[serde(default)]
 #[require(Transform, AvatarRuntime, BodyPose)]
 pub struct SageAvatar {
     /// Sampling seed of this avatar's diffusion noise.
@@ -60,10 +70,12 @@ pub struct SageAvatar {
     /// Seconds of the ease to the neutral pose.
     pub ease_for: f32,
     /// The rig the joints use (rest offsets); the mannequin's by default.
+    #[reflect(remote = SkeletonReflect)]
     pub rig: Skeleton,
     /// The solve stage ([`crate::SageSystems::Solve`]): hands on the trackers, feet planted;
     /// [`SolveSettings::game`] by default (floating feet grounded). [`SolveSettings::default`]
     /// is the evaluation protocol's, [`SolveSettings::off`] shows the model's pose as it is.
+    #[reflect(remote = SolveSettingsReflect)]
     pub solve: SolveSettings,
     /// What happens while one hand's tracker is lost (the head and the other hand still
     /// tracked).
@@ -71,6 +83,7 @@ pub struct SageAvatar {
     /// How far the rig's ankle and toe joints sit above its soles at rest, in the rig's units
     /// (the mannequin's by default; a character's from its mesh, see
     /// [`crate::character::SageCharacter`]).
+    #[reflect(remote = FootClearanceReflect)]
     pub feet: sage_solve::FootClearance,
     /// SMPL joints the rig has no bone for (a character without collars, a neck or a third
     /// spine bone): half of each one's rotation is given to its parent before the solve, so the
@@ -91,7 +104,9 @@ pub struct SageAvatar {
 /// the user). That arm's IK weight eases to 0 over `ease_out` seconds (the model's own arm is
 /// shown); when the hand returns, both the model's input and the IK weight ease back over
 /// `ease_in` seconds.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Default, Clone)]
+#[serde(default)]
 pub struct HandLoss {
     /// Seconds of extrapolation from the last velocity.
     pub extrapolate_for: f32,
@@ -123,7 +138,11 @@ impl Default for HandLoss {
 /// [`sage_body::ground::GroundPiece`] per hit (a small square around the hit point with the
 /// hit's normal) into `SolveGround::Planes`; or give an `Arc` of your own
 /// [`sage_body::ground::Ground`] implementation.
-#[derive(Component, Clone)]
+///
+/// Reflected as an opaque value (its pieces and trait objects are not reflected fields).
+#[derive(Component, Clone, Reflect)]
+#[reflect(opaque)]
+#[reflect(Component, Debug, Clone)]
 pub enum SolveGround {
     /// Planar pieces over a base floor.
     Planes(sage_body::ground::PlanarGround),
@@ -212,7 +231,8 @@ impl SageAvatar {
 }
 
 /// What the avatar's pose currently is.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Default, Clone)]
 pub enum PoseSource {
     /// No estimate yet (the rest pose).
     #[default]
@@ -226,7 +246,11 @@ pub enum PoseSource {
 }
 
 /// The latest pose of an avatar, for game logic. Updated at the model's rate.
-#[derive(Component, Clone, Debug)]
+///
+/// Read joints by name: `pose.position(Joint::LeftWrist)`, `pose.rotation(Joint::Head)`; the
+/// arrays are in SMPL order (`Joint::index`).
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, Default, Clone)]
 pub struct BodyPose {
     /// Model step (tick) of the estimate.
     pub tick: u64,
@@ -252,6 +276,8 @@ pub struct BodyPose {
     /// head is that much below the head tracker).
     pub pelvis_drop: f32,
     /// The model's raw output of this step (model frame, canonical 6D), if it came from the model.
+    /// Not a reflected field (a pose rebuilt from reflected data has `None` here).
+    #[reflect(ignore)]
     pub estimate: Option<sage_model::PoseEstimate>,
 }
 
@@ -264,11 +290,11 @@ impl BodyPose {
         sage_body::PackedPose::pack(&self.local_rotations, self.positions[0])
     }
     /// World position of a joint.
-    pub fn position(&self, joint: sage_body::Joint) -> Vec3 {
+    pub fn position(&self, joint: Joint) -> Vec3 {
         self.positions[joint.index()]
     }
     /// Global rotation of a joint.
-    pub fn rotation(&self, joint: sage_body::Joint) -> Quat {
+    pub fn rotation(&self, joint: Joint) -> Quat {
         self.global_rotations[joint.index()]
     }
 }
@@ -292,16 +318,19 @@ impl Default for BodyPose {
 }
 
 /// One of an avatar's 22 driven joints (entity named by its SMPL joint name).
-#[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Clone)]
 pub struct AvatarJoint {
     /// The avatar.
     pub avatar: Entity,
-    /// SMPL joint index 0–21.
-    pub joint: usize,
+    /// Which SMPL joint (`joint.index()` indexes [`BodyPose`]'s arrays).
+    #[reflect(remote = JointReflect)]
+    pub joint: Joint,
 }
 
 /// Tracking status of an avatar.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Default, Clone)]
 pub enum TrackingStatus {
     /// Waiting for all three trackers.
     #[default]
@@ -323,46 +352,89 @@ pub(crate) struct TimedPose {
     pub local: [Quat; NUM_JOINTS],
 }
 
-/// Per-avatar runtime state kept by the plugin.
-#[derive(Component, Clone, Debug, Default)]
+/// Per-avatar runtime state kept by the plugin (required by [`SageAvatar`]). Read-only from
+/// outside: [`Self::status`], [`Self::user_head_height`], [`Self::steps`], [`Self::skipped`],
+/// [`Self::hand_weights`], [`Self::hands_lost`], [`Self::input_scale`]. Its internal buffers are
+/// not reflected fields.
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Debug, Default, Clone)]
 pub struct AvatarRuntime {
+    #[reflect(ignore)]
     pub(crate) stream: Option<StreamState>,
     /// Time of model step 0 of the current stream.
+    #[reflect(ignore)]
     pub(crate) t0: Option<f64>,
     /// The next model step to run.
+    #[reflect(ignore)]
     pub(crate) next_tick: u64,
     /// Tracking status.
-    pub status: TrackingStatus,
+    pub(crate) status: TrackingStatus,
     /// The user's head-joint height above the floor once known (metres).
-    pub user_head_height: Option<f32>,
+    pub(crate) user_head_height: Option<f32>,
+    #[reflect(ignore)]
     pub(crate) calibrating: Option<(f64, Vec<f32>)>,
+    #[reflect(ignore)]
     pub(crate) history: VecDeque<TimedPose>,
     /// The pose being held when tracking was lost.
+    #[reflect(ignore)]
     pub(crate) held: Option<TimedPose>,
     /// The pose shown last frame.
+    #[reflect(ignore)]
     pub(crate) last_shown: Option<TimedPose>,
     /// This frame's wrist goals of the display pass (world position, IK weight), for a
     /// character's own arms.
+    #[reflect(ignore)]
     pub(crate) display_wrists: [Option<(Vec3, f32)>; 2],
     /// Incremented at every stream restart (results of an older stream are dropped).
+    #[reflect(ignore)]
     pub(crate) generation: u64,
     /// Model steps run for this avatar.
-    pub steps: u64,
+    pub(crate) steps: u64,
     /// Model steps skipped to catch up after a hitch.
-    pub skipped: u64,
+    pub(crate) skipped: u64,
     /// The solve stage's state (contacts, locks, filters).
+    #[reflect(ignore)]
     pub(crate) solver: Solver,
     /// Time of the last solved step.
+    #[reflect(ignore)]
     pub(crate) last_solve: Option<f64>,
     /// Per-hand tracking (left, right).
+    #[reflect(ignore)]
     pub(crate) hands: [HandTrack; 2],
     /// Trackers reported lost (by role index) and not yet back.
+    #[reflect(ignore)]
     pub(crate) reported: [bool; 3],
     /// The head pose fed to the last model step (world), for jump detection.
+    #[reflect(ignore)]
     pub(crate) last_head: Option<Vec3>,
     /// Which [`crate::SageModel`] the stream belongs to (counted per insertion or change of
     /// the resource): another one restarts the stream.
+    #[reflect(ignore)]
     pub(crate) engine: Option<u64>,
+}
+
+impl AvatarRuntime {
+    /// Tracking status.
+    pub fn status(&self) -> TrackingStatus {
+        self.status
+    }
+    /// The user's head-joint height above the floor once known (calibrated or given), metres.
+    pub fn user_head_height(&self) -> Option<f32> {
+        self.user_head_height
+    }
+    /// Model steps run for this avatar.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Model steps skipped to catch up after hitches.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+    /// The avatar's scale relative to its rig's rest size (the user's head height over the
+    /// rig's; 1 until calibrated).
+    pub fn avatar_scale(&self, avatar: &SageAvatar) -> f32 {
+        crate::systems::avatar_scale(avatar, self)
+    }
 }
 
 impl AvatarRuntime {
@@ -486,12 +558,12 @@ impl AvatarRuntime {
 /// (Bevy frame, about +Y).
 pub fn neutral_pose(yaw: Quat) -> [Quat; NUM_JOINTS] {
     let mut q = [Quat::IDENTITY; NUM_JOINTS];
-    q[0] = yaw;
+    q[Joint::Pelvis.index()] = yaw;
     // shoulders down by ~75° (left arm along +X rotates about +Z by −75°)
-    q[16] = Quat::from_rotation_z(-1.3);
-    q[17] = Quat::from_rotation_z(1.3);
-    q[18] = Quat::from_rotation_y(-0.15);
-    q[19] = Quat::from_rotation_y(0.15);
+    q[Joint::LeftShoulder.index()] = Quat::from_rotation_z(-1.3);
+    q[Joint::RightShoulder.index()] = Quat::from_rotation_z(1.3);
+    q[Joint::LeftElbow.index()] = Quat::from_rotation_y(-0.15);
+    q[Joint::RightElbow.index()] = Quat::from_rotation_y(0.15);
     q
 }
 
@@ -508,7 +580,8 @@ pub struct AvatarEntities {
 }
 
 /// Every joint of an avatar's rig in skin order (22 SMPL joints, then any extra fixed joints).
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, Clone)]
 pub struct AvatarSkeleton {
     /// Joint entities.
     pub joints: Vec<Entity>,
@@ -541,7 +614,7 @@ impl SpawnSageAvatar for Commands<'_, '_> {
                     Name::new(JOINT_NAMES[j]),
                     AvatarJoint {
                         avatar: root,
-                        joint: j,
+                        joint: Joint::ALL[j],
                     },
                     Transform::from_translation(t),
                     ChildOf(parent),

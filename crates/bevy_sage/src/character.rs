@@ -38,10 +38,13 @@ pub use sage_character::{BoneMapFile, CharacterRig, PoseTargets};
 use sage_solve::FootClearance;
 use std::sync::Arc;
 
-/// On an avatar entity: the character it drives.
-#[derive(Component, Clone)]
+/// On an avatar entity: the character it drives (reflected: its entities, stretch and error;
+/// the rig is not a reflected field).
+#[derive(Component, Clone, Reflect)]
+#[reflect(Component, Clone, from_reflect = false)]
 pub struct SageCharacter {
     /// The bound rig.
+    #[reflect(ignore)]
     pub rig: Arc<CharacterRig>,
     /// The entity whose children are the character's nodes (its transform turns the file's
     /// facing to the avatar's and scales the character to the user).
@@ -347,7 +350,8 @@ pub(crate) fn drive_characters(
 /// character is put on `third_person` and gets a copy without the head's and neck's triangles
 /// on `first_person`; give the player's camera `RenderLayers::from_layers(&[0, first_person])`
 /// and other cameras `RenderLayers::from_layers(&[0, third_person])`.
-#[derive(Component, Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Reflect)]
+#[reflect(Component, Debug, PartialEq, Default, Clone)]
 pub struct SageFirstPerson {
     /// The layer of the headless copies (the player's own camera).
     pub first_person: usize,

@@ -10,7 +10,8 @@ use sage_body::skeleton::PARENTS;
 pub struct SageDebugPlugin;
 
 /// What [`SageDebugPlugin`] draws.
-#[derive(Resource, Clone, Debug)]
+#[derive(Resource, Clone, Debug, Reflect)]
+#[reflect(Resource, Debug, Default, Clone)]
 pub struct SageGizmos {
     /// Bones of the estimated skeleton.
     pub skeleton: bool,
@@ -33,6 +34,7 @@ impl Default for SageGizmos {
 impl Plugin for SageDebugPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<SageGizmos>()
+            .register_type::<SageGizmos>()
             .add_systems(PostUpdate, draw.after(TransformSystems::Propagate));
     }
 }

@@ -71,6 +71,8 @@ pub mod mannequin;
 mod mannequin_mesh;
 pub mod playback;
 pub mod record;
+pub mod reflect;
+pub mod stats;
 mod systems;
 pub mod tracker;
 #[cfg(feature = "gizmos")]
@@ -84,8 +86,9 @@ pub use avatar::{
 pub use mannequin_mesh::{MannequinMesh, SageMannequin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
 pub use record::{RecordingSaved, RecordingSink, StartRecording, StopRecording, TrackerRecorder};
+pub use sage_body::Joint;
 pub use sage_solve::{SolveSettings, Solver};
-pub use systems::StepBatch;
+pub use stats::SageStats;
 pub use tracker::{
     PoseKind, SampleRejected, Tracker, TrackerOffset, TrackerRole, TrackerSample, TrackerSamples,
     TrackerSource, head_from_eyes,
@@ -100,11 +103,12 @@ use std::sync::Arc;
 /// The names most users need.
 pub mod prelude {
     pub use crate::{
-        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, ModelLoadFailed, PoseEstimated,
+        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, Joint, ModelLoadFailed, PoseEstimated,
         PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock,
-        SageModel, SagePlugin, SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar,
-        StartRecording, StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole,
-        TrackerSource, TrackingLost, TrackingOriginMoved, TrackingRestored, TrackingStatus,
+        SageModel, SagePlugin, SageStats, SageSystems, SageTime, SolveGround, SolveSettings,
+        SpawnSageAvatar, StartRecording, StopRecording, TeleportDetected, Tracker, TrackerOffset,
+        TrackerRole, TrackerSource, TrackingLost, TrackingOriginMoved, TrackingRestored,
+        TrackingStatus,
     };
 }
 
@@ -167,11 +171,15 @@ impl ModelSource {
 
 /// The loaded model (absent while none loaded: avatars then hold their rest or neutral pose):
 /// SAGE (the default) or the regression baseline, whichever the [`ModelSource`] held.
-#[derive(Resource, Clone)]
+/// Reflected as an opaque value.
+#[derive(Resource, Clone, Reflect)]
+#[reflect(opaque)]
+#[reflect(Resource, Clone)]
 pub struct SageModel(pub Arc<Engine>);
 
 /// Plugin settings, as built.
-#[derive(Resource, Clone, Debug)]
+#[derive(Resource, Clone, Debug, Reflect)]
+#[reflect(Resource, Debug, Clone)]
 pub struct SageSettings {
     /// Model steps per second (the training data's 60 fps).
     pub rate: f64,
@@ -189,7 +197,8 @@ pub struct SageSettings {
 /// model steps, the tracking checks and the interpolation between steps, and drives
 /// [`RecordingPlayer`]s. Systems that push [`TrackerSamples`] themselves stamp them with
 /// [`SageTime::now`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Reflect)]
+#[reflect(Debug, PartialEq, Hash, Default, Clone)]
 pub enum SageClock {
     /// `Time<Real>` (the default): the player's body is real, so pausing the game
     /// (`Time<Virtual>::pause`) or slowing it (`set_relative_speed`) neither freezes nor
@@ -331,7 +340,8 @@ pub enum SageSystems {
 
 /// One model step's pose of an avatar (written by [`SageSystems::Apply`] for every step, also
 /// when a frame runs several: [`BodyPose`] only holds the newest).
-#[derive(Message, Clone, Debug)]
+#[derive(Message, Clone, Debug, Reflect)]
+#[reflect(Debug, Clone)]
 pub struct PoseEstimated {
     /// The avatar.
     pub avatar: Entity,
@@ -342,7 +352,8 @@ pub struct PoseEstimated {
 /// Tracking of an avatar was lost (a tracker missing, stale, non-finite or frozen). A lost head
 /// takes the whole body to the hold-then-neutral policy; a lost hand only that arm (see
 /// [`HandLoss`]).
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct TrackingLost {
     /// The avatar.
     pub avatar: Entity,
@@ -351,7 +362,8 @@ pub struct TrackingLost {
 }
 
 /// Tracking of an avatar is back (all three trackers valid again, after a [`TrackingLost`]).
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct TrackingRestored {
     /// The avatar.
     pub avatar: Entity,
@@ -363,7 +375,8 @@ pub struct TrackingRestored {
 /// samples, the model's input window, the shown poses, planted feet) moves with it, so the body
 /// continues instead of seeing a velocity spike. `rotation` should be about the vertical (a
 /// snap turn); an unannounced jump is handled as [`SageAvatar::teleport_distance`] says.
-#[derive(Message, Clone, Copy, Debug, PartialEq)]
+#[derive(Message, Clone, Copy, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct TrackingOriginMoved {
     /// The avatar.
     pub avatar: Entity,
@@ -402,7 +415,8 @@ impl TrackingOriginMoved {
 
 /// A jump of the head tracker larger than [`SageAvatar::teleport_distance`] in one model step
 /// that no [`TrackingOriginMoved`] announced: handled as a teleport by that much.
-#[derive(Message, Clone, Copy, Debug, PartialEq)]
+#[derive(Message, Clone, Copy, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct TeleportDetected {
     /// The avatar.
     pub avatar: Entity,
@@ -411,7 +425,8 @@ pub struct TeleportDetected {
 }
 
 /// Calibration finished.
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct CalibrationDone {
     /// The avatar.
     pub avatar: Entity,
@@ -422,14 +437,16 @@ pub struct CalibrationDone {
 }
 
 /// Ask for a new standing calibration of an avatar (send it while the user stands upright).
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct Recalibrate {
     /// The avatar.
     pub avatar: Entity,
 }
 
 /// The weights could not be loaded; the app keeps running without a model.
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct ModelLoadFailed {
     /// Which weights.
     pub source: String,
@@ -458,7 +475,7 @@ impl Plugin for SagePlugin {
             async_inference: self.async_inference,
             clock: self.clock,
         })
-        .init_resource::<StepBatch>()
+        .init_resource::<systems::StepBatch>()
         .init_resource::<systems::InFlight>()
         .add_message::<PoseEstimated>()
         .add_message::<TrackingLost>()
@@ -471,6 +488,8 @@ impl Plugin for SagePlugin {
         .add_message::<StartRecording>()
         .add_message::<StopRecording>()
         .add_message::<RecordingSaved>();
+        reflect::register_types(app);
+        stats::register(app);
         let source = self.model.clone();
         app.add_systems(
             PreStartup,
@@ -528,6 +547,9 @@ impl Plugin for SagePlugin {
                 systems::solve.in_set(SageSystems::Solve),
                 systems::apply.in_set(SageSystems::Apply),
                 character::drive_characters
+                    .in_set(SageSystems::Apply)
+                    .after(systems::apply),
+                stats::publish
                     .in_set(SageSystems::Apply)
                     .after(systems::apply),
             ),

@@ -9,7 +9,8 @@ use bevy::prelude::*;
 /// Gives an avatar the mannequin's skinned mesh (added by
 /// [`crate::SpawnSageAvatar::spawn_sage_avatar`] for the mannequin rig). The mesh and its
 /// inverse bind matrices load from `mannequin/wooden_mannequin.glb` in the app's asset folder.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, Default, Clone)]
 pub struct SageMannequin {
     /// Base colour of the wood material (with the `render` feature); an alpha below 1 makes it
     /// translucent (a ghost).
@@ -25,14 +26,17 @@ impl Default for SageMannequin {
 }
 
 /// The mesh entity made for an avatar's [`SageMannequin`].
-#[derive(Component, Clone, Copy, Debug)]
+#[derive(Component, Clone, Copy, Debug, Reflect)]
+#[reflect(Component, Debug, Clone)]
 pub struct MannequinMesh(pub Entity);
 
 pub(crate) struct MannequinPlugin;
 
 impl Plugin for MannequinPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(Update, attach_mannequins);
+        app.register_type::<SageMannequin>()
+            .register_type::<MannequinMesh>()
+            .add_systems(Update, attach_mannequins);
     }
 }
 

@@ -12,9 +12,14 @@ use sage_motion::recording::{Pose, Recording, RecordingFrame};
 use std::sync::Arc;
 
 /// Plays a recording into three trackers.
-#[derive(Component, Clone, Debug)]
+///
+/// Reflected: speed, pause, looping and the position can be watched and changed in an
+/// inspector (the recording itself is not a reflected field).
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, Clone, from_reflect = false)]
 pub struct RecordingPlayer {
     /// The recording.
+    #[reflect(ignore)]
     pub recording: Arc<Recording>,
     /// Head, left hand, right hand tracker entities.
     pub trackers: [Entity; 3],
@@ -29,10 +34,14 @@ pub struct RecordingPlayer {
     /// Playback position, seconds of recording time.
     position: f64,
     /// Next recording frame to push.
+    #[reflect(ignore)]
     next: usize,
     /// App time at which recording time 0 plays (re-anchored on pause, speed change, seek).
+    #[reflect(ignore)]
     origin: Option<f64>,
+    #[reflect(ignore)]
     anchor_speed: f64,
+    #[reflect(ignore)]
     pending_seek: Option<f64>,
 }
 

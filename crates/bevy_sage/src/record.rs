@@ -46,7 +46,8 @@ impl PartialEq for RecordingSink {
 }
 
 /// Start recording `avatar`'s three trackers to `path` (replacing a recording in progress).
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct StartRecording {
     /// The avatar.
     pub avatar: Entity,
@@ -54,7 +55,8 @@ pub struct StartRecording {
     pub path: PathBuf,
     /// Free text for the header.
     pub description: String,
-    /// Record into this writer instead of creating `path`.
+    /// Record into this writer instead of creating `path` (not a reflected field).
+    #[reflect(ignore)]
     pub sink: Option<RecordingSink>,
 }
 
@@ -87,14 +89,16 @@ impl StartRecording {
 }
 
 /// Stop recording `avatar`.
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct StopRecording {
     /// The avatar.
     pub avatar: Entity,
 }
 
 /// A recording ended (stopped, replaced, or failed while writing).
-#[derive(Message, Clone, Debug, PartialEq)]
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct RecordingSaved {
     /// The avatar.
     pub avatar: Entity,
@@ -106,12 +110,17 @@ pub struct RecordingSaved {
     pub error: Option<String>,
 }
 
-/// An avatar's recording in progress.
-#[derive(Component)]
+/// An avatar's recording in progress (reflected: its path and frame count; the writer is not a
+/// reflected field).
+#[derive(Component, Reflect)]
+#[reflect(Component, from_reflect = false)]
 pub struct TrackerRecorder {
+    #[reflect(ignore)]
     writer: RecordingWriter<Box<dyn Write + Send + Sync>>,
     path: PathBuf,
+    #[reflect(ignore)]
     start: Option<f64>,
+    #[reflect(ignore)]
     last: [Option<(f64, Pose)>; 3],
     /// Frames written so far.
     pub frames: usize,

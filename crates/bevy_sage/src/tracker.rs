@@ -4,10 +4,12 @@
 use bevy::prelude::*;
 use sage_body::Joint;
 pub use sage_motion::recording::PoseKind;
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
 /// Which of the three tracked poses an entity gives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Hash, Clone)]
 pub enum TrackerRole {
     /// The head (an OpenXR view, or the SMPL head joint 15).
     Head,
@@ -42,7 +44,10 @@ impl TrackerRole {
 
 /// Maps a tracked pose to its SMPL joint's frame: `joint = pose * offset`, i.e. the offset is
 /// expressed in the tracked pose's own frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+///
+/// `Serialize`/`Deserialize`, so a per-user or per-headset calibration can be stored.
+#[derive(Clone, Copy, Debug, PartialEq, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Default, Clone)]
 pub struct TrackerOffset {
     /// Joint origin in the tracked frame (metres).
     pub translation: Vec3,
@@ -126,7 +131,8 @@ pub fn head_from_eyes(left: &Transform, right: &Transform) -> Transform {
 }
 
 /// Where a tracker's samples come from.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Default, Clone)]
 pub enum TrackerSource {
     /// The entity's up-to-date `GlobalTransform`, sampled every frame at the frame's time (an XR
     /// space, a simulated controller, anything you move).
@@ -139,7 +145,8 @@ pub enum TrackerSource {
 }
 
 /// A tracked pose feeding one avatar. Put it on any entity whose pose is the tracked pose.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Debug, Clone)]
 #[require(TrackerSamples)]
 pub struct Tracker {
     /// Which pose this is.
@@ -147,6 +154,7 @@ pub struct Tracker {
     /// The avatar entity (with [`crate::SageAvatar`]) it feeds.
     pub avatar: Entity,
     /// Joint or device pose.
+    #[reflect(remote = crate::reflect::PoseKindReflect)]
     pub kind: PoseKind,
     /// Tracked pose → joint frame.
     pub offset: TrackerOffset,
@@ -187,7 +195,8 @@ impl Tracker {
 }
 
 /// One timestamped tracked pose (Bevy world frame, before the tracker's offset).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Reflect, Serialize, Deserialize)]
+#[reflect(Debug, PartialEq, Clone)]
 pub struct TrackerSample {
     /// Seconds on the plugin's clock ([`crate::SageTime::now`]; `Time<Real>` by default).
     pub time: f64,
@@ -207,10 +216,12 @@ pub enum SampleRejected {
 }
 
 /// The recent samples of one tracker, resampled by the model at its own rate.
-#[derive(Component, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Debug, Default, Clone)]
 pub struct TrackerSamples {
     samples: VecDeque<TrackerSample>,
     /// Since when the pose has not changed at all (a frozen tracker repeats its last pose).
+    #[reflect(ignore)]
     unchanged_since: Option<f64>,
     /// Samples refused so far (non-finite or out of order).
     pub rejected: u64,

@@ -5,8 +5,8 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::prelude::*;
 use bevy_sage::{
-    AvatarJoint, PoseSource, SpawnSageAvatar, StepBatch, mannequin::mannequin_skeleton,
-    spawn_playback_trackers,
+    AvatarJoint, AvatarRuntime, PoseSource, SageStats, SpawnSageAvatar,
+    mannequin::mannequin_skeleton, spawn_playback_trackers,
 };
 use sage_body::{
     NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
@@ -185,16 +185,16 @@ fn recording_through_trackers_equals_the_estimator_and_fk() {
         let mut seen = 0;
         for (j, g) in q.iter(app.world()) {
             let (_, rot, pos) = g.to_scale_rotation_translation();
-            let want_rot = model_to_bevy_rot(fk.global_rotations[j.joint]);
-            let want_pos = model_to_bevy_pos(fk.positions[j.joint]);
+            let want_rot = model_to_bevy_rot(fk.global_rotations[j.joint.index()]);
+            let want_pos = model_to_bevy_pos(fk.positions[j.joint.index()]);
             assert!(
                 max_quat_diff(&[rot], &[want_rot]) < 1e-4,
-                "joint {}",
+                "joint {:?}",
                 j.joint
             );
             assert!(
                 pos.distance(want_pos) < 1e-4,
-                "joint {} {pos} {want_pos}",
+                "joint {:?} {pos} {want_pos}",
                 j.joint
             );
             seen += 1;
@@ -274,7 +274,21 @@ fn several_avatars_each_equal_their_single_runs() {
     let mut together: Vec<Vec<BodyPose>> = vec![Vec::new(); 3];
     for _ in 0..90 {
         app.update();
-        assert_eq!(app.world().resource::<StepBatch>().steps % 3, 0);
+        assert_eq!(app.world().resource::<SageStats>().frame_steps() % 3, 0);
+        let stats = app.world().resource::<SageStats>();
+        let per_avatar: u64 = avatars
+            .iter()
+            .map(|a| app.world().get::<AvatarRuntime>(*a).unwrap().steps())
+            .sum();
+        assert_eq!(stats.total_steps(), per_avatar);
+        // the same counters as Bevy diagnostics
+        let store = app.world().resource::<bevy::diagnostic::DiagnosticsStore>();
+        let steps = store.get(&SageStats::STEPS).unwrap().value().unwrap();
+        assert_eq!(steps, stats.frame_steps() as f64);
+        if stats.frame_steps() > 0 {
+            let ms = store.get(&SageStats::MODEL_MS).unwrap().value().unwrap();
+            assert!((ms - 1e3 * stats.frame_model_seconds()).abs() < 1e-9 && ms > 0.0);
+        }
         for (k, a) in avatars.iter().enumerate() {
             let b = app.world().get::<BodyPose>(*a).unwrap();
             if b.source == PoseSource::Estimated
@@ -864,7 +878,7 @@ fn wrists_are_on_their_trackers_every_step() {
                 .world()
                 .get::<bevy_sage::AvatarRuntime>(avatar)
                 .unwrap()
-                .user_head_height
+                .user_head_height()
                 .is_some();
             if user != 1.0 && !calibrated {
                 continue;
@@ -908,7 +922,7 @@ fn wrists_are_on_their_trackers_every_step() {
         let mut q = app.world_mut().query::<(&AvatarJoint, &GlobalTransform)>();
         let shown: Vec<(usize, Vec3)> = q
             .iter(app.world())
-            .map(|(j, g)| (j.joint, g.translation()))
+            .map(|(j, g)| (j.joint.index(), g.translation()))
             .collect();
         let now = app.world().get::<BodyPose>(avatar).unwrap().clone();
         for (j, pos) in shown {

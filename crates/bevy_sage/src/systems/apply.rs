@@ -175,14 +175,14 @@ pub(crate) fn apply(
         let Some((pose, scale, affine)) = shown.get(&j.avatar) else {
             continue;
         };
-        if j.joint == 0 {
+        if j.joint == Joint::Pelvis {
             let inv = affine.inverse();
             let (_, parent_rot, _) = affine.to_scale_rotation_translation();
             tf.translation = inv.transform_point3(pose.pelvis);
             tf.rotation = (parent_rot.inverse() * pose.local[0]).normalize();
             tf.scale = Vec3::splat(*scale);
-        } else if j.joint < NUM_JOINTS {
-            tf.rotation = pose.local[j.joint];
+        } else {
+            tf.rotation = pose.local[j.joint.index()];
         }
     }
     batch.plugin_time(start);

@@ -356,7 +356,7 @@ pub(crate) fn gather(
     if !batch.jobs.is_empty() {
         batch.engine = model.map(|m| m.0.clone());
     }
-    batch.steps = batch.jobs.len();
-    batch.total_steps += batch.steps as u64;
+    let n = batch.jobs.len();
+    batch.count_steps(n);
     batch.plugin_time(start);
 }

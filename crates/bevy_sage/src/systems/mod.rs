@@ -72,9 +72,22 @@ pub(crate) struct StepPose {
     pelvis_drop: f32,
 }
 
+/// The plugin's work counters: this frame's and since start.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Counters {
+    pub steps: usize,
+    pub model_seconds: f64,
+    pub plugin_seconds: f64,
+    pub solve_seconds: f64,
+    pub total_steps: u64,
+    pub total_model_seconds: f64,
+    pub total_plugin_seconds: f64,
+    pub total_solve_seconds: f64,
+}
+
 /// The model steps of this frame, passed from stage to stage, and timing counters.
 #[derive(Resource, Default)]
-pub struct StepBatch {
+pub(crate) struct StepBatch {
     pub(crate) jobs: Vec<Job>,
     /// The engine the jobs were prepared for (the model stages run on it, so a
     /// [`crate::SageModel`] replaced mid-frame cannot meet a window of the other model).
@@ -87,22 +100,8 @@ pub struct StepBatch {
     /// The solved pose of every job (`None`: its avatar is gone).
     poses: Vec<Option<StepPose>>,
     ws: Workspace,
-    /// Model steps run this frame (all avatars).
-    pub steps: usize,
-    /// Seconds spent in the model stages (upper, lower, decode, refine) this frame.
-    pub model_seconds: f64,
-    /// Seconds spent in the plugin's own work (gather, solve, apply) this frame.
-    pub plugin_seconds: f64,
-    /// Seconds of that in the solve stage (pose placement and the solve of new model steps).
-    pub solve_seconds: f64,
-    /// Model steps since start.
-    pub total_steps: u64,
-    /// Seconds in the model stages since start.
-    pub total_model_seconds: f64,
-    /// Seconds in gather + solve + apply since start.
-    pub total_plugin_seconds: f64,
-    /// Seconds in the solve stage since start.
-    pub total_solve_seconds: f64,
+    /// Work counters (published as [`crate::SageStats`]).
+    c: Counters,
 }
 
 impl StepBatch {
@@ -115,10 +114,22 @@ impl StepBatch {
         self.unrefined.clear();
         self.refined.clear();
         self.poses.clear();
-        self.steps = 0;
-        self.model_seconds = 0.0;
-        self.plugin_seconds = 0.0;
-        self.solve_seconds = 0.0;
+        self.c.steps = 0;
+        self.c.model_seconds = 0.0;
+        self.c.plugin_seconds = 0.0;
+        self.c.solve_seconds = 0.0;
+    }
+    /// The work counters.
+    pub(crate) fn counters(&self) -> Counters {
+        self.c
+    }
+    fn count_steps(&mut self, n: usize) {
+        self.c.steps = n;
+        self.c.total_steps += n as u64;
+    }
+    fn solve_time(&mut self, s: f64) {
+        self.c.solve_seconds += s;
+        self.c.total_solve_seconds += s;
     }
     fn add(&mut self, job: Job, p: PreparedStep) {
         self.windows.extend(p.window);
@@ -127,14 +138,16 @@ impl StepBatch {
         self.jobs.push(job);
     }
     fn model_time(&mut self, t: Instant) {
-        let s = t.elapsed().as_secs_f64();
-        self.model_seconds += s;
-        self.total_model_seconds += s;
+        self.model_seconds(t.elapsed().as_secs_f64());
+    }
+    fn model_seconds(&mut self, s: f64) {
+        self.c.model_seconds += s;
+        self.c.total_model_seconds += s;
     }
     fn plugin_time(&mut self, t: Instant) {
         let s = t.elapsed().as_secs_f64();
-        self.plugin_seconds += s;
-        self.total_plugin_seconds += s;
+        self.c.plugin_seconds += s;
+        self.c.total_plugin_seconds += s;
     }
 }
 

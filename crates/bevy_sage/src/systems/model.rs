@@ -180,8 +180,7 @@ pub(crate) fn run_async(
             b.jobs = p.jobs;
             b.unrefined = p.unrefined;
             b.refined = p.refined;
-            b.model_seconds += p.seconds;
-            b.total_model_seconds += p.seconds;
+            b.model_seconds(p.seconds);
             inflight.ws.get_or_insert(p.ws);
         }
         None => b.jobs.clear(),

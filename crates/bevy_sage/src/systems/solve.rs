@@ -98,8 +98,6 @@ pub(crate) fn solve(
         };
         b.poses.push(Some(pose));
     }
-    let secs = start.elapsed().as_secs_f64();
-    batch.solve_seconds += secs;
-    batch.total_solve_seconds += secs;
+    batch.solve_time(start.elapsed().as_secs_f64());
     batch.plugin_time(start);
 }

@@ -1,0 +1,228 @@
+//! Reflection of the settings types that live in the Bevy-free crates below the plugin
+//! (`sage_body`, `sage_solve`), and the registration of every public plugin type.
+//!
+//! Those crates do not depend on Bevy, so their types cannot derive `Reflect`; the plugin's
+//! components reflect them through *remote* wrappers instead (`#[reflect(remote = …)]` on the
+//! field), which mirror their fields one to one (the compiler checks the mirror: a field added
+//! to the remote type and not here fails to build). An inspector therefore sees and edits
+//! `SageAvatar::solve.contact.on_height` like any other field.
+
+use bevy::prelude::*;
+use bevy::reflect::reflect_remote;
+use sage_body::contact::{ContactThresholds, LockParams};
+use sage_body::filter::OneEuroParams;
+use sage_body::ik::TwoBoneSettings;
+use sage_body::{Joint, Skeleton};
+use sage_motion::recording::PoseKind;
+use sage_solve::{FootClearance, SolveSettings};
+
+/// Reflection of [`sage_body::ik::TwoBoneSettings`].
+#[reflect_remote(TwoBoneSettings)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct TwoBoneSettingsReflect {
+    /// See [`TwoBoneSettings::soft`].
+    pub soft: f32,
+}
+
+/// Reflection of [`sage_body::contact::ContactThresholds`].
+#[reflect_remote(ContactThresholds)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct ContactThresholdsReflect {
+    /// See [`ContactThresholds::on_height`].
+    pub on_height: f32,
+    /// See [`ContactThresholds::off_height`].
+    pub off_height: f32,
+    /// See [`ContactThresholds::on_speed`].
+    pub on_speed: f32,
+    /// See [`ContactThresholds::off_speed`].
+    pub off_speed: f32,
+}
+
+/// Reflection of [`sage_body::contact::LockParams`].
+#[reflect_remote(LockParams)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct LockParamsReflect {
+    /// See [`LockParams::ease_in`].
+    pub ease_in: f32,
+    /// See [`LockParams::ease_out`].
+    pub ease_out: f32,
+    /// See [`LockParams::max_drift`].
+    pub max_drift: f32,
+}
+
+/// Reflection of [`sage_body::filter::OneEuroParams`].
+#[reflect_remote(OneEuroParams)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct OneEuroParamsReflect {
+    /// See [`OneEuroParams::min_cutoff`].
+    pub min_cutoff: f32,
+    /// See [`OneEuroParams::beta`].
+    pub beta: f32,
+    /// See [`OneEuroParams::d_cutoff`].
+    pub d_cutoff: f32,
+}
+
+/// Reflection of an optional [`OneEuroParams`] (the solve's output filter).
+#[reflect_remote(Option<OneEuroParams>)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub enum OneEuroOptionReflect {
+    /// Off.
+    None,
+    /// On, with these parameters.
+    Some(#[reflect(remote = OneEuroParamsReflect)] OneEuroParams),
+}
+
+/// Reflection of [`sage_solve::SolveSettings`].
+#[reflect_remote(SolveSettings)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct SolveSettingsReflect {
+    /// See [`SolveSettings::hands`].
+    pub hands: bool,
+    /// See [`SolveSettings::hand_weight`].
+    pub hand_weight: f32,
+    /// See [`SolveSettings::hand_rotation`].
+    pub hand_rotation: bool,
+    /// See [`SolveSettings::collar_assist`].
+    pub collar_assist: bool,
+    /// See [`SolveSettings::max_collar_angle`].
+    pub max_collar_angle: f32,
+    /// See [`SolveSettings::head_rotation`].
+    pub head_rotation: bool,
+    /// See [`SolveSettings::feet`].
+    pub feet: bool,
+    /// See [`SolveSettings::foot_weight`].
+    pub foot_weight: f32,
+    /// See [`SolveSettings::max_pelvis_drop`].
+    pub max_pelvis_drop: f32,
+    /// See [`SolveSettings::ground_feet`].
+    pub ground_feet: bool,
+    /// See [`SolveSettings::max_float`].
+    pub max_float: f32,
+    /// See [`SolveSettings::arm_ik`].
+    #[reflect(remote = TwoBoneSettingsReflect)]
+    pub arm_ik: TwoBoneSettings,
+    /// See [`SolveSettings::leg_ik`].
+    #[reflect(remote = TwoBoneSettingsReflect)]
+    pub leg_ik: TwoBoneSettings,
+    /// See [`SolveSettings::contact`].
+    #[reflect(remote = ContactThresholdsReflect)]
+    pub contact: ContactThresholds,
+    /// See [`SolveSettings::lock`].
+    #[reflect(remote = LockParamsReflect)]
+    pub lock: LockParams,
+    /// See [`SolveSettings::filter`].
+    #[reflect(remote = OneEuroOptionReflect)]
+    pub filter: Option<OneEuroParams>,
+}
+
+/// Reflection of [`sage_solve::FootClearance`].
+#[reflect_remote(FootClearance)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct FootClearanceReflect {
+    /// See [`FootClearance::toe`].
+    pub toe: f32,
+    /// See [`FootClearance::ankle`].
+    pub ankle: f32,
+}
+
+/// Reflection of [`sage_body::Skeleton`] (a rig's rest offsets).
+#[reflect_remote(Skeleton)]
+#[derive(Clone, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct SkeletonReflect {
+    /// See [`Skeleton::offsets`].
+    pub offsets: [Vec3; sage_body::NUM_JOINTS],
+}
+
+/// Reflection of [`sage_body::Joint`] (the 22 SMPL joints, in SMPL order).
+#[reflect_remote(Joint)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[reflect(Debug, PartialEq, Hash, Clone)]
+#[allow(missing_docs)]
+pub enum JointReflect {
+    Pelvis,
+    LeftHip,
+    RightHip,
+    Spine1,
+    LeftKnee,
+    RightKnee,
+    Spine2,
+    LeftAnkle,
+    RightAnkle,
+    Spine3,
+    LeftFoot,
+    RightFoot,
+    Neck,
+    LeftCollar,
+    RightCollar,
+    Head,
+    LeftShoulder,
+    RightShoulder,
+    LeftElbow,
+    RightElbow,
+    LeftWrist,
+    RightWrist,
+}
+
+/// Reflection of [`sage_motion::recording::PoseKind`].
+#[reflect_remote(PoseKind)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub enum PoseKindReflect {
+    /// See [`PoseKind::Joint`].
+    Joint,
+    /// See [`PoseKind::Device`].
+    Device,
+}
+
+/// Registers every public component, resource, message and settings type of the plugin for
+/// reflection (inspectors, scenes, `bevy_remote`).
+pub(crate) fn register_types(app: &mut App) {
+    use crate::*;
+    app.register_type::<SageAvatar>()
+        .register_type::<HeadHeight>()
+        .register_type::<HandLoss>()
+        .register_type::<SolveGround>()
+        .register_type::<BodyPose>()
+        .register_type::<PoseSource>()
+        .register_type::<AvatarJoint>()
+        .register_type::<AvatarRuntime>()
+        .register_type::<TrackingStatus>()
+        .register_type::<AvatarSkeleton>()
+        .register_type::<Tracker>()
+        .register_type::<TrackerRole>()
+        .register_type::<TrackerOffset>()
+        .register_type::<TrackerSource>()
+        .register_type::<TrackerSamples>()
+        .register_type::<TrackerRecorder>()
+        .register_type::<RecordingPlayer>()
+        .register_type::<SageModel>()
+        .register_type::<SageSettings>()
+        .register_type::<SageClock>()
+        .register_type::<SageStats>()
+        .register_type::<PoseEstimated>()
+        .register_type::<TrackingLost>()
+        .register_type::<TrackingRestored>()
+        .register_type::<TrackingOriginMoved>()
+        .register_type::<TeleportDetected>()
+        .register_type::<CalibrationDone>()
+        .register_type::<Recalibrate>()
+        .register_type::<ModelLoadFailed>()
+        .register_type::<StartRecording>()
+        .register_type::<StopRecording>()
+        .register_type::<RecordingSaved>()
+        .register_type::<character::SageCharacter>()
+        .register_type::<character::SageFirstPerson>()
+        .register_type::<SolveSettingsReflect>()
+        .register_type::<SkeletonReflect>()
+        .register_type::<FootClearanceReflect>()
+        .register_type::<JointReflect>()
+        .register_type::<PoseKindReflect>();
+}
