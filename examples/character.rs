@@ -26,8 +26,8 @@ use sage_avatar::plugin::character::{
     CharacterRig, SageCharacter, SageFirstPerson, SpawnSageCharacter,
 };
 use sage_avatar::plugin::{
-    HeadHeight, SageAvatar, SageDebugPlugin, SageGizmos, SagePlugin, SageSystems, SpawnSageAvatar,
-    Tracker, TrackerRole, spawn_playback_trackers,
+    HeadHeight, SageAvatar, SageGizmos, SagePlugins, SageSystems, SpawnSageAvatar, Tracker,
+    TrackerRole, spawn_playback_trackers,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -118,8 +118,7 @@ fn main() -> AppExit {
     };
     app.add_plugins((
         common::default_plugins("sage_avatar: your character"),
-        SagePlugin::default(),
-        SageDebugPlugin,
+        SagePlugins,
     ))
     .insert_resource(Setup {
         character,

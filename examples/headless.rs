@@ -21,8 +21,8 @@ use sage_avatar::body::{Skeleton, bevy_to_model_rot};
 use sage_avatar::motion::metrics::{Metrics, evaluate_sequence};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SageStats,
-    SpawnSageAvatar, spawn_playback_trackers,
+    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SagePlugins,
+    SageStats, SpawnSageAvatar, spawn_playback_trackers,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -128,7 +128,7 @@ fn main() -> anyhow::Result<()> {
     }
     let mut app = App::new();
     if let Some(secs) = args.soak {
-        app.add_plugins((MinimalPlugins, TransformPlugin, plugin));
+        app.add_plugins((MinimalPlugins, TransformPlugin, SagePlugins.set(plugin)));
         let avatars = if args.avatars == 1 { 4 } else { args.avatars };
         let ok = soak::run(
             app,
@@ -148,7 +148,7 @@ fn main() -> anyhow::Result<()> {
             1.0 / 240.0,
         ))),
         TransformPlugin,
-        plugin,
+        SagePlugins.set(plugin),
     ))
     .init_resource::<Log>()
     .add_systems(PostUpdate, log);

@@ -18,9 +18,8 @@ use bevy_egui::{EguiContexts, EguiPlugin, EguiPrimaryContextPass, egui};
 use clap::Parser;
 use common::Orbit;
 use sage_avatar::plugin::{
-    HeadHeight, RecordingSaved, SageAvatar, SageDebugPlugin, SageGizmos, SagePlugin, SageStats,
-    SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker, TrackerRole,
-    model_head_height,
+    HeadHeight, RecordingSaved, SageAvatar, SageGizmos, SagePlugins, SageStats, SageSystems,
+    SpawnSageAvatar, StartRecording, StopRecording, Tracker, TrackerRole, model_head_height,
 };
 use std::f32::consts::PI;
 use std::path::PathBuf;
@@ -89,11 +88,7 @@ fn main() -> AppExit {
         .as_ref()
         .map(|m| common::prepare_character(&mut app, m, args.map.as_deref()));
     app.add_plugins(common::default_plugins("sage_avatar — keyboard trackers"))
-        .add_plugins((
-            SagePlugin::default(),
-            SageDebugPlugin,
-            EguiPlugin::default(),
-        ))
+        .add_plugins((SagePlugins, EguiPlugin::default()))
         .insert_resource(Orbit {
             distance: 4.5,
             ..default()

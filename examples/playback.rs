@@ -22,8 +22,8 @@ use sage_avatar::body::{NUM_JOINTS, Skeleton, forward_kinematics};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
     AvatarEntities, AvatarJoint, HeadHeight, Joint, PoseEstimated, RecordingPlayer, SageAvatar,
-    SageDebugPlugin, SageGizmos, SageMannequin, SagePlugin, SageStats, SageSystems,
-    SpawnSageAvatar, model_head_height, rig_head_height, spawn_playback_trackers,
+    SageGizmos, SageMannequin, SagePlugins, SageStats, SageSystems, SpawnSageAvatar,
+    model_head_height, rig_head_height, spawn_playback_trackers,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -103,11 +103,7 @@ fn main() -> AppExit {
     let current = clips.iter().position(|(n, _)| *n == args.clip).unwrap_or(0);
     let mut app = App::new();
     app.add_plugins(common::default_plugins("sage_avatar — recorded playback"))
-        .add_plugins((
-            SagePlugin::default(),
-            SageDebugPlugin,
-            EguiPlugin::default(),
-        ))
+        .add_plugins((SagePlugins, EguiPlugin::default()))
         .insert_resource(Orbit::default())
         .insert_resource(Startup0 {
             clips,

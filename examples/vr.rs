@@ -36,8 +36,8 @@ use sage_avatar::body::skeleton::MIRROR;
 use sage_avatar::plugin::character::SageFirstPerson;
 use sage_avatar::plugin::{
     AvatarEntities, AvatarJoint, BodyPose, HeadHeight, Joint, PoseKind, PoseSource, Recalibrate,
-    SageAvatar, SageDebugPlugin, SagePlugin, SageSystems, SpawnSageAvatar, StartRecording,
-    StopRecording, Tracker, TrackerRole, TrackerSource, head_from_eyes,
+    SageAvatar, SageDebugPlugin, SagePlugin, SagePlugins, SageSystems, SpawnSageAvatar,
+    StartRecording, StopRecording, Tracker, TrackerRole, TrackerSource, head_from_eyes,
 };
 
 /// The mirror plane is z = MIRROR_Z, facing the user (who starts at the origin looking along −Z).
@@ -67,7 +67,7 @@ fn main() -> AppExit {
         .map(|m| common::prepare_character(&mut app, m, args.map.as_deref()));
     app.insert_resource(Character(character))
         .add_plugins(add_xr_plugins(DefaultPlugins.set(common::asset_plugin())))
-        .add_plugins((SagePlugin::default(), SageDebugPlugin))
+        .add_plugins(SagePlugins)
         .add_systems(Startup, setup)
         .add_systems(Startup, create_actions.run_if(session_available))
         .add_systems(OxrSendActionBindings, suggest_action_bindings)

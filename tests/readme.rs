@@ -66,7 +66,7 @@ fn read_pose(player: Res<Player>, poses: Query<&BodyPose>, mut seen: ResMut<Seen
 #[test]
 fn the_readme_app_runs_headless_and_puts_the_wrists_on_the_controllers() {
     let mut app = App::new();
-    app.add_plugins((MinimalPlugins, TransformPlugin, SagePlugin::default()))
+    app.add_plugins((MinimalPlugins, TransformPlugin, SagePlugins))
         .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
             1.0 / 60.0,
         )))

@@ -17,7 +17,7 @@
 //! }
 //!
 //! App::new()
-//!     .add_plugins((MinimalPlugins, TransformPlugin, SagePlugin::default()))
+//!     .add_plugins((MinimalPlugins, TransformPlugin, SagePlugins))
 //!     .add_systems(Startup, setup)
 //!     .run();
 //! ```
@@ -83,7 +83,7 @@ pub use avatar::{
     PoseSource, SageAvatar, SolveGround, SpawnSageAvatar, TrackingStatus, neutral_pose,
 };
 #[cfg(feature = "mannequin")]
-pub use mannequin_mesh::{MannequinMesh, SageMannequin};
+pub use mannequin_mesh::{MannequinMesh, SageMannequin, SageMannequinPlugin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
 pub use record::{RecordingSaved, RecordingSink, StartRecording, StopRecording, TrackerRecorder};
 pub use sage_body::Joint;
@@ -105,10 +105,10 @@ pub mod prelude {
     pub use crate::{
         AvatarJoint, BodyPose, CalibrationDone, HeadHeight, Joint, ModelLoadFailed, PoseEstimated,
         PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock,
-        SageModel, SagePlugin, SageStats, SageSystems, SageTime, SolveGround, SolveSettings,
-        SpawnSageAvatar, StartRecording, StopRecording, TeleportDetected, Tracker, TrackerOffset,
-        TrackerRole, TrackerSource, TrackingLost, TrackingOriginMoved, TrackingRestored,
-        TrackingStatus,
+        SageModel, SagePlugin, SagePlugins, SageStats, SageSystems, SageTime, SolveGround,
+        SolveSettings, SpawnSageAvatar, StartRecording, StopRecording, TeleportDetected, Tracker,
+        TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingOriginMoved,
+        TrackingRestored, TrackingStatus,
     };
 }
 
@@ -246,7 +246,9 @@ impl SageTime<'_> {
     }
 }
 
-/// The plugin. `SagePlugin::default()` loads the bundled weights and runs in `Update` at 60 Hz.
+/// The core plugin (inference; see [`SagePlugins`] for the group with recording, playback, the
+/// mannequin and debug drawing). `SagePlugin::default()` loads the bundled weights and runs in
+/// `Update` at 60 Hz.
 #[derive(Clone, Debug)]
 pub struct SagePlugin {
     /// Weights.
@@ -485,9 +487,7 @@ impl Plugin for SagePlugin {
         .add_message::<CalibrationDone>()
         .add_message::<Recalibrate>()
         .add_message::<ModelLoadFailed>()
-        .add_message::<StartRecording>()
-        .add_message::<StopRecording>()
-        .add_message::<RecordingSaved>();
+        .insert_resource(SageSchedule(self.schedule));
         reflect::register_types(app);
         stats::register(app);
         let source = self.model.clone();
@@ -523,11 +523,7 @@ impl Plugin for SagePlugin {
         app.add_systems(
             s,
             (
-                playback::drive_players.before(SageSystems::Gather),
                 systems::gather.in_set(SageSystems::Gather),
-                record::record_trackers
-                    .in_set(SageSystems::Gather)
-                    .after(systems::gather),
                 // async mode: one task does all model stages, started in `Upper`
                 systems::run_async
                     .run_if(systems::in_task)
@@ -566,7 +562,94 @@ impl Plugin for SagePlugin {
                 .after(character::bind_character_joints)
                 .before(SageSystems::Gather),
         );
+    }
+}
+
+/// The schedule [`SagePlugin`] runs in, for the group's other plugins.
+#[derive(Resource, Clone, Copy)]
+pub(crate) struct SageSchedule(pub InternedScheduleLabel);
+
+/// The schedule of an app's [`SagePlugin`] (panics with a clear message without one: the group's
+/// other plugins need it, and [`SagePlugins`] adds it first).
+pub(crate) fn sage_schedule(app: &App, plugin: &str) -> InternedScheduleLabel {
+    app.world()
+        .get_resource::<SageSchedule>()
+        .unwrap_or_else(|| {
+            panic!("{plugin} needs SagePlugin: add SagePlugins, or SagePlugin first")
+        })
+        .0
+}
+
+/// Every plugin of the crate, in order:
+///
+/// 1. [`SagePlugin`]: inference (trackers → model → solve → `BodyPose` and the joints), the
+///    messages of tracking, calibration and model loading, [`SageStats`] and its diagnostics,
+///    characters, reflection of every type;
+/// 2. [`SageRecordingPlugin`]: [`StartRecording`] / [`StopRecording`] / [`RecordingSaved`];
+/// 3. [`SagePlaybackPlugin`]: [`RecordingPlayer`]s driving trackers from recordings;
+/// 4. `SageMannequinPlugin` (feature `mannequin`): the skinned mannequin on avatars that have a
+///    `SageMannequin`;
+/// 5. `SageDebugPlugin` (feature `gizmos`): skeleton, tracker and contact drawing.
+///
+/// Configure the core with `.set(SagePlugin::default().with_model(path))`; leave a part out
+/// with `.disable::<SageRecordingPlugin>()` (a headless server that never records or replays
+/// needs only [`SagePlugin`]).
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_sage::{SagePlugin, SagePlugins, SageRecordingPlugin};
+/// App::new().add_plugins((
+///     MinimalPlugins,
+///     TransformPlugin,
+///     SagePlugins
+///         .set(SagePlugin::default().with_rate(60.0))
+///         .disable::<SageRecordingPlugin>(),
+/// ));
+/// ```
+pub struct SagePlugins;
+
+impl PluginGroup for SagePlugins {
+    fn build(self) -> bevy::app::PluginGroupBuilder {
+        let group = bevy::app::PluginGroupBuilder::start::<Self>()
+            .add(SagePlugin::default())
+            .add(SageRecordingPlugin)
+            .add(SagePlaybackPlugin);
         #[cfg(feature = "mannequin")]
-        app.add_plugins(mannequin_mesh::MannequinPlugin);
+        let group = group.add(SageMannequinPlugin);
+        #[cfg(feature = "gizmos")]
+        let group = group.add(SageDebugPlugin);
+        group
+    }
+}
+
+/// Recording trackers to `.sagerec` files ([`record`]); part of [`SagePlugins`], after
+/// [`SagePlugin`].
+#[derive(Default)]
+pub struct SageRecordingPlugin;
+
+impl Plugin for SageRecordingPlugin {
+    fn build(&self, app: &mut App) {
+        let s = sage_schedule(app, "SageRecordingPlugin");
+        app.add_message::<StartRecording>()
+            .add_message::<StopRecording>()
+            .add_message::<RecordingSaved>()
+            .add_systems(
+                s,
+                record::record_trackers
+                    .in_set(SageSystems::Gather)
+                    .after(systems::gather),
+            );
+    }
+}
+
+/// [`RecordingPlayer`]s: recordings replayed into trackers ([`playback`]); part of
+/// [`SagePlugins`], after [`SagePlugin`].
+#[derive(Default)]
+pub struct SagePlaybackPlugin;
+
+impl Plugin for SagePlaybackPlugin {
+    fn build(&self, app: &mut App) {
+        let s = sage_schedule(app, "SagePlaybackPlugin");
+        app.add_systems(s, playback::drive_players.before(SageSystems::Gather));
     }
 }

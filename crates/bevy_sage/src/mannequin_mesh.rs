@@ -30,9 +30,12 @@ impl Default for SageMannequin {
 #[reflect(Component, Debug, Clone)]
 pub struct MannequinMesh(pub Entity);
 
-pub(crate) struct MannequinPlugin;
+/// Binds the skinned mannequin to avatars with a [`SageMannequin`] (feature `mannequin`); part of
+/// [`crate::SagePlugins`].
+#[derive(Default)]
+pub struct SageMannequinPlugin;
 
-impl Plugin for MannequinPlugin {
+impl Plugin for SageMannequinPlugin {
     fn build(&self, app: &mut App) {
         app.register_type::<SageMannequin>()
             .register_type::<MannequinMesh>()

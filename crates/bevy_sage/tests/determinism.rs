@@ -10,7 +10,7 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::{
     BodyPose, HeadHeight, ModelSource, PoseSource, RecordingPlayer, SageAvatar, SagePlugin,
-    SpawnSageAvatar, spawn_playback_trackers,
+    SagePlugins, SpawnSageAvatar, spawn_playback_trackers,
 };
 use sage_motion::recording::Recording;
 use std::collections::BTreeMap;
@@ -52,9 +52,11 @@ fn run(s: Setup) -> BTreeMap<u64, BodyPose> {
             task_pool_options: TaskPoolOptions::with_num_threads(s.threads),
         }),
         TransformPlugin,
-        SagePlugin::default()
-            .with_model_source(ModelSource::Loaded(common::engine()))
-            .with_async_inference(s.async_inference),
+        SagePlugins.set(
+            SagePlugin::default()
+                .with_model_source(ModelSource::Loaded(common::engine()))
+                .with_async_inference(s.async_inference),
+        ),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / s.hz,

@@ -60,7 +60,7 @@ fn app_with(hz: f64, async_inference: bool) -> App {
 
 fn app_with_plugin(hz: f64, plugin: SagePlugin) -> App {
     let mut app = App::new();
-    app.add_plugins((MinimalPlugins, TransformPlugin, plugin))
+    app.add_plugins((MinimalPlugins, TransformPlugin, SagePlugins.set(plugin)))
         .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
             1.0 / hz,
         )));

@@ -25,6 +25,7 @@ pub fn engine() -> Arc<sage_model::Engine> {
 }
 
 /// MinimalPlugins + TransformPlugin + the plugin on the shipped weights, `hz` frames per second.
+#[allow(dead_code)] // not every test binary uses it
 pub fn app(hz: f64) -> App {
     app_with(hz, |p| p)
 }
@@ -36,8 +37,8 @@ pub fn app_with(hz: f64, f: impl FnOnce(bevy_sage::SagePlugin) -> bevy_sage::Sag
     app.add_plugins((
         MinimalPlugins,
         TransformPlugin,
-        f(bevy_sage::SagePlugin::default()
-            .with_model_source(bevy_sage::ModelSource::Loaded(engine()))),
+        bevy_sage::SagePlugins.set(f(bevy_sage::SagePlugin::default()
+            .with_model_source(bevy_sage::ModelSource::Loaded(engine())))),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / hz,
