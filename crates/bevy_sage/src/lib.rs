@@ -75,6 +75,8 @@ pub mod reflect;
 pub mod stats;
 mod systems;
 pub mod tracker;
+#[cfg(feature = "asset")]
+pub mod weights;
 #[cfg(feature = "gizmos")]
 pub use debug::{SageDebugPlugin, SageGizmos};
 
@@ -103,12 +105,12 @@ use std::sync::Arc;
 /// The names most users need.
 pub mod prelude {
     pub use crate::{
-        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, Joint, ModelLoadFailed, PoseEstimated,
-        PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved, SageAvatar, SageClock,
-        SageModel, SagePlugin, SagePlugins, SageStats, SageSystems, SageTime, SolveGround,
-        SolveSettings, SpawnSageAvatar, StartRecording, StopRecording, TeleportDetected, Tracker,
-        TrackerOffset, TrackerRole, TrackerSource, TrackingLost, TrackingOriginMoved,
-        TrackingRestored, TrackingStatus,
+        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, Joint, LoadFailure, ModelLoadFailed,
+        PoseEstimated, PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved,
+        SageAvatar, SageClock, SageModel, SagePlugin, SagePlugins, SageStats, SageSystems,
+        SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording, StopRecording,
+        TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost,
+        TrackingOriginMoved, TrackingRestored, TrackingStatus,
     };
 }
 
@@ -129,6 +131,12 @@ pub enum ModelSource {
     Bytes(String, Arc<[u8]>),
     /// An engine already loaded (either kind: `Engine::from(fast_model)`).
     Loaded(Arc<Engine>),
+    /// A weight file loaded through the `AssetServer` (feature `asset`; the path is an asset
+    /// path, `models/x.safetensors` under the app's asset folder, or any asset source): the
+    /// plugin follows the asset ([`weights::SageWeightsAsset`]), so a reloaded file replaces the
+    /// model at run time.
+    #[cfg(feature = "asset")]
+    Asset(String),
 }
 
 impl std::fmt::Debug for ModelSource {
@@ -139,6 +147,8 @@ impl std::fmt::Debug for ModelSource {
             Self::File(p) => write!(f, "File({})", p.display()),
             Self::Bytes(n, b) => write!(f, "Bytes({n}, {} bytes)", b.len()),
             Self::Loaded(m) => write!(f, "Loaded({})", m.name()),
+            #[cfg(feature = "asset")]
+            Self::Asset(p) => write!(f, "Asset({p})"),
         }
     }
 }
@@ -152,20 +162,25 @@ impl ModelSource {
             Self::File(p) => p.display().to_string(),
             Self::Bytes(n, _) => n.clone(),
             Self::Loaded(m) => format!("loaded {}", m.name()),
+            #[cfg(feature = "asset")]
+            Self::Asset(p) => format!("asset {p}"),
         }
     }
 
-    /// Loads the engine: a SAGE weight file or a regression-baseline one (`sage train
-    /// baseline`), told apart by its metadata.
-    pub fn load(&self) -> Result<Arc<Engine>, String> {
+    /// Loads the engine now: a SAGE weight file or a regression-baseline one (`sage train
+    /// baseline`), told apart by its metadata. An asset source is not loaded here (the plugin
+    /// asks the `AssetServer`): it gives `Ok(None)`.
+    pub fn load(&self) -> Result<Option<Arc<Engine>>, sage_model::io::LoadError> {
         let r = match self {
             #[cfg(feature = "bundled-weights")]
             Self::Bundled => Engine::load_from_bytes(BUNDLED_WEIGHTS, "bundled"),
             Self::File(p) => Engine::load(p),
             Self::Bytes(n, b) => Engine::load_from_bytes(b, n),
-            Self::Loaded(m) => return Ok(m.clone()),
+            Self::Loaded(m) => return Ok(Some(m.clone())),
+            #[cfg(feature = "asset")]
+            Self::Asset(_) => return Ok(None),
         };
-        r.map(Arc::new).map_err(|e| e.to_string())
+        r.map(|e| Some(Arc::new(e)))
     }
 }
 
@@ -446,14 +461,49 @@ pub struct Recalibrate {
     pub avatar: Entity,
 }
 
-/// The weights could not be loaded; the app keeps running without a model.
+/// The weights could not be loaded; the app keeps running without a model (or on the one it
+/// had, when a replacement fails).
 #[derive(Message, Clone, Debug, PartialEq, Reflect)]
 #[reflect(Debug, PartialEq, Clone)]
 pub struct ModelLoadFailed {
     /// Which weights.
     pub source: String,
-    /// Why.
+    /// Why, for people.
     pub reason: String,
+    /// Why, for code.
+    pub kind: LoadFailure,
+}
+
+/// What kind of problem stopped a weight file from loading ([`ModelLoadFailed::kind`]; from
+/// [`sage_model::io::LoadError`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Reflect)]
+#[reflect(Debug, PartialEq, Hash, Clone)]
+pub enum LoadFailure {
+    /// The file cannot be read (missing, no permission, no such asset).
+    Io,
+    /// Not a safetensors file, or cut short.
+    Format,
+    /// No config in the file, or a bad one.
+    Config,
+    /// The tensors do not match the config (names or shapes).
+    Mismatch,
+    /// The tensors could not be turned into the networks.
+    Build,
+    /// The asset system failed otherwise (no loader for the path, …).
+    Asset,
+}
+
+impl From<&sage_model::io::LoadError> for LoadFailure {
+    fn from(e: &sage_model::io::LoadError) -> Self {
+        use sage_model::io::LoadError as E;
+        match e {
+            E::Io(..) => Self::Io,
+            E::Format(..) => Self::Format,
+            E::Config(..) => Self::Config,
+            E::Mismatch { .. } => Self::Mismatch,
+            E::Candle(..) => Self::Build,
+        }
+    }
 }
 
 /// The model's standing head-joint height above the floor, metres: the SMPL mean skeleton's
@@ -493,20 +543,48 @@ impl Plugin for SagePlugin {
         let source = self.model.clone();
         app.add_systems(
             PreStartup,
-            move |mut commands: Commands, mut failed: MessageWriter<ModelLoadFailed>| match source
-                .load()
-            {
-                Ok(m) => commands.insert_resource(SageModel(m)),
-                Err(reason) => {
-                    warn!("sage: could not load the model {}: {reason}", source.name());
-                    failed.write(ModelLoadFailed {
-                        source: source.name(),
-                        reason,
-                    });
+            move |mut commands: Commands,
+                  mut failed: MessageWriter<ModelLoadFailed>,
+                  #[cfg(feature = "asset")] assets: Option<Res<AssetServer>>| {
+                match source.load() {
+                    Ok(Some(m)) => commands.insert_resource(SageModel(m)),
+                    Ok(None) =>
+                    {
+                        #[cfg(feature = "asset")]
+                        if let ModelSource::Asset(path) = &source {
+                            match assets {
+                                Some(a) => commands.insert_resource(weights::SageWeightsAsset(
+                                    a.load(path.clone()),
+                                )),
+                                None => {
+                                    failed.write(ModelLoadFailed {
+                                        source: source.name(),
+                                        reason: "ModelSource::Asset needs the AssetPlugin".into(),
+                                        kind: LoadFailure::Asset,
+                                    });
+                                }
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        warn!("sage: could not load the model {}: {e}", source.name());
+                        failed.write(ModelLoadFailed {
+                            source: source.name(),
+                            reason: e.to_string(),
+                            kind: LoadFailure::from(&e),
+                        });
+                    }
                 }
             },
         );
         let s = self.schedule;
+        #[cfg(feature = "asset")]
+        if app.is_plugin_added::<bevy::asset::AssetPlugin>() {
+            app.init_asset::<weights::SageWeights>()
+                .register_asset_loader(weights::SageWeightsLoader)
+                .register_type::<weights::SageWeightsAsset>()
+                .add_systems(s, weights::follow_weights.before(SageSystems::Gather));
+        }
         app.configure_sets(
             s,
             (

@@ -50,30 +50,6 @@ fn collect_saved(mut r: MessageReader<RecordingSaved>, mut saved: ResMut<Saved>)
     saved.0.extend(r.read().cloned());
 }
 
-/// A writer that takes `left` more bytes, then fails every write (a disk filling up).
-struct FailAfter {
-    written: Arc<Mutex<Vec<u8>>>,
-    left: usize,
-}
-
-impl std::io::Write for FailAfter {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        if self.left == 0 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::StorageFull,
-                "no space left",
-            ));
-        }
-        let n = b.len().min(self.left);
-        self.written.lock().unwrap().extend_from_slice(&b[..n]);
-        self.left -= n;
-        Ok(n)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
 const KINDS: [&str; 14] = [
     "NaN position",
     "Inf / 1e30 position",
@@ -186,7 +162,7 @@ fn feed(
                 start.write(StartRecording::to_writer(
                     f.avatar,
                     name,
-                    FailAfter { written, left },
+                    common::FailAfter { written, left },
                 ));
             }
         }
@@ -206,11 +182,7 @@ fn feed(
 /// new engine of the same kind) and a regression baseline with seeded weights.
 fn swap_engines() -> Vec<Arc<Engine>> {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
-    let (_, vm) =
-        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
-    let path = dir.path().join("baseline.safetensors");
-    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    let path = common::seeded_baseline(dir.path());
     vec![
         common::engine(),
         Arc::new(Engine::load(asset("models/sage-cpu64-v1.safetensors")).unwrap()),

@@ -4,12 +4,9 @@
 mod common;
 
 use bevy::ecs::message::Messages;
-use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_sage::*;
-use sage_motion::recording::Recording;
-use std::sync::Arc;
 use std::time::Duration;
 
 fn app<M>(plugins: impl bevy::app::Plugins<M>) -> App {
@@ -29,17 +26,7 @@ fn core() -> SagePlugin {
 
 /// Spawns an avatar fed by a recording player; the number of model steps after 60 frames.
 fn steps_of_a_played_avatar(app: &mut App) -> u64 {
-    let rec = Arc::new(Recording::from_path(common::asset("recordings/12_01.sagerec")).unwrap());
-    let avatar = app
-        .world_mut()
-        .run_system_once(move |mut commands: Commands| {
-            let a = commands
-                .spawn_sage_avatar(SageAvatar::default().with_head_height(HeadHeight::Model))
-                .root;
-            spawn_playback_trackers(&mut commands, a, rec.clone());
-            a
-        })
-        .unwrap();
+    let avatar = common::spawn_played_avatar(app, "12_01");
     for _ in 0..60 {
         app.update();
     }

@@ -1,5 +1,7 @@
 //! Headless ECS tests of the plugin: MinimalPlugins + TransformPlugin, manual time steps.
 
+mod common;
+
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
@@ -8,6 +10,7 @@ use bevy_sage::{
     AvatarJoint, AvatarRuntime, PoseSource, SageStats, SpawnSageAvatar,
     mannequin::mannequin_skeleton, spawn_playback_trackers,
 };
+use common::asset;
 use sage_body::{
     NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
     model_to_bevy_pos, model_to_bevy_rot,
@@ -18,12 +21,6 @@ use sage_motion::metrics::evaluate_sequence;
 use sage_motion::recording::Recording;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
-
-fn asset(p: &str) -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets")
-        .join(p)
-}
 
 fn fast() -> Arc<FastModel> {
     static M: OnceLock<Arc<FastModel>> = OnceLock::new();
@@ -622,9 +619,13 @@ fn a_bad_weight_file_does_not_panic() {
     let truncated = dir.join("truncated.safetensors");
     let bytes = std::fs::read(asset("models/sage-cpu64-v1.safetensors")).unwrap();
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
-    for (path, expect) in [
-        (dir.join("missing.safetensors"), "missing.safetensors"),
-        (truncated, "truncated"),
+    for (path, expect, kind) in [
+        (
+            dir.join("missing.safetensors"),
+            "missing.safetensors",
+            bevy_sage::LoadFailure::Io,
+        ),
+        (truncated, "truncated", bevy_sage::LoadFailure::Format),
     ] {
         let mut app = App::new();
         app.add_plugins((
@@ -654,6 +655,7 @@ fn a_bad_weight_file_does_not_panic() {
             failed[0].reason.contains(expect) || failed[0].source.contains(expect),
             "{failed:?}"
         );
+        assert_eq!(failed[0].kind, kind, "{failed:?}");
         assert!(!app.world().contains_resource::<SageModel>());
         assert_eq!(
             app.world().get::<BodyPose>(avatar).unwrap().source,
@@ -737,37 +739,12 @@ fn recording_the_trackers_writes_what_they_were_fed() {
     let _ = std::fs::remove_file(&path);
 }
 
-/// A writer that takes `left` more bytes, then fails every write (a disk filling up).
-#[derive(Clone)]
-struct FailAfter {
-    written: Arc<std::sync::Mutex<Vec<u8>>>,
-    left: usize,
-}
-
-impl std::io::Write for FailAfter {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        if self.left == 0 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::StorageFull,
-                "no space left",
-            ));
-        }
-        let n = b.len().min(self.left);
-        self.written.lock().unwrap().extend_from_slice(&b[..n]);
-        self.left -= n;
-        Ok(n)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
 #[test]
 fn a_recording_whose_writes_fail_keeps_what_it_wrote_and_the_body_goes_on() {
     let rec = recording("12_01", 200);
     let mut app = app(60.0);
     let (avatar, _) = spawn_played(&mut app, rec.clone(), 10);
-    let w = FailAfter {
+    let w = common::FailAfter {
         written: Default::default(),
         left: 9000,
     };
@@ -1046,11 +1023,7 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
 #[test]
 fn a_regression_baseline_file_drives_the_avatar() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
-    let (_, vm) =
-        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
-    let path = dir.path().join("baseline.safetensors");
-    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    let path = common::seeded_baseline(dir.path());
     let rec = recording("12_01", 90);
     let mut app = app_with_plugin(60.0, SagePlugin::default().with_model(&path));
     let (avatar, _) = spawn_played_with(
@@ -1095,11 +1068,7 @@ fn a_regression_baseline_file_drives_the_avatar() {
 #[test]
 fn swapping_the_weights_at_run_time_restarts_the_streams_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
-    let (_, vm) =
-        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
-    let path = dir.path().join("baseline.safetensors");
-    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    let path = common::seeded_baseline(dir.path());
     let baseline = Arc::new(Engine::load(&path).unwrap());
     let rec = recording("12_01", 200);
     let run = |swaps: &[(usize, Arc<Engine>)]| {

@@ -47,3 +47,62 @@ pub fn app_with(hz: f64, f: impl FnOnce(bevy_sage::SagePlugin) -> bevy_sage::Sag
     app.cleanup();
     app
 }
+
+/// Writes a regression-baseline weight file with seeded weights into `dir` (what `sage train
+/// baseline` writes, untrained) and returns its path.
+#[allow(dead_code)] // not every test binary uses it
+pub fn seeded_baseline(dir: &std::path::Path) -> std::path::PathBuf {
+    let cfg = sage_model::baseline::RegressionConfig::preset("regression-64").unwrap();
+    let (_, vm) =
+        sage_model::baseline::Regressor::random(&cfg, 4, &candle_core::Device::Cpu).unwrap();
+    let path = dir.join("baseline.safetensors");
+    sage_model::io::save_regression(&path, &cfg, &sage_model::io::varmap_tensors(&vm)).unwrap();
+    path
+}
+
+/// A writer that takes `left` more bytes, then fails every write (a disk filling up); what it
+/// took is in `written`.
+#[derive(Clone)]
+#[allow(dead_code)] // not every test binary uses it
+pub struct FailAfter {
+    /// The bytes taken.
+    pub written: Arc<std::sync::Mutex<Vec<u8>>>,
+    /// Bytes still taken before the writes fail.
+    pub left: usize,
+}
+
+impl std::io::Write for FailAfter {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                "no space left",
+            ));
+        }
+        let n = b.len().min(self.left);
+        self.written.lock().unwrap().extend_from_slice(&b[..n]);
+        self.left -= n;
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Spawns an avatar (the model's size) fed by a looping player of `assets/recordings/<clip>`.
+#[allow(dead_code)] // not every test binary uses it
+pub fn spawn_played_avatar(app: &mut App, clip: &str) -> Entity {
+    use bevy::ecs::system::RunSystemOnce;
+    use bevy_sage::{HeadHeight, SageAvatar, SpawnSageAvatar};
+    let path = asset(&format!("recordings/{clip}.sagerec"));
+    let rec = Arc::new(sage_motion::recording::Recording::from_path(path).unwrap());
+    app.world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands
+                .spawn_sage_avatar(SageAvatar::default().with_head_height(HeadHeight::Model))
+                .root;
+            bevy_sage::spawn_playback_trackers(&mut commands, a, rec.clone());
+            a
+        })
+        .unwrap()
+}
