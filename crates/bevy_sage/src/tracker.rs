@@ -68,36 +68,31 @@ impl TrackerOffset {
         rotation: Quat::IDENTITY,
     };
 
-    /// Default OpenXR view → SMPL head joint. The view looks along its −Z with +Y up; the SMPL
-    /// head joint's frame (identity in a standing rest pose, Bevy frame) faces +Z, so the frames
-    /// differ by a half turn about Y. The head joint sits about 7 cm below and 9 cm behind the
-    /// point between the eyes. Override per user or headset if needed.
+    /// Default OpenXR view → SMPL head joint: a half turn about Y (the view looks along −Z,
+    /// the head joint faces +Z), the joint about 7 cm below and 9 cm behind the point between
+    /// the eyes ([`sage_motion::recording::openxr_offset`] documents the frames). Override per
+    /// user or headset if needed.
     pub fn openxr_view() -> Self {
+        let o = sage_motion::recording::openxr_offset(0);
         Self {
-            translation: Vec3::new(0.0, -0.07, 0.09),
-            rotation: Quat::from_rotation_y(std::f32::consts::PI),
+            translation: o.position,
+            rotation: o.rotation,
         }
     }
 
-    /// Default OpenXR grip → SMPL wrist joint for `role`'s hand (identity for the head).
-    ///
-    /// The grip space (OpenXR `…/input/grip/pose`, same as WebXR's `gripSpace`): origin at the
-    /// centre of the fist; ±X is the palm normal, +X pointing out of the back of the right hand
-    /// and out of the palm of the left; −Z runs along the held handle towards the thumb;
-    /// Y = Z × X, so the fingers (wrist → knuckles) point along −Y. The SMPL wrist at rest
-    /// (T-pose) has the fingers along +X (left) or −X (right), the palm down (−Y), the thumb
-    /// forward (+Z). Hence the wrist's axes in grip coordinates: left X = −Y, Y = −X, Z = −Z;
-    /// right X = +Y, Y = +X, Z = −Z. The wrist joint sits about 8 cm behind the fist's centre
-    /// (towards the elbow, +Y).
+    /// Default OpenXR grip → SMPL wrist joint for `role`'s hand (identity for the head). The
+    /// grip space (OpenXR `…/input/grip/pose`, same as
+    /// WebXR's `gripSpace`) has its origin at the centre of the fist, the fingers along −Y; the
+    /// wrist joint sits about 8 cm behind it. The axes are in
+    /// [`sage_motion::recording::openxr_offset`].
     pub fn openxr_grip(role: TrackerRole) -> Self {
-        let (x, y, z) = match role {
-            TrackerRole::Head => return Self::IDENTITY,
-            TrackerRole::LeftHand => (Vec3::NEG_Y, Vec3::NEG_X, Vec3::NEG_Z),
-            TrackerRole::RightHand => (Vec3::Y, Vec3::X, Vec3::NEG_Z),
-        };
+        if role == TrackerRole::Head {
+            return Self::IDENTITY;
+        }
+        let o = sage_motion::recording::openxr_offset(role.index());
         Self {
-            translation: Vec3::new(0.0, 0.08, 0.0),
-            rotation: Quat::from_mat3(&Mat3::from_cols(x, y, z)),
+            translation: o.position,
+            rotation: o.rotation,
         }
     }
 

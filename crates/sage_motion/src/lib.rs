@@ -20,6 +20,7 @@ pub mod amass;
 pub mod bvh;
 pub mod clip;
 pub mod dataset;
+pub mod export;
 pub mod features;
 pub mod headset;
 pub mod import;

@@ -103,6 +103,41 @@ pub struct GroundTruth {
     pub local_rotations: [Quat; NUM_JOINTS],
 }
 
+/// The documented OpenXR device pose → SMPL joint offset of tracker `k` (0 head, 1 left hand,
+/// 2 right hand), in the device pose's own frame: `joint = device * offset`. The plugin's
+/// `TrackerOffset::openxr_view` / `openxr_grip` are these.
+///
+/// Head: the view looks along its −Z with +Y up; the SMPL head joint's frame (identity in a
+/// standing rest pose, Bevy frame) faces +Z, so the frames differ by a half turn about Y; the
+/// head joint sits about 7 cm below and 9 cm behind the point between the eyes.
+///
+/// Hands: the grip space (OpenXR `…/input/grip/pose`) has its origin at the centre of the fist;
+/// ±X is the palm normal, +X out of the back of the right hand and out of the palm of the left;
+/// −Z runs along the handle towards the thumb; the fingers point along −Y. The SMPL wrist at
+/// rest has the fingers along +X (left) or −X (right), the palm down, the thumb forward (+Z),
+/// so its axes in grip coordinates are: left X = −Y, Y = −X, Z = −Z; right X = +Y, Y = +X,
+/// Z = −Z. The wrist joint sits about 8 cm behind the fist's centre (+Y).
+pub fn openxr_offset(k: usize) -> Pose {
+    use glam::Mat3;
+    match k {
+        0 => Pose {
+            position: Vec3::new(0.0, -0.07, 0.09),
+            rotation: Quat::from_rotation_y(std::f32::consts::PI),
+        },
+        _ => {
+            let (x, y, z) = if k == 1 {
+                (Vec3::NEG_Y, Vec3::NEG_X, Vec3::NEG_Z)
+            } else {
+                (Vec3::Y, Vec3::X, Vec3::NEG_Z)
+            };
+            Pose {
+                position: Vec3::new(0.0, 0.08, 0.0),
+                rotation: Quat::from_mat3(&Mat3::from_cols(x, y, z)),
+            }
+        }
+    }
+}
+
 /// One frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RecordingFrame {
@@ -340,6 +375,71 @@ impl Recording {
             message: e.to_string(),
         })?;
         Recording::read(std::io::BufReader::new(f), &shown)
+    }
+
+    /// The tracked joints at `fps` from the first frame's time to the last (model frame, SMPL
+    /// joint frames: device poses go through [`openxr_offset`]), each tracker interpolated
+    /// between its valid samples (linearly, rotations by slerp) and held before the first and
+    /// after the last. `None` if a tracker has no valid sample at all.
+    pub fn tracker_frames(&self, fps: f64) -> Option<Vec<crate::features::TrackerFrame>> {
+        let (t0, t1) = (self.frames.first()?.time, self.frames.last()?.time);
+        let samples: Vec<Vec<(f64, Pose)>> = (0..3)
+            .map(|k| {
+                self.frames
+                    .iter()
+                    .filter(|f| f.valid[k])
+                    .map(|f| {
+                        let p = f.poses[k];
+                        let p = match self.header.pose_kind {
+                            PoseKind::Joint => p,
+                            PoseKind::Device => {
+                                let o = openxr_offset(k);
+                                Pose {
+                                    position: p.position + p.rotation * o.position,
+                                    rotation: (p.rotation * o.rotation).normalize(),
+                                }
+                            }
+                        };
+                        (f.time, p)
+                    })
+                    .collect()
+            })
+            .collect();
+        if samples.iter().any(|s| s.is_empty()) {
+            return None;
+        }
+        let at = |s: &[(f64, Pose)], t: f64| -> Pose {
+            let i = s.partition_point(|(ti, _)| *ti <= t);
+            if i == 0 {
+                return s[0].1;
+            }
+            if i == s.len() {
+                return s[i - 1].1;
+            }
+            let ((ta, a), (tb, b)) = (s[i - 1], s[i]);
+            let u = ((t - ta) / (tb - ta).max(1e-12)) as f32;
+            Pose {
+                position: a.position.lerp(b.position, u),
+                rotation: a
+                    .rotation
+                    .normalize()
+                    .slerp(b.rotation.normalize(), u)
+                    .normalize(),
+            }
+        };
+        let n = ((t1 - t0) * fps + 1e-6).floor() as usize + 1;
+        Some(
+            (0..n)
+                .map(|i| {
+                    let t = t0 + i as f64 / fps;
+                    let p: [Pose; 3] = std::array::from_fn(|k| at(&samples[k], t));
+                    crate::features::TrackerFrame {
+                        rotations: p.map(|p| bevy_to_model_rot(p.rotation)),
+                        positions: p.map(|p| bevy_to_model_pos(p.position)),
+                    }
+                })
+                .collect(),
+        )
     }
 
     /// A `joint` recording of a clip: the SMPL joints 15/20/21 (FK on the mean skeleton) and the

@@ -8,30 +8,8 @@ use sage_motion::quirks::Quirks;
 use sage_motion::retarget::{RetargetOptions, Retargeter, measure_quality, retarget_bvh};
 use sage_motion::skeleton_map::detect;
 
-const NAMES: [&str; NUM_JOINTS] = [
-    "Hips",
-    "UpperLeg_L",
-    "UpperLeg_R",
-    "Spine",
-    "LowerLeg_L",
-    "LowerLeg_R",
-    "Chest",
-    "Foot_L",
-    "Foot_R",
-    "UpperChest",
-    "Toes_L",
-    "Toes_R",
-    "Neck",
-    "Shoulder_L",
-    "Shoulder_R",
-    "Head",
-    "UpperArm_L",
-    "UpperArm_R",
-    "LowerArm_L",
-    "LowerArm_R",
-    "Hand_L",
-    "Hand_R",
-];
+/// The Unity humanoid names the exporter writes (the importer's `humanoid` convention).
+const NAMES: [&str; NUM_JOINTS] = sage_motion::export::BVH_JOINT_NAMES;
 
 /// An SMPL-topology BVH in centimetres (Y up) with the SMPL mean offsets, driven by known local
 /// rotations: retargeting must give those rotations back.
