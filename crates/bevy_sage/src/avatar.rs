@@ -591,7 +591,7 @@ pub struct AvatarSkeleton {
 pub trait SpawnSageAvatar {
     /// Spawns the avatar entity and its skeleton: 22 joint entities named by SMPL joint with the
     /// rig's rest offsets (the mannequin's by default) plus, for the mannequin rig, its 32 hand
-    /// and finger joints as fixed children. With the `mannequin` feature, [`crate::SageMannequin`]
+    /// and finger joints as fixed children. With the `mannequin` feature, `SageMannequin`
     /// binds the skinned mesh to them once the glTF has loaded.
     fn spawn_sage_avatar(&mut self, avatar: SageAvatar) -> AvatarEntities;
 }

@@ -27,7 +27,7 @@ pub struct TrainArgs {
     /// Training data, its split and the mix of datasets.
     #[command(flatten)]
     pub data: crate::train_data::DataArgs,
-    /// Output folder: weights.safetensors, <stage>.ckpt, <stage>.csv, <stage>.png.
+    /// Output folder: weights.safetensors, `<stage>.ckpt`, `<stage>.csv`, `<stage>.png`.
     #[arg(long)]
     pub out: PathBuf,
     /// Epochs per stage (default: per stage, see `--budget`).
