@@ -117,7 +117,7 @@ pub mod prelude {
 /// The shipped weights (cpu-64, trained on the CMU train split), compiled in.
 #[cfg(feature = "bundled-weights")]
 pub const BUNDLED_WEIGHTS: &[u8] =
-    include_bytes!("../../../assets/models/sage-cpu64-v1.safetensors");
+    include_bytes!("../weights/sage-cpu64-v1.safetensors");
 
 /// Where the plugin gets its weights.
 #[derive(Clone)]
