@@ -4,7 +4,7 @@
 //!
 //! It takes the same input as SAGE (the `(T, 54)` window, canonicalised the same way), predicts
 //! the same output, and trains with the SAGE decoder's loss (6D rotations + head-aligned FK
-//! positions, [`crate::train::stages::pose_loss`]), so the comparison isolates the model. It
+//! positions, `train::stages::pose_loss`), so the comparison isolates the model. It
 //! exists to test the paper's claims (`docs/ablations.md`), not for the plugin.
 //!
 //! Layers: `embed` Linear(54 → width); a [`Stack`] (sinusoidal positions, pre-norm blocks,

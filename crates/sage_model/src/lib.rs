@@ -29,6 +29,7 @@ pub mod official;
 pub mod quantizer;
 pub mod refiner;
 pub mod schedule;
+#[cfg(feature = "train")]
 pub mod train;
 pub mod vqvae;
 
