@@ -116,8 +116,7 @@ pub mod prelude {
 
 /// The shipped weights (cpu-64, trained on the CMU train split), compiled in.
 #[cfg(feature = "bundled-weights")]
-pub const BUNDLED_WEIGHTS: &[u8] =
-    include_bytes!("../weights/sage-cpu64-v1.safetensors");
+pub const BUNDLED_WEIGHTS: &[u8] = include_bytes!("../weights/sage-cpu64-v1.safetensors");
 
 /// Where the plugin gets its weights.
 #[derive(Clone)]

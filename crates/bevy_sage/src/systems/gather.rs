@@ -42,23 +42,49 @@ const FUTURE_LIMIT: f64 = 1.0;
 /// A gap between model steps longer than this (seconds) restarts the stream.
 const MAX_GAP: f64 = 1.0;
 
-#[allow(clippy::too_many_arguments)]
+/// What `Gather` reads besides the trackers and avatars: the clock, the settings, the model and
+/// the transform helper.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct GatherContext<'w, 's> {
+    time: crate::SageTime<'w>,
+    settings: Res<'w, SageSettings>,
+    model: Option<Res<'w, SageModel>>,
+    helper: TransformHelper<'w, 's>,
+}
+
+/// The messages `Gather` reads and writes.
+#[derive(bevy::ecs::system::SystemParam)]
+pub(crate) struct GatherMessages<'w, 's> {
+    recalibrate: MessageReader<'w, 's, Recalibrate>,
+    moved: MessageReader<'w, 's, TrackingOriginMoved>,
+    lost: MessageWriter<'w, TrackingLost>,
+    restored: MessageWriter<'w, TrackingRestored>,
+    calibrated: MessageWriter<'w, CalibrationDone>,
+    teleported: MessageWriter<'w, TeleportDetected>,
+}
+
 pub(crate) fn gather(
-    time: crate::SageTime,
-    settings: Res<SageSettings>,
-    model: Option<Res<SageModel>>,
+    ctx: GatherContext,
     mut batch: ResMut<StepBatch>,
-    helper: TransformHelper,
     mut trackers: Query<(Entity, &Tracker, &mut TrackerSamples)>,
     mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
-    mut recalibrate: MessageReader<Recalibrate>,
-    mut lost_w: MessageWriter<TrackingLost>,
-    mut restored_w: MessageWriter<TrackingRestored>,
-    mut calib_w: MessageWriter<CalibrationDone>,
-    mut moved: MessageReader<TrackingOriginMoved>,
-    mut teleport_w: MessageWriter<TeleportDetected>,
+    messages: GatherMessages,
     mut model_generation: Local<u64>,
 ) {
+    let GatherContext {
+        time,
+        settings,
+        model,
+        helper,
+    } = ctx;
+    let GatherMessages {
+        mut recalibrate,
+        mut moved,
+        lost: mut lost_w,
+        restored: mut restored_w,
+        calibrated: mut calib_w,
+        teleported: mut teleport_w,
+    } = messages;
     let start = Instant::now();
     batch.clear();
     if model.as_ref().is_some_and(|m| m.is_changed()) {
