@@ -36,8 +36,8 @@ use sage_avatar::body::skeleton::MIRROR;
 use sage_avatar::plugin::character::SageFirstPerson;
 use sage_avatar::plugin::{
     AvatarEntities, AvatarJoint, BodyPose, HeadHeight, Joint, PoseKind, PoseSource, Recalibrate,
-    SageAvatar, SageDebugPlugin, SagePlugin, SagePlugins, SageSystems, SpawnSageAvatar,
-    StartRecording, StopRecording, Tracker, TrackerRole, TrackerSource, head_from_eyes,
+    SageAvatar, SagePlugins, SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker,
+    TrackerRole, TrackerSource, head_from_eyes,
 };
 
 /// The mirror plane is z = MIRROR_Z, facing the user (who starts at the origin looking along −Z).
