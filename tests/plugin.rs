@@ -5,12 +5,12 @@ mod common;
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use bevy_sage::prelude::*;
-use bevy_sage::{
+use common::asset;
+use sage_avatar::plugin::prelude::*;
+use sage_avatar::plugin::{
     AvatarJoint, AvatarRuntime, PoseSource, SageStats, SpawnSageAvatar,
     mannequin::mannequin_skeleton, spawn_playback_trackers,
 };
-use common::asset;
 use sage_body::{
     NUM_JOINTS, Skeleton, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics,
     model_to_bevy_pos, model_to_bevy_rot,
@@ -50,7 +50,7 @@ fn app_with(hz: f64, async_inference: bool) -> App {
     app_with_plugin(
         hz,
         SagePlugin::default()
-            .with_model_source(bevy_sage::ModelSource::Loaded(model()))
+            .with_model_source(sage_avatar::plugin::ModelSource::Loaded(model()))
             .with_async_inference(async_inference),
     )
 }
@@ -89,7 +89,7 @@ fn spawn_played_with(app: &mut App, rec: Arc<Recording>, settings: SageAvatar) -
         })
         .unwrap();
     app.world_mut()
-        .get_mut::<bevy_sage::RecordingPlayer>(p)
+        .get_mut::<sage_avatar::plugin::RecordingPlayer>(p)
         .unwrap()
         .looping = false;
     (a, p)
@@ -152,7 +152,8 @@ fn recording_through_trackers_equals_the_estimator_and_fk() {
     let (avatar_on, _) = spawn_played(&mut app_on, rec.clone(), 10);
     let reference = reference(&rec, 10);
     let rig = mannequin_skeleton();
-    let scale = bevy_sage::model_head_height() / bevy_sage::rig_head_height(&rig);
+    let scale =
+        sage_avatar::plugin::model_head_height() / sage_avatar::plugin::rig_head_height(&rig);
     let mut checked = 0;
     for _ in 0..150 {
         app.update();
@@ -494,7 +495,7 @@ fn head_loss_holds_eases_to_neutral_and_recovers() {
     // after hold (0.5 s) + ease (1 s) the pose is the neutral one
     let body = app.world().get::<BodyPose>(avatar).unwrap().clone();
     assert_eq!(body.source, PoseSource::Neutral(1.0));
-    let neutral = bevy_sage::neutral_pose(body.local_rotations[0]);
+    let neutral = sage_avatar::plugin::neutral_pose(body.local_rotations[0]);
     assert!(max_quat_diff(&body.local_rotations[1..], &neutral[1..]) < 1e-3);
     assert!(body.positions.iter().all(|p| p.is_finite()));
     // the head comes back
@@ -578,18 +579,24 @@ fn standing_calibration_scales_input_and_avatar() {
         .iter()
         .fold((f32::MAX, f32::MIN), |(a, b), &h| (a.min(h), b.max(h)));
     assert!(done[0].head_height >= lo && done[0].head_height <= hi);
-    let rt = app.world().get::<bevy_sage::AvatarRuntime>(avatar).unwrap();
-    assert!((rt.input_scale() - bevy_sage::model_head_height() / done[0].head_height).abs() < 1e-6);
+    let rt = app
+        .world()
+        .get::<sage_avatar::plugin::AvatarRuntime>(avatar)
+        .unwrap();
+    assert!(
+        (rt.input_scale() - sage_avatar::plugin::model_head_height() / done[0].head_height).abs()
+            < 1e-6
+    );
     // the scaled avatar's head still meets the tracked head
     let body = app.world().get::<BodyPose>(avatar).unwrap();
     let head_tracker = app
         .world()
-        .get::<bevy_sage::RecordingPlayer>(player)
+        .get::<sage_avatar::plugin::RecordingPlayer>(player)
         .unwrap()
         .trackers[0];
     let samples = app
         .world()
-        .get::<bevy_sage::TrackerSamples>(head_tracker)
+        .get::<sage_avatar::plugin::TrackerSamples>(head_tracker)
         .unwrap();
     let head = samples.sample_at(body.time).unwrap().0;
     // (the solve stage may lower the body by `pelvis_drop` to keep a planted foot in reach)
@@ -623,9 +630,13 @@ fn a_bad_weight_file_does_not_panic() {
         (
             dir.join("missing.safetensors"),
             "missing.safetensors",
-            bevy_sage::LoadFailure::Io,
+            sage_avatar::plugin::LoadFailure::Io,
         ),
-        (truncated, "truncated", bevy_sage::LoadFailure::Format),
+        (
+            truncated,
+            "truncated",
+            sage_avatar::plugin::LoadFailure::Format,
+        ),
     ] {
         let mut app = App::new();
         app.add_plugins((
@@ -683,7 +694,10 @@ fn mannequin_table_matches_the_gltf() {
             parent[c.as_u64().unwrap() as usize] = Some(i);
         }
     }
-    for (k, (name, par, t)) in bevy_sage::mannequin::MANNEQUIN_JOINTS.iter().enumerate() {
+    for (k, (name, par, t)) in sage_avatar::plugin::mannequin::MANNEQUIN_JOINTS
+        .iter()
+        .enumerate()
+    {
         let n = &nodes[skin[k]];
         assert_eq!(n["name"].as_str().unwrap(), *name);
         let p = parent[skin[k]].map(|p| skin.iter().position(|&s| s == p).unwrap());
@@ -696,7 +710,7 @@ fn mannequin_table_matches_the_gltf() {
     // joints 0-21 follow the SMPL tree
     for j in 1..NUM_JOINTS {
         assert_eq!(
-            bevy_sage::mannequin::MANNEQUIN_JOINTS[j].1,
+            sage_avatar::plugin::mannequin::MANNEQUIN_JOINTS[j].1,
             sage_body::skeleton::PARENTS[j]
         );
     }
@@ -774,7 +788,7 @@ fn a_recording_whose_writes_fail_keeps_what_it_wrote_and_the_body_goes_on() {
     );
     assert!(
         app.world()
-            .get::<bevy_sage::TrackerRecorder>(avatar)
+            .get::<sage_avatar::plugin::TrackerRecorder>(avatar)
             .is_none()
     );
     assert!(estimated >= 110, "{estimated} estimated frames");
@@ -810,12 +824,12 @@ fn a_recording_that_cannot_be_created_is_reported() {
 fn tracked_wrists(app: &App, player: Entity, t: f64) -> [(Vec3, Quat); 2] {
     let trackers = app
         .world()
-        .get::<bevy_sage::RecordingPlayer>(player)
+        .get::<sage_avatar::plugin::RecordingPlayer>(player)
         .unwrap()
         .trackers;
     [1, 2].map(|k| {
         app.world()
-            .get::<bevy_sage::TrackerSamples>(trackers[k])
+            .get::<sage_avatar::plugin::TrackerSamples>(trackers[k])
             .unwrap()
             .sample_at(t)
             .unwrap()
@@ -853,7 +867,7 @@ fn wrists_are_on_their_trackers_every_step() {
             last_tick = Some(body.tick);
             let calibrated = app
                 .world()
-                .get::<bevy_sage::AvatarRuntime>(avatar)
+                .get::<sage_avatar::plugin::AvatarRuntime>(avatar)
                 .unwrap()
                 .user_head_height()
                 .is_some();
@@ -975,7 +989,7 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
     let right = {
         let s = app
             .world()
-            .get::<bevy_sage::TrackerSamples>(trackers[2])
+            .get::<sage_avatar::plugin::TrackerSamples>(trackers[2])
             .unwrap();
         s.sample_at(t).unwrap().0
     };
@@ -1005,7 +1019,7 @@ fn one_hand_lost_while_walking_keeps_the_body_going() {
     let b = app.world().get::<BodyPose>(avatar).unwrap().clone();
     let left = app
         .world()
-        .get::<bevy_sage::TrackerSamples>(trackers[1])
+        .get::<sage_avatar::plugin::TrackerSamples>(trackers[1])
         .unwrap()
         .sample_at(b.time)
         .unwrap()
@@ -1038,7 +1052,11 @@ fn a_regression_baseline_file_drives_the_avatar() {
         app.update();
         // the weights load in the first update
         let reference = reference.get_or_insert_with(|| {
-            let loaded = app.world().resource::<bevy_sage::SageModel>().0.clone();
+            let loaded = app
+                .world()
+                .resource::<sage_avatar::plugin::SageModel>()
+                .0
+                .clone();
             assert_eq!(loaded.kind(), sage_model::io::WeightKind::Regression);
             reference_on(loaded, &rec, 10)
         });
@@ -1077,7 +1095,7 @@ fn swapping_the_weights_at_run_time_restarts_the_streams_cleanly() {
         let mut poses: Vec<(usize, BodyPose)> = Vec::new();
         for frame in 0..170 {
             if let Some((_, e)) = swaps.iter().find(|(at, _)| *at == frame) {
-                app.insert_resource(bevy_sage::SageModel(e.clone()));
+                app.insert_resource(sage_avatar::plugin::SageModel(e.clone()));
             }
             app.update();
             let b = app.world().get::<BodyPose>(avatar).unwrap().clone();

@@ -6,7 +6,7 @@ mod common;
 use bevy::ecs::message::Messages;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use bevy_sage::*;
+use sage_avatar::plugin::*;
 use std::time::Duration;
 
 fn app<M>(plugins: impl bevy::app::Plugins<M>) -> App {

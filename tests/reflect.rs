@@ -9,7 +9,7 @@ use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::reflect::serde::{TypedReflectDeserializer, TypedReflectSerializer};
 use bevy::reflect::{FromReflect, GetPath, PartialReflect, ReflectRef};
-use bevy_sage::*;
+use sage_avatar::plugin::*;
 use sage_body::filter::OneEuroParams;
 use sage_motion::recording::Recording;
 use serde::de::DeserializeSeed;
@@ -144,7 +144,7 @@ fn an_inspector_edit_of_the_solve_settings_reaches_the_solve_stage() {
     assert_eq!(filter_variant, "None");
     assert_eq!(
         pelvis,
-        bevy_sage::mannequin::mannequin_skeleton().offsets[1]
+        sage_avatar::plugin::mannequin::mannequin_skeleton().offsets[1]
     );
 
     // with the solve on, the arms differ from the model's (the wrists go to the trackers)

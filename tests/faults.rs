@@ -11,7 +11,7 @@
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use bevy_sage::{
+use sage_avatar::plugin::{
     BodyPose, HeadHeight, PoseKind, PoseSource, RecordingSaved, SageAvatar, SageModel, SageTime,
     SpawnSageAvatar, StartRecording, Tracker, TrackerRole, TrackerSample, TrackerSamples,
     TrackerSource,
@@ -230,8 +230,14 @@ fn faults_never_panic_and_tracking_recovers() {
         writers: Vec::new(),
     })
     .init_resource::<Saved>()
-    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather))
-    .add_systems(Update, collect_saved.after(bevy_sage::SageSystems::Apply));
+    .add_systems(
+        Update,
+        feed.before(sage_avatar::plugin::SageSystems::Gather),
+    )
+    .add_systems(
+        Update,
+        collect_saved.after(sage_avatar::plugin::SageSystems::Apply),
+    );
     let mut recovered_at = None;
     for frame in 0..2200 {
         if frame == 300 {

@@ -6,7 +6,7 @@
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
-use bevy_sage::{
+use sage_avatar::plugin::{
     BodyPose, HeadHeight, PoseKind, PoseSource, SageAvatar, SageClock, SageTime, SpawnSageAvatar,
     TeleportDetected, Tracker, TrackerRole, TrackerSample, TrackerSamples, TrackerSource,
     TrackingLost, TrackingOriginMoved, spawn_playback_trackers,
@@ -100,7 +100,10 @@ fn run(mv: Option<(Quat, Vec3)>, announce: bool) -> (Vec<BodyPose>, usize) {
         announce,
         sent: false,
     })
-    .add_systems(Update, feed.before(bevy_sage::SageSystems::Gather));
+    .add_systems(
+        Update,
+        feed.before(sage_avatar::plugin::SageSystems::Gather),
+    );
     let mut out = Vec::new();
     let mut detected = 0;
     for _ in 0..220 {

@@ -4,8 +4,8 @@
 
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
-use bevy_sage::character::{CharacterRig, SageCharacter, SpawnSageCharacter};
-use bevy_sage::{
+use sage_avatar::plugin::character::{CharacterRig, SageCharacter, SpawnSageCharacter};
+use sage_avatar::plugin::{
     BodyPose, HeadHeight, PoseSource, SageAvatar, TrackerSamples, spawn_playback_trackers,
 };
 use sage_motion::recording::Recording;
@@ -33,12 +33,12 @@ fn drive(file: &str) {
         })
         .unwrap();
     app.world_mut()
-        .get_mut::<bevy_sage::RecordingPlayer>(player)
+        .get_mut::<sage_avatar::plugin::RecordingPlayer>(player)
         .unwrap()
         .looping = false;
     let trackers = app
         .world()
-        .get::<bevy_sage::RecordingPlayer>(player)
+        .get::<sage_avatar::plugin::RecordingPlayer>(player)
         .unwrap()
         .trackers;
     let body_bone = rig.map.bones[0].unwrap();
@@ -135,7 +135,7 @@ fn vrm_fixture_follows_the_trackers() {
 /// mannequin avatar on the same input, here also moved 2 m sideways.
 #[test]
 fn a_character_avatar_gets_the_mannequins_estimate() {
-    use bevy_sage::SpawnSageAvatar;
+    use sage_avatar::plugin::SpawnSageAvatar;
     let rig = Arc::new(
         CharacterRig::from_path(asset("characters/male-base-mesh/male_base_mesh.glb"), None)
             .unwrap(),

@@ -8,7 +8,7 @@ use bevy::app::{TaskPoolOptions, TaskPoolPlugin};
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use bevy_sage::{
+use sage_avatar::plugin::{
     BodyPose, HeadHeight, ModelSource, PoseSource, RecordingPlayer, SageAvatar, SagePlugin,
     SagePlugins, SpawnSageAvatar, spawn_playback_trackers,
 };

@@ -9,7 +9,7 @@ use std::time::Duration;
 /// A path in the repository's `assets/`.
 pub fn asset(p: &str) -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../assets")
+        .join("assets")
         .join(p)
 }
 
@@ -32,13 +32,16 @@ pub fn app(hz: f64) -> App {
 
 /// [`app`] with the plugin changed by `f` (its model source is the shipped weights).
 #[allow(dead_code)] // not every test binary uses it
-pub fn app_with(hz: f64, f: impl FnOnce(bevy_sage::SagePlugin) -> bevy_sage::SagePlugin) -> App {
+pub fn app_with(
+    hz: f64,
+    f: impl FnOnce(sage_avatar::plugin::SagePlugin) -> sage_avatar::plugin::SagePlugin,
+) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
         TransformPlugin,
-        bevy_sage::SagePlugins.set(f(bevy_sage::SagePlugin::default()
-            .with_model_source(bevy_sage::ModelSource::Loaded(engine())))),
+        sage_avatar::plugin::SagePlugins.set(f(sage_avatar::plugin::SagePlugin::default()
+            .with_model_source(sage_avatar::plugin::ModelSource::Loaded(engine())))),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / hz,
@@ -93,7 +96,7 @@ impl std::io::Write for FailAfter {
 #[allow(dead_code)] // not every test binary uses it
 pub fn spawn_played_avatar(app: &mut App, clip: &str) -> Entity {
     use bevy::ecs::system::RunSystemOnce;
-    use bevy_sage::{HeadHeight, SageAvatar, SpawnSageAvatar};
+    use sage_avatar::plugin::{HeadHeight, SageAvatar, SpawnSageAvatar};
     let path = asset(&format!("recordings/{clip}.sagerec"));
     let rec = Arc::new(sage_motion::recording::Recording::from_path(path).unwrap());
     app.world_mut()
@@ -101,7 +104,7 @@ pub fn spawn_played_avatar(app: &mut App, clip: &str) -> Entity {
             let a = commands
                 .spawn_sage_avatar(SageAvatar::default().with_head_height(HeadHeight::Model))
                 .root;
-            bevy_sage::spawn_playback_trackers(&mut commands, a, rec.clone());
+            sage_avatar::plugin::spawn_playback_trackers(&mut commands, a, rec.clone());
             a
         })
         .unwrap()
