@@ -5,7 +5,8 @@
 # and solved. The CMU-only points are the shipped v1 and runs/baseline (scripts/baseline.sh).
 # Needs data/cmu.sagedata and data/bandai2.sagedata (scripts/bandai2.sh). THREADS per run
 # (default 2, the faster for one job; two jobs of THREADS=1 side by side do 1.6× the work: docs/training.md); `--resume` everywhere, so rerunning continues where a stopped session
-# left off (within one machine: runs/ does not outlive it). RUNS="sage-b25 base-b100" picks runs.
+# left off (within one machine: runs/ does not outlive it). RUNS="sage-b25 base-b100" picks runs;
+# mixsage-b100 / mixbase-b100 train with the stated mix `--mix cmu=1,bandai2=1`.
 # SCALE (default 1) is --max-data-scale: 1 trains every size for exactly the shipped schedule's
 # steps (equal compute, about 1.5-1.75 h per run on one thread, so two runs fit beside each other
 # in one session and the CMU-only points are the shipped v1 and runs/baseline); 4 lets the
@@ -29,13 +30,16 @@ main() {
       # depend on stratification), then the lower diffusion unconditioned on the upper latent and
       # the stages after it trained from fresh parameters (its weight file holds the stratified ones)
       par-*) parallel runs/scale-sage-b${r#*-b} $out "$data --subset bandai2=$f $scale" || return 1 ;;
+      # a stated mix: half of the windows from CMU, half from Bandai-2 (not in proportion to size)
+      mixsage-*) $S train all --preset cpu-64 $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
+      mixbase-*) $S train baseline $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
       # claim 3: one full-body VQ-VAE and one diffusion model
       nodis-*) $S train all --preset cpu-64 --no-disentanglement $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
     esac
     echo "=== $r: trained $(date)"
     mkdir -p docs/data-scaling/$r && cp $out/*.png docs/data-scaling/$r/   # loss curves
     evals $out docs/data-scaling/$r
-    case $r in base-*) ;; *) norefiner $out docs/data-scaling/$r ;; esac
+    case $r in base-* | mixbase-*) ;; *) norefiner $out docs/data-scaling/$r ;; esac
   done
   [ -n "$NO_CMU_ONLY" ] && return 0
   evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0

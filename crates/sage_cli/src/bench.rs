@@ -92,9 +92,9 @@ pub fn flops_per_frame(model: &FastModel) -> Result<u64> {
 }
 
 /// One core's single-precision peak, GFLOP/s, and how it was derived: the widest vector unit
-/// the engine's kernels can use (`matrixmultiply` has AVX2 + FMA kernels, none for AVX-512),
-/// × 2 FMA units × 2 FLOPs per lane (without FMA: an add and a multiply unit) × the clock (the CPU's rated maximum where the OS says, else
-/// the current reading of /proc/cpuinfo).
+/// the engine's kernels can use (`sage_model::kernels`: AVX2 + FMA, none for AVX-512), × 2 FMA
+/// units × 2 FLOPs per lane (without FMA: an add and a multiply unit) × the clock (the CPU's
+/// rated maximum where the OS says, else the current reading of /proc/cpuinfo).
 pub fn core_peak() -> (f64, String) {
     // (f32 lanes, FLOPs per lane per cycle: 2 FMA units × 2, or an add and a multiply unit)
     #[cfg(target_arch = "x86_64")]
@@ -213,6 +213,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         fl / 1e6
     );
     println!("one core's peak: {peak:.1} GFLOP/s ({how})");
+    println!("kernels: {}", sage_model::kernels::kernel_isa());
     let l = streaming_latency(&model, a.frames)?;
     let rate = |ms: f64| fl / (ms * 1e-3) / 1e9;
     println!(

@@ -14,7 +14,27 @@ use crate::fast::{FastModel, FastRegressor, Workspace};
 use crate::io::{LoadError, WeightKind};
 use candle_core::Result;
 use sage_motion::features::{FEATURE_DIM, SparseFeatures};
+use std::ops::Range;
 use std::path::Path;
+
+/// Splits `n` items into at most `parts` contiguous chunks of balanced size, none empty, in
+/// order (the first `n % parts` chunks one longer): how a batch of streams is shared out over
+/// threads. The engine's results do not depend on the split (each stream's arithmetic is the
+/// same whatever the streams around it; [`crate::kernels`]).
+pub fn split_ranges(n: usize, parts: usize) -> Vec<Range<usize>> {
+    let parts = parts.clamp(1, n.max(1));
+    let (q, r) = (n / parts, n % parts);
+    let mut start = 0;
+    (0..parts)
+        .map(|i| {
+            let len = q + usize::from(i < r);
+            let range = start..start + len;
+            start += len;
+            range
+        })
+        .filter(|r| !r.is_empty())
+        .collect()
+}
 
 /// An inference engine of either kind of weight file.
 // Made once per weight file and shared (`Arc`), so the variants' size difference costs nothing.
@@ -201,6 +221,54 @@ impl Engine {
         crate::estimator::step_batch_with(self, ws, states, features)
     }
 
+    /// [`Self::step_batch`] with the streams split into `threads` contiguous chunks
+    /// ([`split_ranges`]), each stepped on its own scoped thread with its own workspace
+    /// (`workspaces` grows to the chunk count and is reused between calls). The results are
+    /// bit-identical to [`Self::step_batch`] for any thread count (tested). Non-finite input
+    /// is refused before any stream moves.
+    pub fn step_batch_threads(
+        &self,
+        workspaces: &mut Vec<Workspace>,
+        states: &mut [&mut StreamState],
+        features: &[[f32; FEATURE_DIM]],
+        threads: usize,
+    ) -> Result<Vec<PoseEstimate>> {
+        crate::estimator::check_batch(states.len(), features)?;
+        let ranges = split_ranges(states.len(), threads);
+        if workspaces.len() < ranges.len().max(1) {
+            workspaces.resize_with(ranges.len().max(1), Workspace::default);
+        }
+        if ranges.len() <= 1 {
+            return self.step_batch(&mut workspaces[0], states, features);
+        }
+        // hand each chunk its streams, features and workspace
+        let mut rest_states = states;
+        let mut jobs = Vec::with_capacity(ranges.len());
+        for (r, ws) in ranges.iter().zip(workspaces.iter_mut()) {
+            let (chunk, rest) = rest_states.split_at_mut(r.len());
+            rest_states = rest;
+            jobs.push((chunk, &features[r.clone()], ws));
+        }
+        let results: Vec<Result<Vec<PoseEstimate>>> = std::thread::scope(|s| {
+            let mut jobs = jobs.into_iter();
+            let (first_states, first_features, first_ws) = jobs.next().expect("two chunks or more");
+            let handles: Vec<_> = jobs
+                .map(|(st, f, ws)| s.spawn(move || self.step_batch(ws, st, f)))
+                .collect();
+            let mut out = vec![self.step_batch(first_ws, first_states, first_features)];
+            out.extend(handles.into_iter().map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(candle_core::Error::msg("a stepping thread panicked")))
+            }));
+            out
+        });
+        let mut all = Vec::with_capacity(features.len());
+        for r in results {
+            all.extend(r?);
+        }
+        Ok(all)
+    }
+
     /// Parameters of the networks inference runs.
     pub fn inference_parameters(&self) -> Result<usize> {
         match self {
@@ -216,4 +284,83 @@ fn regression_prepare(
     f: &[f32; FEATURE_DIM],
 ) -> Result<PreparedStep> {
     state.prepare_window(cfg.window, cfg.canonicalization, None, f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::SageConfig;
+    use crate::estimator::StreamState;
+
+    #[test]
+    fn split_ranges_cover_everything_in_order_and_balanced() {
+        for n in 0..12 {
+            for parts in 0..6 {
+                let r = split_ranges(n, parts);
+                assert_eq!(r.iter().map(|r| r.len()).sum::<usize>(), n);
+                assert!(r.windows(2).all(|w| w[0].end == w[1].start));
+                assert!(r.iter().all(|r| !r.is_empty()));
+                assert!(r.len() <= parts.max(1));
+                let (lo, hi) = (
+                    r.iter().map(|r| r.len()).min(),
+                    r.iter().map(|r| r.len()).max(),
+                );
+                assert!(
+                    hi.unwrap_or(0) - lo.unwrap_or(0) <= 1,
+                    "{n} over {parts}: {r:?}"
+                );
+            }
+        }
+    }
+
+    /// 7 streams stepped 12 frames on 1, 2, 3 and 7 threads: every pose bit-identical.
+    #[test]
+    fn a_batch_split_over_threads_steps_bit_identically() {
+        let cfg = SageConfig::preset("tiny").unwrap();
+        let (_, vm) = crate::model::SageModel::random(&cfg, 3, &candle_core::Device::Cpu).unwrap();
+        let engine: Engine = FastModel::new(&cfg, &crate::io::varmap_tensors(&vm))
+            .unwrap()
+            .into();
+        let run = |threads: usize| {
+            let mut states: Vec<StreamState> = (0..7).map(|i| StreamState::new(40 + i)).collect();
+            let mut wss = Vec::new();
+            let mut bits = Vec::new();
+            for t in 0..12 {
+                let f: Vec<[f32; FEATURE_DIM]> = (0..7)
+                    .map(|i| {
+                        std::array::from_fn(|c| {
+                            ((t * 7 + i) as f32 * 0.37 + c as f32 * 0.11).sin() * 0.3
+                        })
+                    })
+                    .collect();
+                let mut refs: Vec<&mut StreamState> = states.iter_mut().collect();
+                for est in engine
+                    .step_batch_threads(&mut wss, &mut refs, &f, threads)
+                    .unwrap()
+                {
+                    bits.extend(est.rot6d.iter().map(|v| v.to_bits()));
+                    bits.extend(est.unrefined.iter().map(|v| v.to_bits()));
+                }
+            }
+            (bits, wss.len())
+        };
+        let (one, w1) = run(1);
+        assert_eq!(w1, 1);
+        for threads in [2, 3, 7] {
+            let (many, w) = run(threads);
+            assert_eq!(w, threads);
+            assert!(one == many, "{threads} threads differ from one");
+        }
+        // and non-finite input moves no stream on any thread
+        let mut states: Vec<StreamState> = (0..4).map(StreamState::new).collect();
+        let mut refs: Vec<&mut StreamState> = states.iter_mut().collect();
+        let mut f = vec![[0.1f32; FEATURE_DIM]; 4];
+        f[3][5] = f32::NAN;
+        assert!(
+            engine
+                .step_batch_threads(&mut Vec::new(), &mut refs, &f, 2)
+                .is_err()
+        );
+        assert!(states.iter().all(|s| s.frames() == 0));
+    }
 }

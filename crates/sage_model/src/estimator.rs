@@ -403,18 +403,10 @@ impl Stages for crate::Engine {
     }
 }
 
-pub(crate) fn step_batch_with<M: Stages + ?Sized>(
-    model: &M,
-    ws: &mut Workspace,
-    states: &mut [&mut StreamState],
-    features: &[[f32; FEATURE_DIM]],
-) -> Result<Vec<PoseEstimate>> {
-    if states.len() != features.len() {
-        candle_core::bail!(
-            "{} streams but {} feature frames",
-            states.len(),
-            features.len()
-        );
+/// A batch's input is one finite feature frame per stream (checked before any stream moves).
+pub(crate) fn check_batch(streams: usize, features: &[[f32; FEATURE_DIM]]) -> Result<()> {
+    if streams != features.len() {
+        candle_core::bail!("{streams} streams but {} feature frames", features.len());
     }
     if let Some(i) = features
         .iter()
@@ -422,6 +414,16 @@ pub(crate) fn step_batch_with<M: Stages + ?Sized>(
     {
         candle_core::bail!("stream {i}: non-finite tracker features (state unchanged)");
     }
+    Ok(())
+}
+
+pub(crate) fn step_batch_with<M: Stages + ?Sized>(
+    model: &M,
+    ws: &mut Workspace,
+    states: &mut [&mut StreamState],
+    features: &[[f32; FEATURE_DIM]],
+) -> Result<Vec<PoseEstimate>> {
+    check_batch(states.len(), features)?;
     let b = states.len();
     if b == 0 {
         return Ok(Vec::new());

@@ -1,9 +1,11 @@
 //! The inference engine: the same forward pass as the candle modules, on plain `f32` buffers
-//! with `matrixmultiply`'s SGEMM, for the hot path of a game frame.
+//! with the kernels of [`crate::kernels`] (a matrix product against weights transposed once at
+//! load, vectorised activations; AVX2+FMA when the CPU has them), for the hot path of a game
+//! frame.
 //!
 //! At batch 1 the networks are small enough that candle's per-operation overhead (a few µs per
 //! tensor op, hundreds of ops per frame) dominates; this engine runs the same arithmetic with
-//! weights copied once into row-major buffers and a workspace that is reused between calls, so
+//! weights copied once into the kernels' layout and a workspace that is reused between calls, so
 //! the per-frame path does no allocation after the first frame. It also computes only what
 //! inference keeps: the decoder's last output frame (the transposed convolution's last frame
 //! depends on the last latent frame only), and it skips a final DDIM step whose update does not
@@ -11,6 +13,7 @@
 
 use crate::config::SageConfig;
 use crate::diffusion::timestep_embedding;
+use crate::kernels::{self, Mat};
 use crate::schedule::Schedule;
 use candle_core::{Device, Result, Tensor};
 use sage_motion::features::FEATURE_DIM;
@@ -55,42 +58,35 @@ fn get(t: &HashMap<String, Tensor>, name: &str) -> Result<Vec<f32>> {
     v.flatten_all()?.to_vec1::<f32>()
 }
 
-/// `out (n × m) = x (n × k) · wᵀ (+ bias)`, `w` row-major `(m, k)`.
+/// A linear layer's weight `(out, in, …)` as a [`Mat`] (`out` rows).
+fn get_mat(t: &HashMap<String, Tensor>, name: &str) -> Result<Mat> {
+    let v = t
+        .get(name)
+        .ok_or_else(|| candle_core::Error::msg(format!("engine: missing tensor {name}")))?;
+    let rows = v.dims().first().copied().unwrap_or(1);
+    Ok(Mat::from_rows(&v.flatten_all()?.to_vec1::<f32>()?, rows))
+}
+
+/// `(weight, bias)` of the linear layer `name`.
+fn lin_pair(t: &HashMap<String, Tensor>, name: &str) -> Result<(Mat, Vec<f32>)> {
+    Ok((
+        get_mat(t, &format!("{name}.weight"))?,
+        get(t, &format!("{name}.bias"))?,
+    ))
+}
+
+/// `out (n × m) = x (n × k) · wᵀ (+ bias)`, `w` the layer's `(m, k)` weight
+/// ([`kernels::matmul`]).
 #[allow(clippy::too_many_arguments)]
-fn linear(x: &[f32], n: usize, k: usize, w: &[f32], b: Option<&[f32]>, m: usize, out: &mut [f32]) {
+fn linear(x: &[f32], n: usize, k: usize, w: &Mat, b: Option<&[f32]>, m: usize, out: &mut [f32]) {
     assert!(
-        x.len() >= n * k && w.len() == m * k && out.len() >= n * m,
-        "linear: bad buffer sizes"
+        w.k() == k && w.m() == m,
+        "linear: weight {}×{} used as {m}×{k}",
+        w.m(),
+        w.k()
     );
     flops::add(2 * n * k * m);
-    // SAFETY: the asserts above keep every index sgemm touches inside the three slices: A is
-    // n×k with row stride k, B = wᵀ is k×m read through w (m×k, strides 1 and k), C is n×m with
-    // row stride m.
-    unsafe {
-        matrixmultiply::sgemm(
-            n,
-            k,
-            m,
-            1.0,
-            x.as_ptr(),
-            k as isize,
-            1,
-            w.as_ptr(),
-            1,
-            k as isize,
-            0.0,
-            out.as_mut_ptr(),
-            m as isize,
-            1,
-        );
-    }
-    if let Some(b) = b {
-        for row in out[..n * m].chunks_exact_mut(m) {
-            for (o, bi) in row.iter_mut().zip(b) {
-                *o += bi;
-            }
-        }
-    }
+    kernels::matmul(x, n, w, b, out);
 }
 
 fn layer_norm(x: &mut [f32], dim: usize, eps: f32, affine: Option<(&[f32], &[f32])>) {
@@ -111,18 +107,6 @@ fn layer_norm(x: &mut [f32], dim: usize, eps: f32, affine: Option<(&[f32], &[f32
             }
         }
     }
-}
-
-fn gelu_tanh(v: f32) -> f32 {
-    0.5 * v * (1.0 + ((2.0f32 / std::f32::consts::PI).sqrt() * (v + 0.044715 * v * v * v)).tanh())
-}
-
-fn gelu_erf(v: f32) -> f32 {
-    0.5 * v * (1.0 + libm::erff(v / std::f32::consts::SQRT_2))
-}
-
-fn sigmoid(v: f32) -> f32 {
-    1.0 / (1.0 + (-v).exp())
 }
 
 /// Self-attention over `batch` sequences of `len` tokens: `q, k, v` read from rows of `qkv`
@@ -157,7 +141,7 @@ fn attention(
                 }
                 let mut sum = 0.0;
                 for s in scores.iter_mut() {
-                    *s = (*s - max).exp();
+                    *s = kernels::exp(*s - max);
                     sum += *s;
                 }
                 let o = &mut out[(b * len + i) * width + h * d..][..d];
@@ -209,7 +193,7 @@ struct CondEncoder {
     joints: usize,
     w1: Vec<f32>,
     b1: Vec<f32>,
-    w2: Vec<f32>,
+    w2: Mat,
     b2: Vec<f32>,
     out: usize,
     wt: Vec<f32>,
@@ -228,7 +212,7 @@ impl CondEncoder {
             joints,
             w1: get(t, &format!("{p}cond_encoder.weight"))?,
             b1: get(t, &format!("{p}cond_encoder.bias"))?,
-            w2: get(t, &format!("{p}cond_encoder2.weight"))?,
+            w2: get_mat(t, &format!("{p}cond_encoder2.weight"))?,
             b2: get(t, &format!("{p}cond_encoder2.bias"))?,
             out,
             wt: get(t, &format!("{p}{time_prefix}sparse_up_conv.weight"))?,
@@ -271,13 +255,13 @@ impl CondEncoder {
 /// Weights of one transformer block: fused `q | k | v` projection, output projection, MLP.
 #[derive(Clone, Debug)]
 struct BlockWeights {
-    qkv_w: Vec<f32>,
+    qkv_w: Mat,
     qkv_b: Vec<f32>,
-    proj_w: Vec<f32>,
+    proj_w: Mat,
     proj_b: Vec<f32>,
-    fc1_w: Vec<f32>,
+    fc1_w: Mat,
     fc1_b: Vec<f32>,
-    fc2_w: Vec<f32>,
+    fc2_w: Mat,
     fc2_b: Vec<f32>,
 }
 
@@ -301,7 +285,7 @@ fn transformer_block(
     d: Dims,
     norm: &dyn Fn(&mut [f32], usize),
     gates: Option<(&[f32], &[f32])>,
-    act: fn(f32) -> f32,
+    act: fn(&mut [f32]),
     ws: &mut Workspace,
 ) {
     let (w, n) = (d.width, d.batch * d.len);
@@ -344,9 +328,7 @@ fn transformer_block(
     norm(&mut ws.n, 1);
     ws.mlp.resize(n * d.mlp, 0.0);
     linear(&ws.n, n, w, &b.fc1_w, Some(&b.fc1_b), d.mlp, &mut ws.mlp);
-    for v in ws.mlp.iter_mut() {
-        *v = act(*v);
-    }
+    act(&mut ws.mlp);
     linear(&ws.mlp, n, d.mlp, &b.fc2_w, Some(&b.fc2_b), w, &mut ws.tmp);
     residual(&mut ws.h, &ws.tmp, gates.map(|g| g.1));
 }
@@ -354,14 +336,14 @@ fn transformer_block(
 #[derive(Clone, Debug)]
 struct Diffusion {
     cond: CondEncoder,
-    init: Option<(Vec<f32>, Vec<f32>)>,
+    init: Option<(Mat, Vec<f32>)>,
     align_w: Vec<f32>,
     align_b: Vec<f32>,
-    down_x: Vec<f32>, // (w, lat)
-    down_c: Vec<f32>, // (w, w)
+    down_x: Mat, // (w, lat)
+    down_c: Mat, // (w, w)
     down_b: Vec<f32>,
     blocks: Vec<DitBlock>,
-    last_w: Vec<f32>,
+    last_w: Mat,
     last_b: Vec<f32>,
     /// `[step][block]` → 6·w modulation (shift1, scale1, gate1, shift2, scale2, gate2).
     modulation: Vec<Vec<Vec<f32>>>,
@@ -398,13 +380,13 @@ impl Diffusion {
             .map(|i| {
                 let b = format!("{dn}blocks.{i}.");
                 Ok(DitBlock {
-                    qkv_w: get(t, &format!("{b}attn.qkv.weight"))?,
+                    qkv_w: get_mat(t, &format!("{b}attn.qkv.weight"))?,
                     qkv_b: get(t, &format!("{b}attn.qkv.bias"))?,
-                    proj_w: get(t, &format!("{b}attn.proj.weight"))?,
+                    proj_w: get_mat(t, &format!("{b}attn.proj.weight"))?,
                     proj_b: get(t, &format!("{b}attn.proj.bias"))?,
-                    fc1_w: get(t, &format!("{b}mlp.fc1.weight"))?,
+                    fc1_w: get_mat(t, &format!("{b}mlp.fc1.weight"))?,
                     fc1_b: get(t, &format!("{b}mlp.fc1.bias"))?,
-                    fc2_w: get(t, &format!("{b}mlp.fc2.weight"))?,
+                    fc2_w: get_mat(t, &format!("{b}mlp.fc2.weight"))?,
                     fc2_b: get(t, &format!("{b}mlp.fc2.bias"))?,
                 })
             })
@@ -412,17 +394,17 @@ impl Diffusion {
         // Per-step modulations: timestep embedding → MLP → SiLU → each block's adaLN linear.
         let sched = Schedule::new(cfg.sampler.train_steps, cfg.sampler.ddim_steps);
         let (m0w, m0b) = (
-            get(t, &format!("{dn}embed_timestep.mlp.0.weight"))?,
+            get_mat(t, &format!("{dn}embed_timestep.mlp.0.weight"))?,
             get(t, &format!("{dn}embed_timestep.mlp.0.bias"))?,
         );
         let (m2w, m2b) = (
-            get(t, &format!("{dn}embed_timestep.mlp.2.weight"))?,
+            get_mat(t, &format!("{dn}embed_timestep.mlp.2.weight"))?,
             get(t, &format!("{dn}embed_timestep.mlp.2.bias"))?,
         );
-        let ada: Vec<(Vec<f32>, Vec<f32>)> = (0..d.blocks)
+        let ada: Vec<(Mat, Vec<f32>)> = (0..d.blocks)
             .map(|i| {
                 Ok((
-                    get(t, &format!("{dn}blocks.{i}.adaLN_modulation.1.weight"))?,
+                    get_mat(t, &format!("{dn}blocks.{i}.adaLN_modulation.1.weight"))?,
                     get(t, &format!("{dn}blocks.{i}.adaLN_modulation.1.bias"))?,
                 ))
             })
@@ -434,14 +416,10 @@ impl Diffusion {
                 .to_vec1()?;
             let mut h = vec![0.0; w];
             linear(&e, 1, d.time_dim, &m0w, Some(&m0b), w, &mut h);
-            for v in h.iter_mut() {
-                *v *= sigmoid(*v);
-            }
+            kernels::silu_inplace(&mut h);
             let mut c = vec![0.0; w];
             linear(&h, 1, w, &m2w, Some(&m2b), w, &mut c);
-            for v in c.iter_mut() {
-                *v *= sigmoid(*v);
-            }
+            kernels::silu_inplace(&mut c);
             modulation.push(
                 ada.iter()
                     .map(|(aw, ab)| {
@@ -466,7 +444,7 @@ impl Diffusion {
             cond: CondEncoder::new(t, p, "denoiser.", d.cond_joints, w)?,
             init: if takes_upper {
                 Some((
-                    get(t, &format!("{dn}down_dim_init.weight"))?,
+                    get_mat(t, &format!("{dn}down_dim_init.weight"))?,
                     get(t, &format!("{dn}down_dim_init.bias"))?,
                 ))
             } else {
@@ -494,11 +472,11 @@ impl Diffusion {
                     }
                 ),
             )?,
-            down_x,
-            down_c,
+            down_x: Mat::from_rows(&down_x, w),
+            down_c: Mat::from_rows(&down_c, w),
             down_b: get(t, &format!("{dn}down_dim.bias"))?,
             blocks,
-            last_w: get(t, &format!("{dn}last.weight"))?,
+            last_w: get_mat(t, &format!("{dn}last.weight"))?,
             last_b: get(t, &format!("{dn}last.bias"))?,
             modulation,
             coefs,
@@ -606,7 +584,14 @@ impl Diffusion {
             heads: self.heads,
             mlp: self.mlp,
         };
-        transformer_block(blk, d, &norm, Some((part(2), part(5))), gelu_tanh, ws);
+        transformer_block(
+            blk,
+            d,
+            &norm,
+            Some((part(2), part(5))),
+            kernels::gelu_tanh_inplace,
+            ws,
+        );
     }
 }
 
@@ -621,16 +606,16 @@ struct GptBlock {
 #[derive(Clone, Debug)]
 struct Decoder {
     cond: CondEncoder,
-    pq_w: Vec<f32>,
+    pq_w: Mat,
     pq_b: Vec<f32>,
     pos: Vec<f32>,
     blocks: Vec<GptBlock>,
-    up_last_w: Vec<f32>, // tap 2 as (out, in)
+    up_last_w: Mat, // tap 2 as (out, in)
     up_b: Vec<f32>,
     ln_f: (Vec<f32>, Vec<f32>),
-    head: Vec<f32>,
-    root: [(Vec<f32>, Vec<f32>); 2],
-    body: [(Vec<f32>, Vec<f32>); 2],
+    head: Mat,
+    root: HeadWeights,
+    body: HeadWeights,
     width: usize,
     heads: usize,
     mlp: usize,
@@ -658,16 +643,22 @@ impl Decoder {
             .to_vec1()?;
         Ok(Self {
             cond: CondEncoder::new(t, "decoder.", "", d.cond_joints, d.cond_dim)?,
-            pq_w: get(t, "decoder.post_quant_emb.weight")?,
+            pq_w: get_mat(t, "decoder.post_quant_emb.weight")?,
             pq_b: get(t, "decoder.post_quant_emb.bias")?,
             pos,
             blocks,
-            up_last_w,
+            up_last_w: Mat::from_rows(&up_last_w, w),
             up_b: get(t, &format!("{s}up_conv.conv.bias"))?,
             ln_f: pair(&format!("{s}ln_f"))?,
-            head: get(t, &format!("{s}head.weight"))?,
-            root: [pair("decoder.reg_root.0")?, pair("decoder.reg_root.2")?],
-            body: [pair("decoder.reg_body.0")?, pair("decoder.reg_body.2")?],
+            head: get_mat(t, &format!("{s}head.weight"))?,
+            root: [
+                lin_pair(t, "decoder.reg_root.0")?,
+                lin_pair(t, "decoder.reg_root.2")?,
+            ],
+            body: [
+                lin_pair(t, "decoder.reg_body.0")?,
+                lin_pair(t, "decoder.reg_body.2")?,
+            ],
             width: w,
             heads: d.stack.heads,
             mlp: d.stack.mlp,
@@ -750,7 +741,7 @@ impl Decoder {
 }
 
 /// `Linear → ReLU → Linear` weights (`.0` and `.2` as `(weight, bias)` pairs).
-type HeadWeights = [(Vec<f32>, Vec<f32>); 2];
+type HeadWeights = [(Mat, Vec<f32>); 2];
 
 /// The root (6) and body (126) heads on `x (B, w)` into `out (B, 132)`.
 fn rotation_heads(
@@ -795,13 +786,16 @@ fn gpt_blocks(t: &HashMap<String, Tensor>, prefix: &str, layers: usize) -> Resul
                 ln1: p("ln1")?,
                 ln2: p("ln2")?,
                 w: BlockWeights {
-                    qkv_w: [q.0, k.0, v.0].concat(),
+                    qkv_w: Mat::from_rows(
+                        &[q.0, k.0, v.0].concat(),
+                        q.1.len() + k.1.len() + v.1.len(),
+                    ),
                     qkv_b: [q.1, k.1, v.1].concat(),
-                    proj_w: o.0,
+                    proj_w: Mat::from_rows(&o.0, o.1.len()),
                     proj_b: o.1,
-                    fc1_w: m0.0,
+                    fc1_w: Mat::from_rows(&m0.0, m0.1.len()),
                     fc1_b: m0.1,
-                    fc2_w: m2.0,
+                    fc2_w: Mat::from_rows(&m2.0, m2.1.len()),
                     fc2_b: m2.1,
                 },
             })
@@ -816,7 +810,7 @@ fn gpt_stack(blocks: &[GptBlock], d: Dims, ws: &mut Workspace) {
             let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
             layer_norm(buf, d.width, 1e-5, Some((lw, lb)));
         };
-        transformer_block(&blk.w, d, &norm, None, gelu_erf, ws);
+        transformer_block(&blk.w, d, &norm, None, kernels::gelu_erf_inplace, ws);
     }
 }
 
@@ -827,11 +821,11 @@ fn gpt_stack(blocks: &[GptBlock], d: Dims, ws: &mut Workspace) {
 pub struct FastRegressor {
     /// The configuration.
     pub config: crate::baseline::RegressionConfig,
-    embed: (Vec<f32>, Vec<f32>),
+    embed: (Mat, Vec<f32>),
     pos: Vec<f32>,
     blocks: Vec<GptBlock>,
     ln_f: (Vec<f32>, Vec<f32>),
-    head: Vec<f32>,
+    head: Mat,
     root: HeadWeights,
     body: HeadWeights,
 }
@@ -845,15 +839,15 @@ impl FastRegressor {
         let s = &config.stack;
         Ok(Self {
             config: config.clone(),
-            embed: pair(t, "embed")?,
+            embed: lin_pair(t, "embed")?,
             pos: crate::nn::sinusoidal_positions(config.window, s.width, &Device::Cpu)?
                 .flatten_all()?
                 .to_vec1()?,
             blocks: gpt_blocks(t, "stack.", s.layers)?,
             ln_f: pair(t, "stack.ln_f")?,
-            head: get(t, "stack.head.weight")?,
-            root: [pair(t, "reg_root.0")?, pair(t, "reg_root.2")?],
-            body: [pair(t, "reg_body.0")?, pair(t, "reg_body.2")?],
+            head: get_mat(t, "stack.head.weight")?,
+            root: [lin_pair(t, "reg_root.0")?, lin_pair(t, "reg_root.2")?],
+            body: [lin_pair(t, "reg_body.0")?, lin_pair(t, "reg_body.2")?],
         })
     }
 
@@ -900,8 +894,8 @@ impl FastRegressor {
 
 #[derive(Clone, Debug)]
 struct GruLayer {
-    w_ih: Vec<f32>,
-    w_hh: Vec<f32>,
+    w_ih: Mat,
+    w_hh: Mat,
     b_ih: Vec<f32>,
     b_hh: Vec<f32>,
     input: usize,
@@ -938,7 +932,7 @@ pub struct FastModel {
     lower: Option<Diffusion>,
     decoder: Decoder,
     gru: Vec<GruLayer>,
-    out_w: Vec<f32>,
+    out_w: Mat,
     out_b: Vec<f32>,
 }
 
@@ -950,8 +944,8 @@ impl FastModel {
             .map(|k| {
                 let p = format!("refiner.refine_net.l{k}.");
                 Ok(GruLayer {
-                    w_ih: get(tensors, &format!("{p}weight_ih_l0"))?,
-                    w_hh: get(tensors, &format!("{p}weight_hh_l0"))?,
+                    w_ih: get_mat(tensors, &format!("{p}weight_ih_l0"))?,
+                    w_hh: get_mat(tensors, &format!("{p}weight_hh_l0"))?,
                     b_ih: get(tensors, &format!("{p}bias_ih_l0"))?,
                     b_hh: get(tensors, &format!("{p}bias_hh_l0"))?,
                     input: if k == 0 { 132 } else { h },
@@ -967,7 +961,7 @@ impl FastModel {
                 .transpose()?,
             decoder: Decoder::new(config, tensors)?,
             gru,
-            out_w: get(tensors, "refiner.linear.weight")?,
+            out_w: get_mat(tensors, "refiner.linear.weight")?,
             out_b: get(tensors, "refiner.linear.bias")?,
         })
     }
@@ -1091,9 +1085,9 @@ impl FastModel {
                 let gh = &ws.gh[b * 3 * h..(b + 1) * 3 * h];
                 let hs = &mut s[b * h..(b + 1) * h];
                 for i in 0..h {
-                    let r = sigmoid(gi[i] + gh[i]);
-                    let z = sigmoid(gi[h + i] + gh[h + i]);
-                    let n = (gi[2 * h + i] + r * gh[2 * h + i]).tanh();
+                    let r = kernels::sigmoid(gi[i] + gh[i]);
+                    let z = kernels::sigmoid(gi[h + i] + gh[h + i]);
+                    let n = kernels::tanh(gi[2 * h + i] + r * gh[2 * h + i]);
                     hs[i] = z * hs[i] + (1.0 - z) * n;
                 }
             }
@@ -1132,7 +1126,7 @@ mod tests {
     #[test]
     fn flops_are_counted_per_product_and_only_inside_count() {
         let (n, k, m) = (3, 5, 7);
-        let (x, w) = (vec![1.0; n * k], vec![0.5; m * k]);
+        let (x, w) = (vec![1.0; n * k], Mat::from_rows(&vec![0.5; m * k], m));
         let mut out = vec![0.0; n * m];
         linear(&x, n, k, &w, None, m, &mut out); // not counting: nothing happens
         let ((), c) = flops::count(|| linear(&x, n, k, &w, None, m, &mut out));

@@ -23,6 +23,7 @@ pub mod estimator;
 pub mod fast;
 pub mod input;
 pub mod io;
+pub mod kernels;
 pub mod model;
 pub mod nn;
 pub mod official;
