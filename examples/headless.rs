@@ -5,6 +5,7 @@
 //! cargo run --release --example headless                      # real time, one avatar
 //! cargo run --release --example headless -- --fast            # as fast as possible
 //! cargo run --release --example headless -- --fast --avatars 16
+//! cargo run --release --example headless -- --fast --avatars 16 --model-threads 1   # one core
 //! cargo run --release --example headless -- --soak 3600        # one simulated hour, 4 avatars
 //! ```
 //!
@@ -57,6 +58,10 @@ struct Args {
     /// Run the model on the AsyncComputeTaskPool (one frame behind) instead of inline.
     #[arg(long)]
     async_inference: bool,
+    /// Chunks each frame's model steps split into, run on the ComputeTaskPool (0: as many as it
+    /// runs; 1: one thread). Poses are the same for any value.
+    #[arg(long, default_value_t = 0)]
+    model_threads: usize,
     /// Weight file (default: the bundled weights).
     #[arg(long)]
     weights: Option<PathBuf>,
@@ -122,7 +127,9 @@ fn main() -> anyhow::Result<()> {
         .seconds
         .unwrap_or_else(|| recordings[0].duration())
         .max(0.1);
-    let mut plugin = SagePlugin::default().with_async_inference(args.async_inference);
+    let mut plugin = SagePlugin::default()
+        .with_async_inference(args.async_inference)
+        .with_model_threads(args.model_threads);
     if let Some(w) = &args.weights {
         plugin = plugin.with_model(w);
     }
@@ -189,11 +196,18 @@ fn main() -> anyhow::Result<()> {
     let start = Instant::now();
     let mut frames = 0u64;
     let mut update_time = 0.0;
+    // per update: model time and the whole update, ms (the first second is warm-up)
+    let mut per_frame: Vec<(f64, f64)> = Vec::new();
     loop {
         let t = Instant::now();
         app.update();
-        update_time += t.elapsed().as_secs_f64();
+        let dt = t.elapsed().as_secs_f64();
+        update_time += dt;
         frames += 1;
+        if frames > 60 {
+            let model = app.world().resource::<SageStats>().frame_model_seconds();
+            per_frame.push((1e3 * model, 1e3 * dt));
+        }
         let elapsed = app.world().resource::<Time>().elapsed_secs_f64();
         if elapsed >= seconds {
             break;
@@ -234,6 +248,26 @@ fn main() -> anyhow::Result<()> {
         "per frame: whole update (main thread) {:.3} ms",
         1e3 * update_time / frames as f64
     );
+    if !per_frame.is_empty() {
+        let pct = |mut v: Vec<f64>, q: f64| {
+            v.sort_by(f64::total_cmp);
+            v[((v.len() - 1) as f64 * q).round() as usize]
+        };
+        let model: Vec<f64> = per_frame.iter().map(|p| p.0).collect();
+        let whole: Vec<f64> = per_frame.iter().map(|p| p.1).collect();
+        println!(
+            "per update after the first second ({} updates; one 60 Hz tick each with --fast): model median {:.3} ms, p99 {:.3} ms; whole update median {:.3} ms, p99 {:.3} ms; model threads {}",
+            per_frame.len(),
+            pct(model.clone(), 0.5),
+            pct(model, 0.99),
+            pct(whole.clone(), 0.5),
+            pct(whole, 0.99),
+            match args.model_threads {
+                0 => "auto".to_string(),
+                t => t.to_string(),
+            }
+        );
+    }
     let log = &app.world().resource::<Log>().0;
     println!(
         "| avatar | recording | ticks | MPJRE | MPJPE | Lower PE | Jitter | GT Jitter | feet planted (L / R) |"

@@ -1,8 +1,9 @@
 //! The determinism matrix of docs/reliability.md: the same seed and tracker input give
 //! bit-identical poses across runs, thread counts, inline vs async inference and batch sizes
-//! (an avatar alone or among others), and the model's poses do not depend on the render rate.
-//! (Across CPU feature sets it cannot hold: matrixmultiply picks its AVX2/FMA or SSE kernel at
-//! run time, and fused multiply-adds round differently.)
+//! (an avatar alone or among others), how the batch is split over threads
+//! (`SageSettings::model_threads`), and the model's poses do not depend on the render rate.
+//! (Across CPU feature sets it cannot hold: the engine's matrix product picks its AVX2+FMA or
+//! portable kernel at run time, and fused multiply-adds round differently.)
 
 use bevy::app::{TaskPoolOptions, TaskPoolPlugin};
 use bevy::ecs::system::RunSystemOnce;
@@ -30,6 +31,8 @@ struct Setup {
     others: usize,
     /// Spawn the others first, so the compared avatar sits later in the batch.
     others_first: bool,
+    /// `SagePlugin::with_model_threads` (0: as many chunks as the pool runs).
+    chunks: usize,
 }
 
 const BASE: Setup = Setup {
@@ -38,6 +41,7 @@ const BASE: Setup = Setup {
     async_inference: false,
     others: 0,
     others_first: false,
+    chunks: 0,
 };
 
 fn recording(name: &str) -> Arc<Recording> {
@@ -55,7 +59,8 @@ fn run(s: Setup) -> BTreeMap<u64, BodyPose> {
         SagePlugins.set(
             SagePlugin::default()
                 .with_model_source(ModelSource::Loaded(common::engine()))
-                .with_async_inference(s.async_inference),
+                .with_async_inference(s.async_inference)
+                .with_model_threads(s.chunks),
         ),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
@@ -185,6 +190,21 @@ fn the_same_input_gives_bit_identical_poses() {
         &run(Setup { threads: 4, ..BASE }),
         true,
     );
+    // the batch of 5 split into 1, 2, 3 and 5 chunks (inline on 2 threads, and async)
+    for (chunks, async_inference) in [(1, false), (2, false), (3, false), (5, false), (3, true)] {
+        identical(
+            &format!("among 4 others in {chunks} chunks (async: {async_inference})"),
+            &base,
+            &run(Setup {
+                others: 4,
+                threads: 2,
+                chunks,
+                async_inference,
+                ..BASE
+            }),
+            true,
+        );
+    }
     // the render rate: at 144 Hz (at most one tick per frame) the same model steps run
     identical(
         "rendered at 144 Hz",

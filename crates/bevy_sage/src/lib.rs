@@ -205,6 +205,13 @@ pub struct SageSettings {
     pub async_inference: bool,
     /// The clock that stamps tracker samples and times the model steps.
     pub clock: SageClock,
+    /// Each frame's batch of model steps (all avatars) is split into this many contiguous
+    /// chunks, run in parallel: on Bevy's `ComputeTaskPool` when it has a thread per chunk,
+    /// else on scoped threads. 0 (the default) means one chunk per core of the machine, 1 runs
+    /// the batch on one thread. Never more chunks than steps.
+    /// Poses are bit-identical for any value (the engine's arithmetic per avatar does not
+    /// depend on the avatars beside it); only the time changes (docs/latency.md).
+    pub model_threads: usize,
 }
 
 /// The clock the plugin runs on: it stamps the samples of transform-driven trackers, times the
@@ -275,6 +282,8 @@ pub struct SagePlugin {
     pub async_inference: bool,
     /// The plugin's clock (see [`SageClock`]).
     pub clock: SageClock,
+    /// Chunks a frame's model steps split into (see [`SageSettings::model_threads`]).
+    pub model_threads: usize,
     /// Schedule the systems run in.
     pub schedule: InternedScheduleLabel,
 }
@@ -290,6 +299,7 @@ impl Default for SagePlugin {
             max_catch_up: 8,
             async_inference: false,
             clock: SageClock::Real,
+            model_threads: 0,
             schedule: Update.intern(),
         }
     }
@@ -325,6 +335,12 @@ impl SagePlugin {
     /// The clock the plugin runs on (`SageClock::Real` by default).
     pub fn with_clock(mut self, clock: SageClock) -> Self {
         self.clock = clock;
+        self
+    }
+    /// Splits each frame's model steps into `threads` chunks run in parallel (0, the default:
+    /// as many as the `ComputeTaskPool` can run; see [`SageSettings::model_threads`]).
+    pub fn with_model_threads(mut self, threads: usize) -> Self {
+        self.model_threads = threads;
         self
     }
     /// Runs the systems in another schedule.
@@ -525,6 +541,7 @@ impl Plugin for SagePlugin {
             max_catch_up: self.max_catch_up,
             async_inference: self.async_inference,
             clock: self.clock,
+            model_threads: self.model_threads,
         })
         .init_resource::<systems::StepBatch>()
         .init_resource::<systems::InFlight>()

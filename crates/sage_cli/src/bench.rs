@@ -34,6 +34,11 @@ pub struct BenchArgs {
     /// Markdown table.
     #[arg(long)]
     pub grid: bool,
+    /// Threads the batched measurements split each batch over (`Engine::step_batch_threads`:
+    /// contiguous chunks of streams, bit-identical results); streaming at batch 1 is one
+    /// stream, so one thread.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
 }
 
 /// Latency statistics in milliseconds.
@@ -133,14 +138,16 @@ pub fn core_peak() -> (f64, String) {
     )
 }
 
-/// Throughput with `b` avatars: (ms per step, avatar-frames per second).
-pub fn throughput(model: &FastModel, b: usize, steps: usize) -> Result<(f64, f64)> {
+/// Throughput with `b` avatars, the batch split over `threads`: (ms per step, avatar-frames
+/// per second).
+pub fn throughput(model: &FastModel, b: usize, steps: usize, threads: usize) -> Result<(f64, f64)> {
     let mut states: Vec<StreamState> = (0..b).map(|i| StreamState::new(i as u64)).collect();
-    let mut ws = Workspace::default();
+    let engine = sage_model::Engine::from(model.clone());
+    let mut wss = Vec::new();
     let mut run = |i: usize| -> Result<()> {
         let mut refs: Vec<&mut StreamState> = states.iter_mut().collect();
         let frames: Vec<[f32; FEATURE_DIM]> = (0..b).map(|k| frame(i + k)).collect();
-        step_batch(model, &mut ws, &mut refs, &frames)?;
+        engine.step_batch_threads(&mut wss, &mut refs, &frames, threads)?;
         Ok(())
     };
     for i in 0..3 {
@@ -226,12 +233,15 @@ pub fn run(a: BenchArgs) -> Result<()> {
         100.0 * rate(l.median) / peak
     );
     for &b in &a.batch {
-        let (ms, fps) = throughput(&model, b, a.batch_steps)?;
+        let (ms, fps) = throughput(&model, b, a.batch_steps, a.threads)?;
         let g = rate(1e3 / fps);
+        let cores = a.threads.clamp(1, b) as f64;
         println!(
-            "batch {b:>3}: {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame) = {g:.2} GFLOP/s, {:.1} % of one core's peak",
+            "batch {b:>3}, {} thread(s): {ms:.1} ms per step = {fps:.0} avatar-frames/s ({:.2} ms per avatar-frame) = {g:.2} GFLOP/s, {:.1} % of {} core(s)' peak",
+            a.threads,
             1e3 / fps,
-            100.0 * g / peak
+            100.0 * g / (peak * cores),
+            cores
         );
     }
     Ok(())

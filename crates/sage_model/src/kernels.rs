@@ -9,7 +9,8 @@
 //! vectorises.
 //!
 //! Runtime CPU-feature detection: on x86-64 with AVX2 and FMA every kernel runs a copy compiled
-//! for them (the product with explicit FMA intrinsics, 4 rows × 16 columns per block); elsewhere
+//! for them (the product with explicit FMA intrinsics, 4 rows × 16 columns per block, column
+//! panels outside so each weight is read from memory once per call); elsewhere
 //! the same code compiled for the baseline target. Results:
 //! - **do not depend on the batch size or on how a batch is split into chunks**: each output
 //!   element is computed by the same sequence of operations whatever the rows around it, so a
@@ -129,8 +130,11 @@ mod avx2 {
     use super::Mat;
     use std::arch::x86_64::*;
 
-    /// See [`super::matmul`]; blocks of up to 4 rows × 16 columns in registers, then 8 columns,
-    /// then single columns with scalar FMA (the same operations per element in every case).
+    /// See [`super::matmul`]. Small weights: row blocks outside; large ones: column panels
+    /// outside, so a panel of the weights (`k × 16`) is read from memory once and then served
+    /// from cache to every row block. Panels of 16 columns (blocks of up to 4 rows × 16 columns in 8 registers), then
+    /// of 8, then single columns with scalar FMA — the same operations per element in every
+    /// case.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn matmul(
         x: &[f32],
@@ -139,91 +143,100 @@ mod avx2 {
         bias: Option<&[f32]>,
         out: &mut [f32],
     ) {
-        let mut i = 0;
-        while i < n {
-            let rows = (n - i).min(4);
-            // SAFETY: rows i..i+rows are inside x and out (the caller's assert).
-            unsafe {
-                match rows {
-                    4 => block::<4>(x, i, w, bias, out),
-                    3 => block::<3>(x, i, w, bias, out),
-                    2 => block::<2>(x, i, w, bias, out),
-                    _ => block::<1>(x, i, w, bias, out),
+        let m = w.m;
+        // SAFETY (every call below): rows i..i+rows < n and columns j..j+width ≤ m are inside
+        // x, out, W and the bias (the caller's assert).
+        // a block of rows × a panel of columns: 16 or 8 wide, up to 4 rows
+        let block = |i: usize, r: usize, j: usize, wide: bool, out: &mut [f32]| unsafe {
+            match (wide, r) {
+                (true, 4) => panel::<4, 2>(x, i, j, w, bias, out),
+                (true, 3) => panel::<3, 2>(x, i, j, w, bias, out),
+                (true, 2) => panel::<2, 2>(x, i, j, w, bias, out),
+                (true, _) => panel::<1, 2>(x, i, j, w, bias, out),
+                (false, 4) => panel::<4, 1>(x, i, j, w, bias, out),
+                (false, 3) => panel::<3, 1>(x, i, j, w, bias, out),
+                (false, 2) => panel::<2, 1>(x, i, j, w, bias, out),
+                (false, _) => panel::<1, 1>(x, i, j, w, bias, out),
+            }
+        };
+        // the panels' column starts and widths, then the single columns from `tail`
+        let panels = || {
+            (0..m / 16)
+                .map(|p| (16 * p, true))
+                .chain((m % 16 >= 8).then_some((m / 16 * 16, false)))
+        };
+        let tail = m / 16 * 16 + if m % 16 >= 8 { 8 } else { 0 };
+        if w.k * m <= 65_536 {
+            // the weights fit in L2 (≤ 256 KiB): rows outside, each row block's inputs stay in L1
+            let mut i = 0;
+            while i < n {
+                let r = (n - i).min(4);
+                for (j, wide) in panels() {
+                    block(i, r, j, wide, out);
+                }
+                i += r;
+            }
+        } else {
+            // large weights (the paper's widths): panels outside, so each weight is read from
+            // memory once per call and served from cache to every row block
+            for (j, wide) in panels() {
+                let mut i = 0;
+                while i < n {
+                    let r = (n - i).min(4);
+                    block(i, r, j, wide, out);
+                    i += r;
                 }
             }
-            i += rows;
+        }
+        let mut j = tail;
+        let k = w.k;
+        while j < m {
+            for i in 0..n {
+                let mut s = bias.map_or(0.0, |b| b[j]);
+                for p in 0..k {
+                    s = x[i * k + p].mul_add(w.wt[p * m + j], s);
+                }
+                out[i * m + j] = s;
+            }
+            j += 1;
         }
     }
 
+    /// Rows `i0..i0+R` × columns `j..j+8P` (`P` registers of 8 per row).
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn block<const R: usize>(
+    unsafe fn panel<const R: usize, const P: usize>(
         x: &[f32],
         i0: usize,
+        j: usize,
         w: &Mat,
         bias: Option<&[f32]>,
         out: &mut [f32],
     ) {
         let (k, m) = (w.k, w.m);
-        let xp = x.as_ptr();
-        let wp = w.wt.as_ptr();
-        let op = out.as_mut_ptr();
-        let bp = bias.map(|b| b.as_ptr());
-        // SAFETY (whole body): row r < R of the block is row i0 + r < n, so x[(i0+r)·k + p]
-        // for p < k and out[(i0+r)·m + j] for j < m are in bounds; W's row p < k has m
-        // values; the bias has m.
+        let (xp, wp, op) = (x.as_ptr(), w.wt.as_ptr(), out.as_mut_ptr());
+        // SAFETY: see `matmul`.
         unsafe {
-            let mut j = 0;
-            while j + 16 <= m {
-                let mut acc = [[_mm256_setzero_ps(); 2]; R];
-                if let Some(b) = bp {
-                    let (b0, b1) = (_mm256_loadu_ps(b.add(j)), _mm256_loadu_ps(b.add(j + 8)));
-                    for a in acc.iter_mut() {
-                        *a = [b0, b1];
-                    }
-                }
-                for p in 0..k {
-                    let w0 = _mm256_loadu_ps(wp.add(p * m + j));
-                    let w1 = _mm256_loadu_ps(wp.add(p * m + j + 8));
-                    for (r, a) in acc.iter_mut().enumerate() {
-                        let xv = _mm256_broadcast_ss(&*xp.add((i0 + r) * k + p));
-                        a[0] = _mm256_fmadd_ps(xv, w0, a[0]);
-                        a[1] = _mm256_fmadd_ps(xv, w1, a[1]);
-                    }
-                }
-                for (r, a) in acc.iter().enumerate() {
-                    _mm256_storeu_ps(op.add((i0 + r) * m + j), a[0]);
-                    _mm256_storeu_ps(op.add((i0 + r) * m + j + 8), a[1]);
-                }
-                j += 16;
+            let mut acc = [[_mm256_setzero_ps(); P]; R];
+            if let Some(b) = bias {
+                let b = b.as_ptr();
+                let row: [__m256; P] = std::array::from_fn(|q| _mm256_loadu_ps(b.add(j + 8 * q)));
+                acc = [row; R];
             }
-            while j + 8 <= m {
-                let mut acc = [_mm256_setzero_ps(); R];
-                if let Some(b) = bp {
-                    let b0 = _mm256_loadu_ps(b.add(j));
-                    acc = [b0; R];
-                }
-                for p in 0..k {
-                    let w0 = _mm256_loadu_ps(wp.add(p * m + j));
-                    for (r, a) in acc.iter_mut().enumerate() {
-                        let xv = _mm256_broadcast_ss(&*xp.add((i0 + r) * k + p));
-                        *a = _mm256_fmadd_ps(xv, w0, *a);
+            for p in 0..k {
+                let wv: [__m256; P] =
+                    std::array::from_fn(|q| _mm256_loadu_ps(wp.add(p * m + j + 8 * q)));
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let xv = _mm256_broadcast_ss(&*xp.add((i0 + r) * k + p));
+                    for q in 0..P {
+                        a[q] = _mm256_fmadd_ps(xv, wv[q], a[q]);
                     }
                 }
-                for (r, a) in acc.iter().enumerate() {
-                    _mm256_storeu_ps(op.add((i0 + r) * m + j), *a);
-                }
-                j += 8;
             }
-            while j < m {
-                for r in 0..R {
-                    let mut s = bp.map_or(0.0, |b| *b.add(j));
-                    for p in 0..k {
-                        s = (*xp.add((i0 + r) * k + p)).mul_add(*wp.add(p * m + j), s);
-                    }
-                    *op.add((i0 + r) * m + j) = s;
+            for (r, a) in acc.iter().enumerate() {
+                for (q, v) in a.iter().enumerate() {
+                    _mm256_storeu_ps(op.add((i0 + r) * m + j + 8 * q), *v);
                 }
-                j += 1;
             }
         }
     }

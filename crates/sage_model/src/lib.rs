@@ -35,7 +35,7 @@ pub mod train;
 pub mod vqvae;
 
 pub use config::{Canonicalization, SageConfig};
-pub use engine::Engine;
+pub use engine::{Engine, split_ranges};
 pub use estimator::{Estimator, PoseEstimate, StreamState, estimate_clip, step_batch};
 pub use fast::FastModel;
 pub use model::SageModel;

@@ -99,7 +99,8 @@ pub(crate) struct StepBatch {
     refined: Vec<f32>,
     /// The solved pose of every job (`None`: its avatar is gone).
     poses: Vec<Option<StepPose>>,
-    ws: Workspace,
+    /// A workspace per chunk of the batch (the model stages split it over threads).
+    wss: Vec<Workspace>,
     /// Work counters (published as [`crate::SageStats`]).
     c: Counters,
 }

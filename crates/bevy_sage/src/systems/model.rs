@@ -1,13 +1,141 @@
-//! The model stages: `Upper`, `Lower`, `Decode`, `Refine`, inline or in one async task.
+//! The model stages: `Upper`, `Lower`, `Decode`, `Refine`, inline or in one async task. The
+//! first three split the frame's batch of steps into contiguous chunks run in parallel
+//! ([`SageSettings::model_threads`]); the engine's results do not depend on the split
+//! (bit-identical for any chunk count), so neither does any pose.
 
 #[allow(unused_imports)]
 use super::*;
+use bevy::tasks::ComputeTaskPool;
+use std::ops::Range;
+
+/// The chunks `n` steps split into: `model_threads`, or when it is 0 the machine's cores
+/// (`available_parallelism`); one step per chunk at least.
+pub(crate) fn chunk_ranges(model_threads: usize, n: usize) -> Vec<Range<usize>> {
+    let threads = match model_threads {
+        0 => std::thread::available_parallelism().map_or(1, |c| c.get()),
+        t => t,
+    };
+    sage_model::split_ranges(n, threads)
+}
+
+/// Where a system's chunks run: the `ComputeTaskPool` when it has a thread per chunk, else
+/// scoped OS threads. (Bevy's default pools give the compute pool one thread on a 2-core
+/// machine — the rest go to the IO and async pools — and the system itself runs on it, so
+/// tasks on that pool would run one after the other: measured, no faster than one chunk.)
+fn exec_for(chunks: usize) -> Exec {
+    match ComputeTaskPool::try_get() {
+        Some(pool) if pool.thread_num() >= chunks => Exec::Pool,
+        _ => Exec::Threads,
+    }
+}
+
+/// Where the chunks of a stage run.
+#[derive(Clone, Copy)]
+enum Exec {
+    /// Tasks on the `ComputeTaskPool` (from a system: while it waits, the system's thread
+    /// works on the pool's tasks, as `par_iter` does).
+    Pool,
+    /// Scoped OS threads: from inside the async inference task, which must not tick the compute
+    /// pool — it could pick up the system that waits for this very task.
+    Threads,
+}
+
+/// Runs `f` on every part: inline for one part, else in parallel ([`Exec`]).
+fn run_parts<T: Send>(exec: Exec, parts: Vec<T>, f: impl Fn(T) + Sync) {
+    if parts.len() <= 1 {
+        return parts.into_iter().for_each(f);
+    }
+    let f = &f;
+    match (exec, ComputeTaskPool::try_get()) {
+        (Exec::Pool, Some(pool)) => {
+            pool.scope(|s| {
+                for p in parts {
+                    s.spawn(async move { f(p) });
+                }
+            });
+        }
+        _ => std::thread::scope(|s| {
+            let mut parts = parts.into_iter();
+            let first = parts.next();
+            for p in parts {
+                s.spawn(move || f(p));
+            }
+            if let Some(p) = first {
+                f(p);
+            }
+        }),
+    }
+}
+
+/// `buf` (`stride` values per step) cut at the chunk boundaries.
+fn split_ref<'a>(buf: &'a [f32], ranges: &[Range<usize>], stride: usize) -> Vec<&'a [f32]> {
+    ranges
+        .iter()
+        .map(|r| &buf[r.start * stride..r.end * stride])
+        .collect()
+}
+
+/// `buf` (`stride` values per step) cut at the chunk boundaries, mutably.
+fn split_mut<'a>(
+    mut buf: &'a mut [f32],
+    ranges: &[Range<usize>],
+    stride: usize,
+) -> Vec<&'a mut [f32]> {
+    let mut out = Vec::with_capacity(ranges.len());
+    for r in ranges {
+        let (part, rest) = std::mem::take(&mut buf).split_at_mut(r.len() * stride);
+        out.push(part);
+        buf = rest;
+    }
+    out
+}
+
+/// The buffers of `n` steps, per step: windows, upper latents, lower latents.
+fn strides(windows: &[f32], upper: &[f32], lower: &[f32], n: usize) -> (usize, usize, usize) {
+    (windows.len() / n, upper.len() / n, lower.len() / n)
+}
+
+/// The three sampling and decoding stages of `n` steps (all in one pass per chunk), returning
+/// the decoder's outputs `(n, 132)`: what the async task runs.
+fn infer_chunked(
+    model: &sage_model::Engine,
+    ranges: &[Range<usize>],
+    windows: &[f32],
+    upper: &mut [f32],
+    lower: &mut [f32],
+    wss: &mut Vec<Workspace>,
+) -> Vec<f32> {
+    let n = ranges.last().map_or(0, |r| r.end);
+    let mut unrefined = vec![0.0; n * 132];
+    if n == 0 {
+        return unrefined;
+    }
+    let (sw, su, sl) = strides(windows, upper, lower, n);
+    if wss.len() < ranges.len() {
+        wss.resize_with(ranges.len(), Workspace::default);
+    }
+    let parts: Vec<_> = split_ref(windows, ranges, sw)
+        .into_iter()
+        .zip(split_mut(upper, ranges, su))
+        .zip(split_mut(lower, ranges, sl))
+        .zip(split_mut(&mut unrefined, ranges, 132))
+        .zip(wss.iter_mut())
+        .collect();
+    run_parts(Exec::Threads, parts, |((((w, u), l), out), ws)| {
+        let k = out.len() / 132;
+        model.sample_upper(w, k, u, ws);
+        model.sample_lower(w, k, u, l, ws);
+        out.copy_from_slice(&model.decode_last(w, k, u, l, ws));
+    });
+    unrefined
+}
 
 /// Runs a model stage on this frame's steps (if there are any), on the engine they were
-/// prepared for, timing it.
+/// prepared for, split into chunks (with a workspace each), timing it.
 fn model_stage(
     mut batch: ResMut<StepBatch>,
-    f: impl FnOnce(&sage_model::Engine, &mut StepBatch, usize),
+    settings: &SageSettings,
+    f: impl FnOnce(&sage_model::Engine, &mut StepBatch, &[Range<usize>]),
 ) {
     let (Some(engine), n) = (batch.engine.clone(), batch.jobs.len()) else {
         return;
@@ -16,28 +144,80 @@ fn model_stage(
         return;
     }
     let start = Instant::now();
-    f(&engine, &mut batch, n);
+    let ranges = chunk_ranges(settings.model_threads, n);
+    if batch.wss.len() < ranges.len() {
+        batch.wss.resize_with(ranges.len(), Workspace::default);
+    }
+    f(&engine, &mut batch, &ranges);
     batch.model_time(start);
 }
 
+/// One chunk of the batch as a stage sees it.
+struct Part<'a> {
+    /// Steps in the chunk.
+    n: usize,
+    windows: &'a [f32],
+    upper: &'a mut [f32],
+    lower: &'a mut [f32],
+    unrefined: &'a mut [f32],
+    ws: &'a mut Workspace,
+}
+
+/// Runs `f` on every chunk of the batch, in parallel: the chunks' slices of every buffer, each
+/// with its own workspace.
+fn for_each_part(b: &mut StepBatch, r: &[Range<usize>], f: impl Fn(Part) + Sync) {
+    let n = b.jobs.len();
+    let StepBatch {
+        windows,
+        upper,
+        lower,
+        unrefined,
+        wss,
+        ..
+    } = b;
+    let (sw, su, sl) = strides(windows, upper, lower, n);
+    unrefined.resize(n * 132, 0.0);
+    let parts: Vec<Part> = split_ref(windows, r, sw)
+        .into_iter()
+        .zip(split_mut(upper, r, su))
+        .zip(split_mut(lower, r, sl))
+        .zip(split_mut(unrefined, r, 132))
+        .zip(wss.iter_mut())
+        .map(|((((windows, upper), lower), unrefined), ws)| Part {
+            n: unrefined.len() / 132,
+            windows,
+            upper,
+            lower,
+            unrefined,
+            ws,
+        })
+        .collect();
+    run_parts(exec_for(r.len()), parts, f);
+}
+
 /// Stage 2: upper-body latent diffusion of every prepared step.
-pub(crate) fn upper(batch: ResMut<StepBatch>) {
-    model_stage(batch, |m, b, n| {
-        m.sample_upper(&b.windows, n, &mut b.upper, &mut b.ws)
+pub(crate) fn upper(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
+    model_stage(batch, &settings, |m, b, r| {
+        for_each_part(b, r, |p| m.sample_upper(p.windows, p.n, p.upper, p.ws));
     });
 }
 
 /// Stage 3: lower-body latent diffusion, conditioned on the upper latents.
-pub(crate) fn lower(batch: ResMut<StepBatch>) {
-    model_stage(batch, |m, b, n| {
-        m.sample_lower(&b.windows, n, &b.upper, &mut b.lower, &mut b.ws)
+pub(crate) fn lower(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
+    model_stage(batch, &settings, |m, b, r| {
+        for_each_part(b, r, |p| {
+            m.sample_lower(p.windows, p.n, p.upper, p.lower, p.ws)
+        });
     });
 }
 
 /// Stage 4: the full-body decoder.
-pub(crate) fn decode(batch: ResMut<StepBatch>) {
-    model_stage(batch, |m, b, n| {
-        b.unrefined = m.decode_last(&b.windows, n, &b.upper, &b.lower, &mut b.ws);
+pub(crate) fn decode(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
+    model_stage(batch, &settings, |m, b, r| {
+        for_each_part(b, r, |p| {
+            let out = m.decode_last(p.windows, p.n, p.upper, p.lower, p.ws);
+            p.unrefined.copy_from_slice(&out);
+        });
     });
 }
 
@@ -80,15 +260,19 @@ fn refine_rounds(
 }
 
 /// Stage 5: the refiner, round by round (an avatar's steps of this frame in order), each round
-/// batching every avatar.
-pub(crate) fn refine(batch: ResMut<StepBatch>, mut avatars: Query<(Entity, &mut AvatarRuntime)>) {
-    model_stage(batch, |m, b, _| {
+/// batching every avatar, on one thread (a GRU step is ~2 % of a model step's work).
+pub(crate) fn refine(
+    batch: ResMut<StepBatch>,
+    settings: Res<SageSettings>,
+    mut avatars: Query<(Entity, &mut AvatarRuntime)>,
+) {
+    model_stage(batch, &settings, |m, b, _| {
         let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
         let mut states: HashMap<Entity, &mut StreamState> = rts
             .iter_mut()
             .filter_map(|(e, rt)| Some((*e, rt.stream.as_mut()?)))
             .collect();
-        b.refined = refine_rounds(m, &mut b.ws, &b.jobs, &b.unrefined, &mut states);
+        b.refined = refine_rounds(m, &mut b.wss[0], &b.jobs, &b.unrefined, &mut states);
     });
 }
 
@@ -103,14 +287,14 @@ pub(crate) struct StepResult {
     /// Refiner states after the task, per avatar, with the stream generation they belong to.
     refiner: Vec<(Entity, u64, Option<RefinerState>)>,
     seconds: f64,
-    ws: Workspace,
+    wss: Vec<Workspace>,
 }
 
 /// The inference task in flight (async mode) and a spare workspace.
 #[derive(Resource, Default)]
 pub(crate) struct InFlight {
     task: Option<Task<StepResult>>,
-    ws: Option<Workspace>,
+    wss: Option<Vec<Workspace>>,
 }
 
 /// Async mode, in [`crate::SageSystems::Upper`]: collects the previous frame's task (waiting for
@@ -118,6 +302,7 @@ pub(crate) struct InFlight {
 /// the `AsyncComputeTaskPool`: all four model stages in one task, one frame of latency.
 pub(crate) fn run_async(
     mut batch: ResMut<StepBatch>,
+    settings: Res<SageSettings>,
     mut inflight: ResMut<InFlight>,
     mut avatars: Query<(Entity, &mut AvatarRuntime)>,
 ) {
@@ -148,17 +333,15 @@ pub(crate) fn run_async(
                 states.insert(j.avatar, (rt.generation, s.clone()));
             }
         }
-        let mut ws = inflight.ws.take().unwrap_or_default();
+        let mut wss = inflight.wss.take().unwrap_or_default();
+        let ranges = chunk_ranges(settings.model_threads, jobs.len());
         inflight.task = Some(AsyncComputeTaskPool::get().spawn(async move {
             let t = Instant::now();
-            let n = jobs.len();
-            model.sample_upper(&windows, n, &mut up, &mut ws);
-            model.sample_lower(&windows, n, &up, &mut lo, &mut ws);
-            let unrefined = model.decode_last(&windows, n, &up, &lo, &mut ws);
+            let unrefined = infer_chunked(&model, &ranges, &windows, &mut up, &mut lo, &mut wss);
             let refined = {
                 let mut refs: HashMap<Entity, &mut StreamState> =
                     states.iter_mut().map(|(e, (_, s))| (*e, s)).collect();
-                refine_rounds(&model, &mut ws, &jobs, &unrefined, &mut refs)
+                refine_rounds(&model, &mut wss[0], &jobs, &unrefined, &mut refs)
             };
             let refiner = states
                 .into_iter()
@@ -170,7 +353,7 @@ pub(crate) fn run_async(
                 refined,
                 refiner,
                 seconds: t.elapsed().as_secs_f64(),
-                ws,
+                wss,
             }
         }));
     }
@@ -181,7 +364,7 @@ pub(crate) fn run_async(
             b.unrefined = p.unrefined;
             b.refined = p.refined;
             b.model_seconds(p.seconds);
-            inflight.ws.get_or_insert(p.ws);
+            inflight.wss.get_or_insert(p.wss);
         }
         None => b.jobs.clear(),
     }
