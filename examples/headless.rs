@@ -6,6 +6,7 @@
 //! cargo run --release --example headless -- --fast            # as fast as possible
 //! cargo run --release --example headless -- --fast --avatars 16
 //! cargo run --release --example headless -- --fast --avatars 16 --model-threads 1   # one core
+//! cargo run --release --example headless -- --fast --avatars 16 --far 12   # 4 at 60 Hz, 12 at 30
 //! cargo run --release --example headless -- --soak 3600        # one simulated hour, 4 avatars
 //! ```
 //!
@@ -58,6 +59,10 @@ struct Args {
     /// Run the model on the AsyncComputeTaskPool (one frame behind) instead of inline.
     #[arg(long)]
     async_inference: bool,
+    /// Level of detail: the last N avatars run the model at 30 Hz (`SageAvatar::model_every`
+    /// 2), the others at 60 Hz.
+    #[arg(long, default_value_t = 0)]
+    far: usize,
     /// Chunks each frame's model steps split into, run on the ComputeTaskPool (0: as many as it
     /// runs; 1: one thread). Poses are the same for any value.
     #[arg(long, default_value_t = 0)]
@@ -177,6 +182,7 @@ fn main() -> anyhow::Result<()> {
                     SageAvatar::default()
                         .with_seed(10 + i as u64)
                         .with_head_height(HeadHeight::Model)
+                        .with_model_every(if i + args.far >= args.avatars { 2 } else { 1 })
                         .with_solve(if args.no_solve {
                             sage_avatar::solve::SolveSettings::off()
                         } else {

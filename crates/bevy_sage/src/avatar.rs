@@ -94,6 +94,13 @@ pub struct SageAvatar {
     /// jump ([`crate::TeleportDetected`]). Default 0.5 m (30 m/s at 60 Hz, far beyond a head's
     /// motion); `f32::INFINITY` turns it off.
     pub teleport_distance: f32,
+    /// Level of detail: the model runs on every `model_every`-th tick of the plugin's rate (1,
+    /// the default: every tick, 60 Hz; 2: 30 Hz, for avatars far from the camera), so the model's
+    /// cost for this avatar falls by that factor. The input window still slides every tick (the
+    /// model sees its training rate), so a change at run time needs no restart; the pose between
+    /// model steps is interpolated, and the display delay eases (at most 10 % of each frame)
+    /// from one step to `model_every` steps, so the shown pose never jumps back in time.
+    pub model_every: u32,
 }
 
 /// The per-hand tracking-loss policy: the body keeps going on the head and the other hand.
@@ -189,6 +196,7 @@ impl Default for SageAvatar {
             },
             missing_joints: [false; NUM_JOINTS],
             teleport_distance: 0.5,
+            model_every: 1,
         }
     }
 }
@@ -208,6 +216,13 @@ impl SageAvatar {
         self.head_height = h;
         self
     }
+    /// Runs the model on every `n`-th tick only (level of detail; see
+    /// [`SageAvatar::model_every`]).
+    pub fn with_model_every(mut self, n: u32) -> Self {
+        self.model_every = n.max(1);
+        self
+    }
+
     /// Turns interpolation between model steps on or off.
     pub fn with_interpolation(mut self, on: bool) -> Self {
         self.interpolate = on;
@@ -411,6 +426,10 @@ pub struct AvatarRuntime {
     /// the resource): another one restarts the stream.
     #[reflect(ignore)]
     pub(crate) engine: Option<u64>,
+    /// How far behind the frame the interpolated pose is shown (seconds) and the frame time it
+    /// was last set at: eases toward `model_every` model steps.
+    #[reflect(ignore)]
+    pub(crate) display_delay: Option<(f64, f64)>,
 }
 
 impl AvatarRuntime {

@@ -100,7 +100,8 @@ pub(crate) fn apply(
                     continue;
                 };
                 let mut pose = if a.interpolate {
-                    interpolate(&rt.history, now - dt).unwrap_or(last)
+                    let delay = display_delay(&mut rt, now, dt * f64::from(a.model_every.max(1)));
+                    interpolate(&rt.history, now - delay).unwrap_or(last)
                 } else {
                     last
                 };
@@ -186,4 +187,57 @@ pub(crate) fn apply(
         }
     }
     batch.plugin_time(start);
+}
+
+/// The display delay for this frame: `target` (one model step of the avatar's rate), reached
+/// by steps of at most 10 % of the time since the last frame, so the shown time `now − delay`
+/// keeps moving forward while the avatar's [`SageAvatar::model_every`] changes.
+fn display_delay(rt: &mut AvatarRuntime, now: f64, target: f64) -> f64 {
+    let delay = match rt.display_delay {
+        Some((d, last)) => {
+            let step = 0.1 * (now - last).max(0.0);
+            d + (target - d).clamp(-step, step)
+        }
+        None => target,
+    };
+    rt.display_delay = Some((delay, now));
+    delay
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shown time `now − delay` moves forward every frame, by 90–110 % of the frame time,
+    /// while the target delay switches between one and two model steps (and back), at frame
+    /// rates from 30 to 144 Hz.
+    #[test]
+    fn the_shown_time_keeps_moving_forward_while_the_delay_changes() {
+        let dt = 1.0 / 60.0;
+        for hz in [30.0, 60.0, 90.0, 144.0] {
+            let mut rt = AvatarRuntime::default();
+            let frame = 1.0 / hz;
+            let mut last_shown: Option<f64> = None;
+            for f in 0..400 {
+                let now = f as f64 * frame;
+                let target = if (100..250).contains(&f) {
+                    2.0 * dt
+                } else {
+                    dt
+                };
+                let shown = now - display_delay(&mut rt, now, target);
+                if let Some(prev) = last_shown {
+                    let advance = (shown - prev) / frame;
+                    assert!(
+                        (0.9 - 1e-9..=1.1 + 1e-9).contains(&advance),
+                        "{hz} Hz, frame {f}: {advance}"
+                    );
+                }
+                last_shown = Some(shown);
+            }
+            // and it settles on the target
+            let settled = rt.display_delay.unwrap().0;
+            assert!((settled - dt).abs() < 1e-12, "{hz} Hz: {settled}");
+        }
+    }
 }

@@ -363,6 +363,9 @@ pub(crate) fn gather(
             if n < skip {
                 continue; // a hitch: the window slides, the model does not run
             }
+            if !tick.is_multiple_of(u64::from(settings_a.model_every.max(1))) {
+                continue; // level of detail: the window slides, the model runs every n-th tick
+            }
             batch.add(
                 Job {
                     avatar,

@@ -1,0 +1,121 @@
+//! Level of detail per avatar (`SageAvatar::model_every`): the model runs on every n-th tick,
+//! the window still slides every tick, and changing it at run time moves the shown pose on
+//! smoothly (the display delay eases; the shown time never stands still or jumps).
+
+use bevy::prelude::*;
+use sage_avatar::plugin::{AvatarJoint, AvatarRuntime, BodyPose, PoseSource, SageAvatar};
+
+mod common;
+
+/// What a frame shows (the joint transforms, by joint) and the newest model step behind it.
+struct Frame {
+    shown: [Quat; 22],
+    step: BodyPose,
+    steps: u64,
+}
+
+/// The angle between two rotations (radians), well conditioned for small angles
+/// (`Quat::angle_between` goes through `acos` and cannot tell angles under ~1e-3 apart).
+fn angle(p: Quat, q: Quat) -> f32 {
+    2.0 * (p.inverse() * q).xyz().length().min(1.0).asin()
+}
+
+/// Largest joint rotation change between two shown poses (radians).
+fn change(a: &Frame, b: &Frame) -> f32 {
+    a.shown
+        .iter()
+        .zip(&b.shown)
+        .map(|(p, q)| angle(*p, *q))
+        .fold(0.0, f32::max)
+}
+
+/// The legs' joints (hips, knees, ankles, feet): shown as the model's interpolated pose, which
+/// the display pass (hands and head at this frame's trackers) does not touch.
+const LEGS: [usize; 8] = [1, 2, 4, 5, 7, 8, 10, 11];
+
+/// Largest change of the legs' rotations between two shown poses (radians).
+fn legs_change(a: &Frame, b: &Frame) -> f32 {
+    LEGS.iter()
+        .map(|&j| angle(a.shown[j], b.shown[j]))
+        .fold(0.0, f32::max)
+}
+
+/// Runs `frames` frames at 60 Hz with `model_every` set per frame by `every`.
+fn run(frames: usize, every: impl Fn(usize) -> u32) -> Vec<Frame> {
+    let mut app = common::app(60.0);
+    let avatar = common::spawn_played_avatar(&mut app, "12_01");
+    let mut out = Vec::new();
+    for f in 0..frames {
+        app.world_mut()
+            .get_mut::<SageAvatar>(avatar)
+            .unwrap()
+            .model_every = every(f);
+        app.update();
+        let w = app.world_mut();
+        let mut shown = [Quat::IDENTITY; 22];
+        for (j, tf) in w.query::<(&AvatarJoint, &Transform)>().iter(w) {
+            if j.avatar == avatar {
+                shown[j.joint.index()] = tf.rotation;
+            }
+        }
+        out.push(Frame {
+            shown,
+            step: w.get::<BodyPose>(avatar).unwrap().clone(),
+            steps: w.get::<AvatarRuntime>(avatar).unwrap().steps(),
+        });
+    }
+    out
+}
+
+#[test]
+fn a_far_avatar_steps_at_half_rate_and_switching_moves_on_smoothly() {
+    // 60 Hz for 1.5 s, 30 Hz for 2 s, 60 Hz again for 1.5 s
+    let every = |f: usize| if (90..210).contains(&f) { 2 } else { 1 };
+    let lod = run(300, every);
+    let steps = |from: usize, to: usize| lod[to].steps - lod[from].steps;
+    // the model's cost: one step per tick at 60 Hz, one per two ticks at 30 Hz
+    assert!(
+        (58..=62).contains(&steps(20, 80)),
+        "60 Hz: {}",
+        steps(20, 80)
+    );
+    assert!(
+        (28..=32).contains(&steps(140, 200)),
+        "30 Hz: {}",
+        steps(140, 200)
+    );
+    assert!(
+        (58..=62).contains(&steps(230, 290)),
+        "60 Hz again: {}",
+        steps(230, 290)
+    );
+    for (f, fr) in lod.iter().enumerate().skip(30) {
+        assert_eq!(fr.step.source, PoseSource::Estimated, "frame {f}");
+        assert!(fr.shown.iter().all(|q| q.is_finite()), "frame {f}");
+    }
+    // the legs (the model's interpolated pose) move every frame, across both switches: the
+    // shown time never stands still (what an instant change of the display delay from one
+    // step to two would do)
+    for (f, w) in lod.windows(2).enumerate().skip(30) {
+        let c = legs_change(&w[0], &w[1]);
+        assert!(
+            c > 1e-6,
+            "frame {}: the shown legs stood still ({c})",
+            f + 1
+        );
+    }
+    let changes: Vec<f32> = lod.windows(2).map(|w| change(&w[0], &w[1])).collect();
+    // and it never leaps: no frame's change is more than twice the largest of the same clip
+    // shown at a constant 60 Hz (a jump of the shown time by two steps would be)
+    let reference = run(300, |_| 1);
+    let ref_max = reference
+        .windows(2)
+        .skip(30)
+        .map(|w| change(&w[0], &w[1]))
+        .fold(0.0, f32::max);
+    let worst = changes[30..].iter().copied().fold(0.0, f32::max);
+    assert!(
+        worst <= 2.0 * ref_max,
+        "largest change {worst} rad against {ref_max} at a constant rate"
+    );
+}
