@@ -9,10 +9,12 @@ use bevy::tasks::ComputeTaskPool;
 use std::ops::Range;
 
 /// The chunks `n` steps split into: `model_threads`, or when it is 0 the machine's cores
-/// (`available_parallelism`); one step per chunk at least.
+/// (`available_parallelism`, asked once: on Linux it reads the cgroup quota files, too slow for
+/// three stages a frame); one step per chunk at least.
 pub(crate) fn chunk_ranges(model_threads: usize, n: usize) -> Vec<Range<usize>> {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     let threads = match model_threads {
-        0 => std::thread::available_parallelism().map_or(1, |c| c.get()),
+        0 => *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |c| c.get())),
         t => t,
     };
     sage_model::split_ranges(n, threads)
