@@ -6,6 +6,7 @@
 //! a map file), and [`CharacterRig`] binds them: the reference pose from the inverse bind
 //! matrices, facing, T- or A-pose, proportions as an SMPL-topology [`sage_body::Skeleton`] for
 //! the solve stage, and the retarget of every pose onto every joint (see [`rig`]).
+//! [`export`] writes a clip onto the character as a glTF animation.
 //!
 //! Bevy-free: the `bevy_sage` plugin uses it to drive characters a game has loaded.
 
@@ -13,6 +14,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod bones;
+pub mod export;
 pub mod rig;
 pub mod source;
 

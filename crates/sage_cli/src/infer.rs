@@ -1,6 +1,7 @@
 //! `sage infer`: run the model on a tracker recording and write the motion as BVH (SMPL-22, any
-//! DCC tool or `sage data prepare` reads it), or on a features file and write the raw outputs as
-//! `.npy` (for cross-checks with other implementations).
+//! DCC tool or `sage data prepare` reads it) or as a glTF animation on a character (`.glb`: the
+//! mannequin or any humanoid glTF / VRM, retargeted as the plugin does), or on a features file
+//! and write the raw outputs as `.npy` (for cross-checks with other implementations).
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -25,10 +26,18 @@ pub struct InferArgs {
     #[arg(long)]
     pub features: Option<PathBuf>,
     /// Output: with `--recording` a `.bvh` (the SMPL mean skeleton, 60 fps, placed so the head
-    /// joint is on the head tracker); with `--features` a `.npy` `(N, 132)` float32 of the
-    /// refined 6D rotations (root 6, joints 1–21).
+    /// joint is on the head tracker) or a `.glb` (the `--character` file with the motion added
+    /// as an animation); with `--features` a `.npy` `(N, 132)` float32 of the refined 6D
+    /// rotations (root 6, joints 1–21).
     #[arg(long)]
     pub out: PathBuf,
+    /// The character a `.glb` output animates (`.glb` / `.vrm`, any humanoid rig the plugin
+    /// drives).
+    #[arg(long, default_value = "assets/mannequin/wooden_mannequin.glb")]
+    pub character: PathBuf,
+    /// A bone map for `--character` (TOML, as `SageCharacter::with_bone_map`).
+    #[arg(long)]
+    pub bone_map: Option<PathBuf>,
     /// Also write the decoder's output before the refiner here.
     #[arg(long)]
     pub out_unrefined: Option<PathBuf>,
@@ -114,9 +123,12 @@ pub fn run(a: InferArgs) -> Result<()> {
         let engine = std::sync::Arc::new(sage_model::Engine::load(&a.weights)?);
         let clip = estimate_recording(engine, &rec, a.seed, &name)?;
         let ext = a.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if ext.eq_ignore_ascii_case("glb") {
+            return write_glb(&a, &clip);
+        }
         if !ext.eq_ignore_ascii_case("bvh") {
             bail!(
-                "{}: with --recording the output is a .bvh file",
+                "{}: with --recording the output is a .bvh or .glb file",
                 a.out.display()
             );
         }
@@ -161,6 +173,46 @@ pub fn run(a: InferArgs) -> Result<()> {
     Ok(())
 }
 
+/// The motion as a glTF animation on `--character`.
+fn write_glb(a: &InferArgs, clip: &sage_motion::clip::Clip) -> Result<()> {
+    let file = std::fs::read(&a.character).with_context(|| {
+        format!(
+            "reading the character {} (run from the project folder for the mannequin, or pass \
+             --character)",
+            a.character.display()
+        )
+    })?;
+    let map = match &a.bone_map {
+        Some(p) => Some(sage_character::BoneMapFile::from_path(p)?),
+        None => None,
+    };
+    // the animation is named after the recording (`12_01`), not its path
+    let name = a
+        .recording
+        .as_ref()
+        .and_then(|r| r.file_stem())
+        .map(|s| s.to_string_lossy().into_owned());
+    let opts = sage_character::export::AnimationOptions {
+        name,
+        ..Default::default()
+    };
+    let out = sage_character::export::animation_glb(&file, map.as_ref(), clip, &opts)
+        .with_context(|| format!("{}: cannot animate it", a.character.display()))?;
+    std::fs::write(&a.out, &out.bytes).with_context(|| format!("writing {}", a.out.display()))?;
+    println!(
+        "{} frames at 60 fps ({:.1} s) on {} ({} rotation and {} translation channels, motion \
+         scaled {:.3}) → {}",
+        out.frames,
+        out.frames as f64 / 60.0,
+        a.character.display(),
+        out.rotation_channels,
+        out.translation_channels,
+        out.scale,
+        a.out.display()
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,6 +238,8 @@ mod tests {
             recording: Some(rec_path.clone()),
             features: None,
             out: out.clone(),
+            character: asset("mannequin/wooden_mannequin.glb"),
+            bone_map: None,
             out_unrefined: None,
             zero_noise: false,
             seed: 10,
@@ -235,6 +289,8 @@ mod tests {
             recording: Some(rec_path),
             features: None,
             out: dir.path().join("x.npy"),
+            character: asset("mannequin/wooden_mannequin.glb"),
+            bone_map: None,
             out_unrefined: None,
             zero_noise: false,
             seed: 10,
@@ -242,5 +298,97 @@ mod tests {
         })
         .unwrap_err();
         assert!(e.to_string().contains(".bvh"), "{e}");
+    }
+
+    /// `sage infer --recording R --out x.glb`: the mannequin file with one more animation, a
+    /// key per 60 Hz frame, the keys the retarget of the inferred motion, the body upright
+    /// (head over pelvis, feet down to the floor); a missing character is a clear error.
+    #[test]
+    fn inferred_motion_exports_as_glb_on_the_mannequin() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("12_01.glb");
+        let weights = asset("models/sage-cpu64-v1.safetensors");
+        let rec_path = asset("recordings/12_01.sagerec");
+        let args = |out: PathBuf, character: PathBuf| InferArgs {
+            weights: weights.clone(),
+            recording: Some(rec_path.clone()),
+            features: None,
+            out,
+            character,
+            bone_map: None,
+            out_unrefined: None,
+            zero_noise: false,
+            seed: 10,
+            batch: 256,
+        };
+        let mannequin = asset("mannequin/wooden_mannequin.glb");
+        run(args(out.clone(), mannequin.clone())).unwrap();
+        let bytes = std::fs::read(&out).unwrap();
+        let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        let orig = gltf::Gltf::from_slice(&std::fs::read(&mannequin).unwrap()).unwrap();
+        assert_eq!(
+            g.document.animations().count(),
+            orig.document.animations().count() + 1
+        );
+        let anim = g.document.animations().last().unwrap();
+        assert_eq!(anim.name(), Some("12_01"));
+        let rec = sage_motion::recording::Recording::from_path(&rec_path).unwrap();
+        let frames = rec.tracker_frames(60.0).unwrap().len();
+        let blob = g.blob.clone().unwrap();
+        let times: Vec<f32> = anim
+            .channels()
+            .next()
+            .unwrap()
+            .reader(|_| Some(&blob))
+            .read_inputs()
+            .unwrap()
+            .collect();
+        assert_eq!(times.len(), frames);
+        assert!((times[frames - 1] - (frames - 1) as f32 / 60.0).abs() < 1e-4);
+        // the keys are the retarget of the inferred motion
+        let engine = std::sync::Arc::new(sage_model::Engine::load(&weights).unwrap());
+        let clip = estimate_recording(engine, &rec, 10, "12_01").unwrap();
+        let rig = sage_character::CharacterRig::from_path(&mannequin, None).unwrap();
+        let want =
+            sage_character::export::character_poses(&rig, &clip, &Default::default()).unwrap();
+        let pelvis = rig.map.bones[0].unwrap();
+        let node = rig.source.joints[pelvis].node;
+        let ch = anim
+            .channels()
+            .find(|c| {
+                c.target().node().index() == node
+                    && c.target().property() == gltf::animation::Property::Translation
+            })
+            .expect("the pelvis moves");
+        let gltf::animation::util::ReadOutputs::Translations(t) =
+            ch.reader(|_| Some(&blob)).read_outputs().unwrap()
+        else {
+            panic!("translations")
+        };
+        let mut worst = 0f32;
+        for (i, t) in t.enumerate() {
+            worst = worst.max(glam::Vec3::from_array(t).distance(want[i].translations[pelvis]));
+        }
+        assert!(worst < 1e-6, "{worst}");
+        // upright on every frame: the head joint well above the pelvis, the soles near the floor
+        let (head, up) = (
+            rig.map.bones[15].unwrap(),
+            rig.body_to_scene * glam::Vec3::Y,
+        );
+        let mut low = f32::INFINITY;
+        for (i, p) in want.iter().enumerate() {
+            let rise = (p.positions[head] - p.positions[pelvis]).dot(up);
+            assert!(
+                rise > 0.25 * rig.head_height,
+                "frame {i}: head {rise} above the pelvis"
+            );
+            low = low.min(rig.lowest_leg_point(p));
+        }
+        assert!(
+            low < rig.soles.ankle + 0.05,
+            "the feet never come near the floor: {low}"
+        );
+        let e = run(args(dir.path().join("y.glb"), dir.path().join("none.glb"))).unwrap_err();
+        assert!(format!("{e:#}").contains("--character"), "{e:#}");
     }
 }

@@ -38,7 +38,8 @@ enum Command {
     /// Estimator latency (batch 1) and throughput (many avatars). Set RAYON_NUM_THREADS=1 to
     /// measure the single-thread case a game would use.
     Bench(bench::BenchArgs),
-    /// Run the model on a features file.
+    /// Run the model on a tracker recording (motion out as BVH or a glTF animation on a
+    /// character) or on a features file (raw outputs as .npy).
     Infer(infer::InferArgs),
     /// Train a stage (or `all`).
     Train(train::TrainArgs),
