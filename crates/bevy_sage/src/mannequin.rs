@@ -1,4 +1,5 @@
-//! The wooden mannequin (`assets/mannequin/wooden_mannequin.glb`, Apache-2.0): its 54-joint rig
+//! The wooden mannequin (`crates/bevy_sage/mannequin/wooden_mannequin.glb`, Apache-2.0; embedded
+//! with the `mannequin` feature, see [`MANNEQUIN_PATH`]): its 54-joint rig
 //! and, with the `mannequin` feature, its skinned mesh bound to an avatar's joint entities.
 //!
 //! Joints 0–21 are the SMPL body joints (PHC names), 22–53 hands and fingers, which stay fixed
@@ -10,8 +11,13 @@
 use bevy::math::Vec3;
 use sage_body::{NUM_JOINTS, Skeleton};
 
-/// The mannequin's file inside an `assets/` folder.
-pub const MANNEQUIN_PATH: &str = "mannequin/wooden_mannequin.glb";
+/// The mannequin's asset path: compiled into the crate with the `mannequin` feature and served
+/// from Bevy's `embedded://` source, so a game needs no copy in its own `assets/` folder.
+pub const MANNEQUIN_PATH: &str = "embedded://bevy_sage/mannequin/wooden_mannequin.glb";
+
+/// The mannequin file's bytes (`crates/bevy_sage/mannequin/wooden_mannequin.glb`).
+#[cfg(feature = "mannequin")]
+pub const MANNEQUIN_GLB: &[u8] = include_bytes!("../mannequin/wooden_mannequin.glb");
 
 /// Joints of the mannequin's skin, in skin order: `(node name, parent, rest translation)`.
 /// Joint 0's translation is the pelvis's rest position above the floor (the feet touch y = 0).
