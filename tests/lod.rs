@@ -119,3 +119,55 @@ fn a_far_avatar_steps_at_half_rate_and_switching_moves_on_smoothly() {
         "largest change {worst} rad against {ref_max} at a constant rate"
     );
 }
+
+/// Avatars at the same reduced rate take turns: with six avatars at 30 Hz, every tick runs the
+/// model for about half of them (not six on even ticks and none on odd ones), and each still
+/// steps 30 times a second.
+#[test]
+fn far_avatars_take_turns() {
+    let mut app = common::app(60.0);
+    let avatars: Vec<Entity> = ["12_01", "05_09", "60_09", "12_01", "05_09", "60_09"]
+        .iter()
+        .map(|c| common::spawn_played_avatar(&mut app, c))
+        .collect();
+    for &a in &avatars {
+        app.world_mut()
+            .get_mut::<SageAvatar>(a)
+            .unwrap()
+            .model_every = 2;
+    }
+    let steps = |app: &App| -> Vec<u64> {
+        avatars
+            .iter()
+            .map(|&a| app.world().get::<AvatarRuntime>(a).unwrap().steps())
+            .collect()
+    };
+    for _ in 0..30 {
+        app.update(); // warm up: the window fills
+    }
+    let (start, mut before) = (steps(&app), steps(&app));
+    let mut per_tick = Vec::new();
+    for _ in 0..60 {
+        app.update();
+        let now = steps(&app);
+        per_tick.push(now.iter().zip(&before).filter(|(n, b)| n > b).count());
+        before = now;
+    }
+    println!("model steps per tick: {per_tick:?}");
+    let most = *per_tick.iter().max().unwrap();
+    assert!(
+        most <= avatars.len() / 2,
+        "the far avatars do not take turns: {per_tick:?}"
+    );
+    assert!(
+        per_tick.iter().all(|&n| n > 0),
+        "a tick with no step: {per_tick:?}"
+    );
+    for (a, (n, s)) in before.iter().zip(&start).enumerate() {
+        assert!(
+            (29..=31).contains(&(n - s)),
+            "avatar {a}: {} steps in a second",
+            n - s
+        );
+    }
+}

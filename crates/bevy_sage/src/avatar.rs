@@ -100,6 +100,8 @@ pub struct SageAvatar {
     /// model sees its training rate), so a change at run time needs no restart; the pose between
     /// model steps is interpolated, and the display delay eases (at most 10 % of each frame)
     /// from one step to `model_every` steps, so the shown pose never jumps back in time.
+    /// Avatars at the same rate take turns (each gets a tick offset, dealt round-robin as the
+    /// plugin first sees them), so a frame runs the model for about 1/n of them, not all or none.
     pub model_every: u32,
 }
 
@@ -376,6 +378,10 @@ pub(crate) struct TimedPose {
 pub struct AvatarRuntime {
     #[reflect(ignore)]
     pub(crate) stream: Option<StreamState>,
+    /// Level of detail: the tick offset at which this avatar steps when
+    /// [`SageAvatar::model_every`] > 1, dealt round-robin the first time the plugin sees it.
+    #[reflect(ignore)]
+    pub(crate) lod_phase: Option<u32>,
     /// Time of model step 0 of the current stream.
     #[reflect(ignore)]
     pub(crate) t0: Option<f64>,

@@ -70,6 +70,7 @@ pub(crate) fn gather(
     mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
     messages: GatherMessages,
     mut model_generation: Local<u64>,
+    mut next_lod_phase: Local<u32>,
 ) {
     let GatherContext {
         time,
@@ -363,8 +364,16 @@ pub(crate) fn gather(
             if n < skip {
                 continue; // a hitch: the window slides, the model does not run
             }
-            if !tick.is_multiple_of(u64::from(settings_a.model_every.max(1))) {
-                continue; // level of detail: the window slides, the model runs every n-th tick
+            // level of detail: the window slides, the model runs every n-th tick; avatars at the
+            // same rate take turns (a phase dealt round-robin), so a tick carries 1/n of them
+            let every = u64::from(settings_a.model_every.max(1));
+            let phase = *rt.lod_phase.get_or_insert_with(|| {
+                let p = *next_lod_phase;
+                *next_lod_phase = p.wrapping_add(1);
+                p
+            });
+            if !(tick + u64::from(phase)).is_multiple_of(every) {
+                continue;
             }
             batch.add(
                 Job {
