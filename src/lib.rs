@@ -10,6 +10,39 @@
 //! * [`model`] — the networks, the CPU inference engine, the streaming estimator, training;
 //! * [`solve`] — the solve stage: hands on the trackers, feet planted (IK, contacts, ground);
 //! * [`plugin`] (feature `plugin`, on by default) — the Bevy plugin.
+//!
+//! The README's app (compiled here; `tests/readme.rs` runs it on a recording under
+//! `MinimalPlugins` and checks the body it gives):
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use sage_avatar::prelude::*;
+//!
+//! fn setup(mut commands: Commands) {
+//!     let avatar = commands.spawn_sage_avatar(SageAvatar::default()).root;
+//!     for role in [TrackerRole::Head, TrackerRole::LeftHand, TrackerRole::RightHand] {
+//!         commands.spawn((
+//!             Transform::default(),
+//!             Tracker::new(role, avatar).with_kind(PoseKind::Device),
+//!         ));
+//!     }
+//! }
+//!
+//! /// After the plugin's last stage, every avatar's body for this frame.
+//! fn read_bodies(bodies: Query<&BodyPose>) {
+//!     for body in &bodies {
+//!         let _wrist = body.position(Joint::LeftWrist);
+//!     }
+//! }
+//!
+//! fn main() {
+//!     App::new()
+//!         .add_plugins((DefaultPlugins, SagePlugins))
+//!         .add_systems(Startup, setup)
+//!         .add_systems(Update, read_bodies.after(SageSystems::Apply))
+//!         .run();
+//! }
+//! ```
 
 pub use sage_body as body;
 pub use sage_character as character;

@@ -18,6 +18,22 @@
 //! Conventions (see the repository's `README.md`): metres, right-handed frames, the rest pose is a
 //! T-pose with identity local rotations, offsets are in SMPL's own Y-up body frame
 //! (+X = body's left, +Z = facing direction).
+//!
+//! ```
+//! use sage_body::{Joint, NUM_JOINTS, Skeleton, forward_kinematics, glam::{Quat, Vec3}};
+//! // the SMPL mean skeleton at rest, its pelvis 0.95 m above the floor: the head is above it
+//! let rig = Skeleton::smpl_mean();
+//! let rest = [Quat::IDENTITY; NUM_JOINTS];
+//! let fk = forward_kinematics(&rig, &rest, Vec3::new(0.0, 0.95, 0.0));
+//! let head = fk.positions[Joint::Head.index()];
+//! assert!(head.y > 1.4 && head.y < 1.6, "{head}");
+//! // bending the left elbow 90° moves the left wrist and nothing on the right
+//! let mut bent = rest;
+//! bent[Joint::LeftElbow.index()] = Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+//! let fk2 = forward_kinematics(&rig, &bent, Vec3::new(0.0, 0.95, 0.0));
+//! assert!(fk2.positions[Joint::LeftWrist.index()].distance(fk.positions[Joint::LeftWrist.index()]) > 0.1);
+//! assert_eq!(fk2.positions[Joint::RightWrist.index()], fk.positions[Joint::RightWrist.index()]);
+//! ```
 
 #![warn(missing_docs)]
 // Joint-indexed math (parents, offsets, per-joint arrays) reads better with explicit indices.

@@ -9,6 +9,31 @@
 //! [`nn`] holds the shared blocks, [`model`] puts them together, [`io`] reads and writes weight
 //! files, [`input`] shapes the sparse input and [`estimator`] runs inference. [`baseline`] is the
 //! AvatarPoser-style regression model the ablations compare against.
+//!
+//! Streaming inference, one tracker frame in and one body pose out (here the shipped weights in
+//! `bevy_sage/weights/`, on the SMPL rest pose's trackers):
+//!
+//! ```
+//! use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics, glam::{Quat, Vec3}};
+//! use sage_motion::features::TrackerFrame;
+//! let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../bevy_sage/weights/sage-cpu64-v1.safetensors");
+//! let engine = std::sync::Arc::new(sage_model::Engine::load(weights)?);
+//! let mut estimator = sage_model::Estimator::with_engine(engine, 10);
+//! // model frame (Z up): a T-pose standing at the origin, its trackers (head, wrists)
+//! let rest = [Quat::IDENTITY; NUM_JOINTS];
+//! let up = sage_body::bevy_to_model_rot(Quat::IDENTITY);
+//! let mut local = rest;
+//! local[0] = up;
+//! let fk = forward_kinematics(&Skeleton::smpl_mean(), &local, Vec3::new(0.0, 0.0, 0.95));
+//! let frame = TrackerFrame::from_fk(&fk);
+//! let mut pose = None;
+//! for _ in 0..30 {
+//!     pose = Some(estimator.push(&frame)?);
+//! }
+//! let pose = pose.unwrap();
+//! assert!(pose.local_rotations.iter().all(|q| q.is_finite()));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 #![warn(missing_docs)]
 // Index-heavy numeric kernels read better with explicit indices.
