@@ -7,7 +7,8 @@
 # (default 2, the faster for one job; two jobs of THREADS=1 side by side do 1.6× the work: docs/training.md); `--resume` everywhere, so rerunning continues where a stopped session
 # left off (within one machine: runs/ does not outlive it). RUNS="sage-b25 base-b100" picks runs;
 # mixsage-b100 / mixbase-b100 train with the stated mix `--mix cmu=1,bandai2=1`.
-# SCALE (default 1) is --max-data-scale: 1 trains every size for exactly the shipped schedule's
+# SCALE (default 1) is --max-data-scale (a SCALE other than 1 writes runs/scale-<run>-x<SCALE> and
+# docs/data-scaling/<run>-x<SCALE>*): 1 trains every size for exactly the shipped schedule's
 # steps (equal compute, about 1.5-1.75 h per run on one thread, so two runs fit beside each other
 # in one session and the CMU-only points are the shipped v1 and runs/baseline); 4 lets the
 # schedule grow with the data (up to 7 h per run).
@@ -20,6 +21,8 @@ main() {
   local runs=${RUNS:-"base-b100 sage-b100 base-b25 sage-b25 base-b50 sage-b50"} r out f
   for r in $runs; do
     out=runs/scale-$r
+    # a longer schedule is a different run: its own folder, so --resume never mixes the two
+    [ "${SCALE:-1}" != 1 ] && out=$out-x$SCALE
     f=${r#*-b}
     f=$(python3 -c "print($f / 100)")
     echo "=== $r: start $(date)"
@@ -37,9 +40,10 @@ main() {
       nodis-*) $S train all --preset cpu-64 --no-disentanglement $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
     esac
     echo "=== $r: trained $(date)"
-    mkdir -p docs/data-scaling/$r && cp $out/*.png docs/data-scaling/$r/   # loss curves
-    evals $out docs/data-scaling/$r
-    case $r in base-* | mixbase-*) ;; *) norefiner $out docs/data-scaling/$r ;; esac
+    local doc=docs/data-scaling/${out#runs/scale-}
+    mkdir -p $doc && cp $out/*.png $doc/   # loss curves
+    evals $out $doc
+    case $r in base-* | mixbase-*) ;; *) norefiner $out $doc ;; esac
   done
   [ -n "$NO_CMU_ONLY" ] && return 0
   evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0

@@ -8,11 +8,11 @@
 //! ([`CharacterRig::skeleton`], missing SMPL joints shared as in the plugin), the pelvis path
 //! scaled by the leg lengths and raised or lowered so the character's feet are as far above
 //! the floor as the clip's (a foot down in the clip, at its 5th-percentile height, is a sole on
-//! the floor), the soles never below the floor (y = 0). The animation has a rotation channel for every skin joint and a
-//! translation channel for every joint whose translation
-//! moves (the pelvis, a stretched limb, a detached IK foot); keys at the clip's frame rate,
-//! linear interpolation, quaternions sign-continuous from key to key so no player spins the
-//! long way round.
+//! the floor), the soles never below the floor (y = 0). The animation has a rotation channel for
+//! every skin joint and a translation channel for every joint whose translation moves (the
+//! pelvis, a stretched limb, a detached IK foot); keys at the clip's frame rate, linear
+//! interpolation, quaternions sign-continuous from key to key so no player spins the long way
+//! round.
 //!
 //! The file's meshes, skins, materials and earlier animations are kept as they are; the new
 //! data is appended to its binary chunk. The written file is parsed and validated again before
