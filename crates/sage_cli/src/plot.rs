@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSansMono.ttf");
+static FONT: &[u8] = include_bytes!("../fonts/DejaVuSansMono.ttf");
 
 /// Registers the embedded font as "sans-serif" (once).
 pub fn init_font() {
