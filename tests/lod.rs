@@ -120,25 +120,28 @@ fn a_far_avatar_steps_at_half_rate_and_switching_moves_on_smoothly() {
     );
 }
 
-/// Avatars at the same reduced rate take turns: with six avatars at 30 Hz, every tick runs the
-/// model for about half of them (not six on even ticks and none on odd ones), and each still
-/// steps 30 times a second.
-#[test]
-fn far_avatars_take_turns() {
+/// Spawns one played avatar per `(clip, model_every)`, warms the window up (30 ticks), then
+/// runs one second at 60 Hz. Returns, for the avatars at `model_every = 2`, how many of them ran
+/// the model on each tick, and each one's model steps in that second.
+fn far_steps_per_tick(spawn: &[(&str, u32)]) -> (Vec<usize>, Vec<u64>) {
     let mut app = common::app(60.0);
-    let avatars: Vec<Entity> = ["12_01", "05_09", "60_09", "12_01", "05_09", "60_09"]
+    let avatars: Vec<(Entity, u32)> = spawn
         .iter()
-        .map(|c| common::spawn_played_avatar(&mut app, c))
+        .map(|&(c, every)| (common::spawn_played_avatar(&mut app, c), every))
         .collect();
-    for &a in &avatars {
+    for &(a, every) in &avatars {
         app.world_mut()
             .get_mut::<SageAvatar>(a)
             .unwrap()
-            .model_every = 2;
+            .model_every = every;
     }
+    let far: Vec<Entity> = avatars
+        .iter()
+        .filter(|(_, e)| *e == 2)
+        .map(|(a, _)| *a)
+        .collect();
     let steps = |app: &App| -> Vec<u64> {
-        avatars
-            .iter()
+        far.iter()
             .map(|&a| app.world().get::<AvatarRuntime>(a).unwrap().steps())
             .collect()
     };
@@ -153,21 +156,55 @@ fn far_avatars_take_turns() {
         per_tick.push(now.iter().zip(&before).filter(|(n, b)| n > b).count());
         before = now;
     }
-    println!("model steps per tick: {per_tick:?}");
+    let per_second = before.iter().zip(&start).map(|(n, s)| n - s).collect();
+    (per_tick, per_second)
+}
+
+/// Asserts that the far avatars (half rate) split evenly over the ticks and each still steps
+/// 30 times a second.
+fn assert_turns(far: usize, per_tick: &[usize], per_second: &[u64]) {
+    println!("far avatars' model steps per tick: {per_tick:?}");
     let most = *per_tick.iter().max().unwrap();
     assert!(
-        most <= avatars.len() / 2,
+        most <= far / 2,
         "the far avatars do not take turns: {per_tick:?}"
     );
     assert!(
         per_tick.iter().all(|&n| n > 0),
         "a tick with no step: {per_tick:?}"
     );
-    for (a, (n, s)) in before.iter().zip(&start).enumerate() {
+    for (a, n) in per_second.iter().enumerate() {
         assert!(
-            (29..=31).contains(&(n - s)),
-            "avatar {a}: {} steps in a second",
-            n - s
+            (29..=31).contains(n),
+            "far avatar {a}: {n} steps in a second"
         );
     }
+}
+
+/// Avatars at the same reduced rate take turns: with six avatars at 30 Hz, every tick runs the
+/// model for about half of them (not six on even ticks and none on odd ones), and each still
+/// steps 30 times a second.
+#[test]
+fn far_avatars_take_turns() {
+    let clips = ["12_01", "05_09", "60_09", "12_01", "05_09", "60_09"];
+    let spawn: Vec<(&str, u32)> = clips.iter().map(|&c| (c, 2)).collect();
+    let (per_tick, per_second) = far_steps_per_tick(&spawn);
+    assert_turns(6, &per_tick, &per_second);
+}
+
+/// The turns are dealt among the avatars at the same rate: near and far avatars spawned
+/// alternately (a lobby in join order) still spread the far ones over both ticks. Dealt over
+/// all avatars, every far one would get an odd turn and all four would step on the same tick.
+#[test]
+fn far_avatars_take_turns_whatever_the_spawn_order() {
+    let clips = [
+        "12_01", "05_09", "60_09", "12_01", "05_09", "60_09", "12_01", "05_09",
+    ];
+    let spawn: Vec<(&str, u32)> = clips
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| (c, if i % 2 == 1 { 2 } else { 1 }))
+        .collect();
+    let (per_tick, per_second) = far_steps_per_tick(&spawn);
+    assert_turns(4, &per_tick, &per_second);
 }

@@ -378,10 +378,11 @@ pub(crate) struct TimedPose {
 pub struct AvatarRuntime {
     #[reflect(ignore)]
     pub(crate) stream: Option<StreamState>,
-    /// Level of detail: the tick offset at which this avatar steps when
-    /// [`SageAvatar::model_every`] > 1, dealt round-robin the first time the plugin sees it.
+    /// Level of detail: `(model_every, offset)`, the tick offset at which this avatar steps when
+    /// [`SageAvatar::model_every`] > 1, dealt round-robin among the avatars at the same rate the
+    /// first time the plugin sees it at that rate.
     #[reflect(ignore)]
-    pub(crate) lod_phase: Option<u32>,
+    pub(crate) lod_phase: Option<(u32, u32)>,
     /// Time of model step 0 of the current stream.
     #[reflect(ignore)]
     pub(crate) t0: Option<f64>,

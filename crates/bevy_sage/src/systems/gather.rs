@@ -70,7 +70,7 @@ pub(crate) fn gather(
     mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
     messages: GatherMessages,
     mut model_generation: Local<u64>,
-    mut next_lod_phase: Local<u32>,
+    mut next_lod_phase: Local<HashMap<u32, u32>>,
 ) {
     let GatherContext {
         time,
@@ -366,14 +366,23 @@ pub(crate) fn gather(
             }
             // level of detail: the window slides, the model runs every n-th tick; avatars at the
             // same rate take turns (a phase dealt round-robin), so a tick carries 1/n of them
-            let every = u64::from(settings_a.model_every.max(1));
-            let phase = *rt.lod_phase.get_or_insert_with(|| {
-                let p = *next_lod_phase;
-                *next_lod_phase = p.wrapping_add(1);
-                p
-            });
-            if !(tick + u64::from(phase)).is_multiple_of(every) {
-                continue;
+            // the phases are dealt per rate (an avatar's turn among those at its rate), and dealt
+            // again when its rate changes, so near and far avatars spawned in any order spread
+            let every = settings_a.model_every.max(1);
+            if every > 1 {
+                let phase = match rt.lod_phase {
+                    Some((e, p)) if e == every => p,
+                    _ => {
+                        let next = next_lod_phase.entry(every).or_insert(0);
+                        let p = *next % every;
+                        *next = next.wrapping_add(1);
+                        rt.lod_phase = Some((every, p));
+                        p
+                    }
+                };
+                if !(tick + u64::from(phase)).is_multiple_of(u64::from(every)) {
+                    continue;
+                }
             }
             batch.add(
                 Job {
