@@ -61,6 +61,16 @@ impl Default for TrackerOffset {
     }
 }
 
+/// A recording's or a calibration file's offset pose (position = translation) as an offset.
+impl From<sage_motion::recording::Pose> for TrackerOffset {
+    fn from(p: sage_motion::recording::Pose) -> Self {
+        Self {
+            translation: p.position,
+            rotation: p.rotation,
+        }
+    }
+}
+
 impl TrackerOffset {
     /// No offset: the pose is already the joint's frame (recordings made from mocap).
     pub const IDENTITY: Self = Self {
@@ -73,11 +83,7 @@ impl TrackerOffset {
     /// the eyes ([`sage_motion::recording::openxr_offset`] documents the frames). Override per
     /// user or headset if needed.
     pub fn openxr_view() -> Self {
-        let o = sage_motion::recording::openxr_offset(0);
-        Self {
-            translation: o.position,
-            rotation: o.rotation,
-        }
+        sage_motion::recording::openxr_offset(0).into()
     }
 
     /// Default OpenXR grip → SMPL wrist joint for `role`'s hand (identity for the head). The
@@ -89,11 +95,7 @@ impl TrackerOffset {
         if role == TrackerRole::Head {
             return Self::IDENTITY;
         }
-        let o = sage_motion::recording::openxr_offset(role.index());
-        Self {
-            translation: o.position,
-            rotation: o.rotation,
-        }
+        sage_motion::recording::openxr_offset(role.index()).into()
     }
 
     /// The documented default for a pose kind and role: identity for joint poses, the OpenXR

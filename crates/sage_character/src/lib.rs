@@ -9,6 +9,31 @@
 //! [`export`] writes a clip onto the character as a glTF animation.
 //!
 //! Bevy-free: the `bevy_sage` plugin uses it to drive characters a game has loaded.
+//!
+//! ```
+//! use sage_body::{Joint, NUM_JOINTS, glam::{Quat, Vec3}};
+//! use sage_character::CharacterRig;
+//! // the repository's wooden mannequin; any humanoid glTF or VRM binds the same way
+//! let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../bevy_sage/mannequin/wooden_mannequin.glb");
+//! let rig = CharacterRig::from_path(file, None)?;
+//! let bone = |j: Joint| rig.map.bones[j.index()].expect("a humanoid bone");
+//! // an SMPL pose (global rotations in the body frame: Y up, +X the body's left, +Z forward),
+//! // the T-pose with the left forearm bent forward
+//! let mut global = [Quat::IDENTITY; NUM_JOINTS];
+//! let bend = Quat::from_rotation_y(-std::f32::consts::FRAC_PI_2); // +X → +Z
+//! global[Joint::LeftElbow.index()] = bend;
+//! global[Joint::LeftWrist.index()] = bend;
+//! let pose = rig.pose(&global, Vec3::ZERO, None);
+//! // the character's own bones (scene space) follow: the left forearm points forward, the right
+//! // one still to the body's right, whatever axis the file faces
+//! let to_body = rig.body_to_scene.inverse();
+//! let forearm = |e: Joint, w: Joint| {
+//!     (to_body * (pose.positions[bone(w)] - pose.positions[bone(e)])).normalize()
+//! };
+//! assert!(forearm(Joint::LeftElbow, Joint::LeftWrist).dot(Vec3::Z) > 0.99);
+//! assert!(forearm(Joint::RightElbow, Joint::RightWrist).dot(-Vec3::X) > 0.99);
+//! # Ok::<(), sage_character::BindError>(())
+//! ```
 
 #![warn(missing_docs)]
 #![allow(clippy::needless_range_loop)]

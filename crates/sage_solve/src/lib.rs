@@ -21,6 +21,45 @@
 //! the pelvis's global rotation in that frame, as `sage_body::forward_kinematics` takes them.
 //! The Bevy plugin runs it on every model step of every avatar (`SageSystems::Solve`), and
 //! `sage eval --solve` runs the same code on the evaluation clips.
+//!
+//! ```
+//! use glam::{Quat, Vec3};
+//! use sage_body::{Joint, NUM_JOINTS, Skeleton, forward_kinematics, ground::FlatGround};
+//! use sage_solve::{FootClearance, JointTarget, SolveInput, SolveSettings, Solver};
+//! // a model pose: the SMPL mean skeleton in its rest T-pose, its pelvis placed 0.8 m up, which
+//! // puts the feet through the floor; the left controller 15 cm nearer the body than its wrist,
+//! // and 10 cm lower and in front
+//! let rig = Skeleton::smpl_mean();
+//! let (local, pelvis) = ([Quat::IDENTITY; NUM_JOINTS], Vec3::new(0.0, 0.8, 0.0));
+//! let model = forward_kinematics(&rig, &local, pelvis);
+//! let wrist = Joint::LeftWrist.index();
+//! let target = model.positions[wrist] + Vec3::new(-0.15, -0.1, 0.1);
+//! let input = SolveInput {
+//!     skeleton: &rig,
+//!     scale: 1.0,
+//!     local,
+//!     pelvis,
+//!     head: None,
+//!     wrists: [
+//!         Some(JointTarget { position: target, rotation: Quat::IDENTITY, weight: 1.0 }),
+//!         None,
+//!     ],
+//!     feet: FootClearance { toe: 0.03, ankle: 0.07 },
+//!     dt: 1.0 / 60.0,
+//! };
+//! let solved = Solver::new().solve(&input, &FlatGround::default(), &SolveSettings::default());
+//! // the tracked hand is on its controller; the untracked one keeps the model's pose
+//! let miss = solved.positions[wrist].distance(target);
+//! assert!(miss < 1e-3, "{miss} m");
+//! let right = Joint::RightWrist.index();
+//! assert!(solved.positions[right].distance(model.positions[right]) < 1e-4);
+//! // and no foot joint is below its clearance above the floor
+//! for (j, clearance) in [(Joint::LeftAnkle, 0.07), (Joint::RightAnkle, 0.07),
+//!                        (Joint::LeftFoot, 0.03), (Joint::RightFoot, 0.03)] {
+//!     assert!(model.positions[j.index()].y < clearance, "the model's {j:?} is through the floor");
+//!     assert!(solved.positions[j.index()].y >= clearance - 1e-4, "{j:?}");
+//! }
+//! ```
 
 #![warn(missing_docs)]
 #![allow(clippy::needless_range_loop)]
