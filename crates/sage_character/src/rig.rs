@@ -7,7 +7,10 @@
 //! its SMPL child's joint in the direction the SMPL mean skeleton's T-pose does; bones below
 //! follow. A T-pose needs almost no swing, an A-pose turns the arms up (the angle is reported).
 //! Mapped ends with nothing to aim at (the head, the toes) keep their bind orientation: the
-//! file's head looks ahead and its feet are flat, as SMPL's are at rest.
+//! file's head looks ahead and its feet are flat, as SMPL's are at rest. A pelvis bone that
+//! points more than [`PELVIS_MAX_SWING`] away from SMPL's pelvis → spine direction (laid out
+//! unlike SMPL's, e.g. above its spine) keeps its bind orientation too
+//! ([`CharacterRig::pelvis_kept`]).
 //!
 //! **Facing.** Up is from the soles to the head, left from the right hip and shoulder to the
 //! left ones, forward is left × up; `body_to_scene` turns the SMPL body frame (Y up, +X left,
@@ -145,6 +148,12 @@ pub struct CharacterRig {
     pub weights_need_normalising: bool,
     /// SMPL joints with no bone of their own (placed on the joint below them).
     pub missing: [bool; NUM_JOINTS],
+    /// The pelvis bone kept its bind orientation instead of being aimed at the spine: in the
+    /// bind pose it points more than [`PELVIS_MAX_SWING`] away from SMPL's pelvis → spine
+    /// direction (a bone layout unlike SMPL's, e.g. RobotExpressive's `Body` above its first
+    /// spine bone), so aiming it would turn the mesh it carries over. Its rotation still
+    /// follows the SMPL pelvis's.
+    pub pelvis_kept: bool,
     ref_rot: Vec<Quat>,
     ref_pos: Vec<Vec3>,
     drivers: Vec<Driver>,
@@ -156,6 +165,11 @@ pub struct CharacterRig {
     /// SMPL parent's bone).
     anchors: Vec<Option<usize>>,
 }
+
+/// The largest swing (degrees) that aims the pelvis bone at the spine in the reference pose;
+/// beyond it the bone keeps its bind orientation ([`CharacterRig::pelvis_kept`]). Ordinary
+/// characters' pelvis → spine bones lie within 25° of SMPL's.
+pub const PELVIS_MAX_SWING: f32 = 60.0;
 
 /// The SMPL child each joint is aimed at in the reference pose.
 const AIM: [Option<usize>; NUM_JOINTS] = [
@@ -414,6 +428,7 @@ impl CharacterRig {
         let mut ref_rot = bind_rot.clone();
         let mut ref_pos = bind_pos.clone();
         let down = w * Vec3::NEG_Y;
+        let mut pelvis_kept = false;
         for &k in &order {
             if matches!(drivers[k], Driver::Static) {
                 continue;
@@ -440,7 +455,14 @@ impl CharacterRig {
                 };
                 if let Some(tip) = tip {
                     let cur = delta * (tip - bind_pos[k]);
-                    if cur.length() > 1e-6 * head_height {
+                    // the body stands upright in its bind pose, so a pelvis bone pointing far
+                    // from SMPL's pelvis → spine direction is a different bone layout, not a
+                    // different pose (RobotExpressive's `Body` lies above its spine `Hips`):
+                    // swinging it would turn the torso mesh it carries over
+                    let layout = k == body
+                        && cur.normalize_or_zero().dot(dir) < PELVIS_MAX_SWING.to_radians().cos();
+                    pelvis_kept |= layout;
+                    if cur.length() > 1e-6 * head_height && !layout {
                         let s = Quat::from_rotation_arc(cur.normalize(), dir);
                         ref_rot[k] = (s * ref_rot[k]).normalize();
                     }
@@ -521,6 +543,7 @@ impl CharacterRig {
             head_height,
             weights_need_normalising,
             missing,
+            pelvis_kept,
             ref_rot,
             ref_pos,
             drivers,

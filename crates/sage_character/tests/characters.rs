@@ -32,11 +32,12 @@ fn checked_pairs(rig: &CharacterRig) -> Vec<(usize, usize)> {
         .filter_map(|c| {
             let p = PARENTS[c]?;
             // the direct SMPL bone, both ends the character's own bones; the pelvis has three
-            // children, only the spine is aimed
-            let aimed = !matches!(
+            // children, only the spine is aimed, and not when its bone layout is unlike SMPL's
+            let unaimed = matches!(
                 (p, c),
                 (0, 1) | (0, 2) | (9, 13) | (9, 14) | (7, 10) | (8, 11)
-            );
+            ) || (p == 0 && rig.pelvis_kept);
+            let aimed = !unaimed;
             (aimed && rig.map.bones[p].is_some() && rig.map.bones[c].is_some()).then_some((p, c))
         })
         .collect()
@@ -208,6 +209,46 @@ fn kaykit_mannequin() {
     );
     assert!(rig.missing[12] && rig.missing[13] && rig.missing[14]);
     assert!(rig.arm_angle.abs() < 5.0);
+}
+
+/// The mesh the pelvis bone carries (the vertices skinned mostly to it) hangs from the pelvis
+/// joint the way it does in the bind pose when the character takes SMPL's rest pose: the
+/// hips and, for RobotExpressive, the whole torso stay the right way up. Before the pelvis was
+/// kept for layouts unlike SMPL's, the robot's torso centroid turned 120° about its pelvis.
+#[test]
+fn the_pelvis_mesh_stays_the_right_way_up() {
+    for name in ["robot", "kaykit", "male", "vrm", "mannequin"] {
+        let rig = CharacterRig::from_path(character(name), None).unwrap();
+        let k = rig.map.bones[0].unwrap();
+        let on_pelvis: Vec<Vec3> = rig
+            .source
+            .vertices
+            .iter()
+            .filter(|v| v.joint == k)
+            .map(|v| v.position)
+            .collect();
+        if on_pelvis.is_empty() {
+            println!("{name}: no vertex on the pelvis bone");
+            continue;
+        }
+        let pose = rig.pose(&[Quat::IDENTITY; NUM_JOINTS], Vec3::ZERO, None);
+        let bind = rig.source.joints[k].bind;
+        let posed =
+            glam::Affine3A::from_rotation_translation(pose.global_rotations[k], pose.positions[k])
+                * glam::Affine3A::from_scale(Vec3::splat(bind.matrix3.x_axis.length()))
+                * bind.inverse();
+        let centre = on_pelvis.iter().copied().sum::<Vec3>() / on_pelvis.len() as f32;
+        let before = centre - Vec3::from(bind.translation);
+        let after = posed.transform_point3(centre) - pose.positions[k];
+        let deg = before.angle_between(after).to_degrees();
+        println!(
+            "{name}: {} vertices on the pelvis bone, their centre turned {deg:.1}° about it (pelvis kept: {})",
+            on_pelvis.len(),
+            rig.pelvis_kept
+        );
+        assert!(deg < 30.0, "{name}: the pelvis mesh turned {deg:.1}°");
+        assert_eq!(rig.pelvis_kept, name == "robot", "{name}");
+    }
 }
 
 #[test]
