@@ -69,6 +69,8 @@ fn main() -> AppExit {
     ))
     .insert_resource(Orbit {
         distance: args.distance,
+        // the pelvis's own height, not a person's chest: a character of any size stays framed
+        follow_height: true,
         ..default()
     })
     .add_systems(
@@ -91,7 +93,6 @@ fn main() -> AppExit {
             spawn_when_loaded,
             follow_pelvis,
             common::orbit_camera,
-            aim_at_pelvis.after(common::orbit_camera),
             common::draw_grid,
         ),
     );
@@ -157,21 +158,6 @@ fn spawn_when_loaded(
         )
         .id();
     orbit.follow = Some(root);
-}
-
-/// The orbit camera looks at the pelvis's own height (a character of any size stays framed).
-fn aim_at_pelvis(
-    orbit: Res<Orbit>,
-    targets: Query<&GlobalTransform>,
-    mut camera: Query<&mut Transform, With<Camera3d>>,
-) {
-    let Some(p) = orbit.follow.and_then(|e| targets.get(e).ok()) else {
-        return;
-    };
-    let lift = Vec3::Y * (p.translation().y - orbit.target.y);
-    for mut tf in &mut camera {
-        tf.translation += lift;
-    }
 }
 
 /// Once the scene is in: the camera follows the skin's pelvis (a joint named like hips or

@@ -22,6 +22,9 @@ pub struct Orbit {
     pub distance: f32,
     pub target: Vec3,
     pub follow: Option<Entity>,
+    /// The target's height follows `follow` too (else it stays 1 m above the floor, a person's
+    /// chest): for characters of any size.
+    pub follow_height: bool,
     /// Set by the UI when the pointer is over a panel.
     pub blocked: bool,
 }
@@ -34,6 +37,7 @@ impl Default for Orbit {
             distance: 4.0,
             target: Vec3::new(0.0, 1.0, 0.0),
             follow: None,
+            follow_height: false,
             blocked: false,
         }
     }
@@ -109,7 +113,7 @@ pub fn orbit_camera(
     }
     if let Some(t) = orbit.follow.and_then(|e| targets.get(e).ok()) {
         let p = t.translation();
-        let want = Vec3::new(p.x, 1.0, p.z);
+        let want = Vec3::new(p.x, if orbit.follow_height { p.y } else { 1.0 }, p.z);
         let k = 1.0 - (-6.0 * time.delta_secs()).exp();
         orbit.target = orbit.target.lerp(want, k);
     }
