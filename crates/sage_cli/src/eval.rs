@@ -64,6 +64,11 @@ pub struct EvalArgs {
     /// The solve's foot-lock max drift (m; default: `LockParams::default()`).
     #[arg(long, requires = "solve")]
     pub solve_max_drift: Option<f32>,
+    /// The plugin's level of detail (`SageAvatar::model_every`): the model runs on every N-th
+    /// frame (the refiner too), the frames between interpolated; each step's noise is the one
+    /// the full-rate run gives that frame, so the difference is the rate alone.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=8))]
+    pub model_every: u32,
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -105,6 +110,7 @@ pub fn evaluate(
     refiner: bool,
     seed: u64,
     solve: Option<&SolveSettings>,
+    every: usize,
 ) -> Result<(Vec<(String, Metrics)>, Metrics)> {
     let s = Skeleton::smpl_mean();
     let spec = FloorSpec::CMU;
@@ -118,7 +124,7 @@ pub fn evaluate(
             tf = HeadsetModel::default().apply(&tf).0;
         }
         let f = SparseFeatures::from_trackers(&tf);
-        let poses = model.estimate_clip(&f, seed, 256, refiner)?;
+        let poses = model.estimate_clip_every(&f, seed, 256, refiner, every)?;
         let mut pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
         // pose i is of clip frame i + 1
         let trackers: Vec<_> = tf[1..]
@@ -221,13 +227,19 @@ pub fn run(a: EvalArgs) -> Result<()> {
         !a.no_refiner,
         a.seed,
         settings.as_ref(),
+        a.model_every as usize,
     )?;
     let label = format!(
-        "{} ({}, {} clips{}{}{})",
+        "{} ({}, {} clips{}{}{}{})",
         model.name(),
         a.split,
         per.len(),
         if a.noise { ", headset noise" } else { "" },
+        if a.model_every > 1 {
+            format!(", model every {} frames", a.model_every)
+        } else {
+            String::new()
+        },
         if a.solve {
             let mut l = if a.solve_without.is_empty() {
                 ", solved".to_string()

@@ -210,6 +210,31 @@ impl Engine {
         }
     }
 
+    /// [`Self::estimate_clip`] at one model step every `every` frames, the frames between
+    /// interpolated (the plugin's level of detail, offline: [`crate::lod`]). The regression
+    /// baseline has no refiner, so its steps are its full-rate estimates of those frames.
+    pub fn estimate_clip_every(
+        &self,
+        features: &SparseFeatures,
+        seed: u64,
+        batch: usize,
+        refiner: bool,
+        every: usize,
+    ) -> Result<Vec<PoseEstimate>> {
+        match self {
+            Self::Sage(m) => {
+                crate::lod::estimate_clip_every(m, features, seed, batch, refiner, every)
+            }
+            Self::Regression(m) => {
+                let all = crate::baseline::estimate_clip_regression(m, features, batch)?;
+                let steps: Vec<_> = crate::lod::model_frames(all.len(), every)
+                    .map(|i| (i, all[i].clone()))
+                    .collect();
+                Ok(crate::lod::interpolate_steps(&steps, all.len()))
+            }
+        }
+    }
+
     /// Advances many streams by one frame each in one batched pass (every stage above; as
     /// [`crate::estimator::step_batch`]). Non-finite input is refused, every stream unchanged.
     pub fn step_batch(

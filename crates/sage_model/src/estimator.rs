@@ -183,7 +183,7 @@ pub fn sample_latents(
     Ok(((upper * cfg.latent_scale[0] as f64)?, lower))
 }
 
-fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
+pub(crate) fn to_pose(refined: &[f32], unrefined: &[f32], yaw: f32) -> PoseEstimate {
     let mut local = [Quat::IDENTITY; NUM_JOINTS];
     for (j, q) in local.iter_mut().enumerate() {
         let r: [f32; 6] = refined[6 * j..6 * j + 6].try_into().expect("6 values");
@@ -559,7 +559,7 @@ fn clip_windows(
 }
 
 /// Decoder outputs `(N × 132)` and yaws of every window of a sequence, `batch` windows at a time.
-fn clip_outputs(
+pub(crate) fn clip_outputs(
     cfg: &crate::SageConfig,
     features: &SparseFeatures,
     seed: u64,

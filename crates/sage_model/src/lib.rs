@@ -49,6 +49,7 @@ pub mod fast;
 pub mod input;
 pub mod io;
 pub mod kernels;
+pub mod lod;
 pub mod model;
 pub mod nn;
 pub mod official;
