@@ -341,7 +341,7 @@ fn reference_times(model: &SageModel, n: usize, batches: &[usize]) -> Result<()>
             model
                 .refiner
                 .step(
-                    &candle_core::Tensor::from_vec(y, (b, 132), &model.device)?,
+                    &candle_core::Tensor::from_vec(y, (b, sage_model::POSE_DIM), &model.device)?,
                     &mut st,
                 )?
                 .to_vec2::<f32>()?;

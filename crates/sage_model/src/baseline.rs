@@ -12,6 +12,7 @@
 //! last frame. AvatarPoser itself feeds the window without positional encoding; ours adds it
 //! like every other transformer in this crate.
 
+use crate::POSE_DIM;
 use crate::config::{Canonicalization, StackConfig};
 use crate::estimator::PoseEstimate;
 use crate::nn::{Head, Linear, Stack, linear};
@@ -208,7 +209,7 @@ pub fn estimate_clip_regression<M: RegressionForward + ?Sized>(
         );
         let y = model.last_frames(&windows, b, &mut ws)?;
         for i in 0..b {
-            let p = &y[i * 132..(i + 1) * 132];
+            let p = &y[i * POSE_DIM..(i + 1) * POSE_DIM];
             out.push(crate::estimator::pose_from_output(p, p, yaws[i]));
         }
         start += b;
@@ -252,7 +253,7 @@ mod tests {
         let (m, _) = Regressor::random(&cfg, 3, &Device::Cpu).unwrap();
         let x = Tensor::ones((2, 20, 3, 18), DType::F32, &Device::Cpu).unwrap();
         let y = m.forward(&x, false).unwrap();
-        assert_eq!(y.dims(), &[2, 132]);
+        assert_eq!(y.dims(), &[2, POSE_DIM]);
         let (m2, _) = Regressor::random(&cfg, 3, &Device::Cpu).unwrap();
         let d = (y - m2.forward(&x, false).unwrap())
             .unwrap()

@@ -10,6 +10,7 @@
 //! feature frame `i`) is drawn from its own RNG seeded by `(seed, i)`, so streaming and batched
 //! inference see the same noise. (candle's CPU RNG cannot be seeded.)
 
+use crate::POSE_DIM;
 use crate::SageConfig;
 use crate::fast::{FastModel, Workspace};
 use crate::input::canonicalize;
@@ -272,7 +273,11 @@ pub fn refine_batch(
 ) -> Vec<f32> {
     let cfg = &model.config;
     let (b, hid, layers) = (states.len(), cfg.refiner.hidden, cfg.refiner.layers);
-    assert_eq!(unrefined.len(), b * 132, "one decoder output per stream");
+    assert_eq!(
+        unrefined.len(),
+        b * POSE_DIM,
+        "one decoder output per stream"
+    );
     let mut refined = unrefined.to_vec();
     let idx: Vec<usize> = (0..b).filter(|&i| states[i].use_refiner).collect();
     if idx.is_empty() {
@@ -280,7 +285,7 @@ pub fn refine_batch(
     }
     let x: Vec<f32> = idx
         .iter()
-        .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
+        .flat_map(|&i| unrefined[i * POSE_DIM..(i + 1) * POSE_DIM].iter().copied())
         .collect();
     let mut st: Vec<Vec<f32>> = (0..layers)
         .map(|l| {
@@ -294,7 +299,8 @@ pub fn refine_batch(
         .collect();
     let y = model.refine_step(&x, idx.len(), &mut st, ws);
     for (k, &i) in idx.iter().enumerate() {
-        refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
+        refined[i * POSE_DIM..(i + 1) * POSE_DIM]
+            .copy_from_slice(&y[k * POSE_DIM..(k + 1) * POSE_DIM]);
         states[i].refiner = Some(
             (0..layers)
                 .map(|l| st[l][k * hid..(k + 1) * hid].to_vec())
@@ -444,8 +450,8 @@ pub(crate) fn step_batch_with<M: Stages + ?Sized>(
     Ok((0..b)
         .map(|i| {
             to_pose(
-                &refined[i * 132..(i + 1) * 132],
-                &unrefined[i * 132..(i + 1) * 132],
+                &refined[i * POSE_DIM..(i + 1) * POSE_DIM],
+                &unrefined[i * POSE_DIM..(i + 1) * POSE_DIM],
                 yaws[i],
             )
         })
@@ -570,7 +576,7 @@ pub(crate) fn clip_outputs(
         candle_core::bail!("non-finite features");
     }
     let n = features.num_frames();
-    let mut unrefined = Vec::with_capacity(n * 132);
+    let mut unrefined = Vec::with_capacity(n * POSE_DIM);
     let mut yaws = Vec::with_capacity(n);
     let mut start = 0;
     while start < n {
@@ -587,8 +593,8 @@ fn poses(refined: &[f32], unrefined: &[f32], yaws: &[f32]) -> Vec<PoseEstimate> 
     (0..yaws.len())
         .map(|i| {
             to_pose(
-                &refined[i * 132..(i + 1) * 132],
-                &unrefined[i * 132..(i + 1) * 132],
+                &refined[i * POSE_DIM..(i + 1) * POSE_DIM],
+                &unrefined[i * POSE_DIM..(i + 1) * POSE_DIM],
                 yaws[i],
             )
         })
@@ -613,8 +619,13 @@ pub fn estimate_clip(
     if use_refiner {
         let mut st: Vec<Vec<f32>> = vec![vec![0.0; cfg.refiner.hidden]; cfg.refiner.layers];
         for i in 0..yaws.len() {
-            let y = model.refine_step(&unrefined[i * 132..(i + 1) * 132], 1, &mut st, &mut ws);
-            refined[i * 132..(i + 1) * 132].copy_from_slice(&y);
+            let y = model.refine_step(
+                &unrefined[i * POSE_DIM..(i + 1) * POSE_DIM],
+                1,
+                &mut st,
+                &mut ws,
+            );
+            refined[i * POSE_DIM..(i + 1) * POSE_DIM].copy_from_slice(&y);
         }
     }
     Ok(poses(&refined, &unrefined, &yaws))
@@ -634,7 +645,7 @@ pub fn estimate_clip_reference(
     })?;
     let n = yaws.len();
     let refined: Vec<f32> = if use_refiner && n > 0 {
-        let x = Tensor::from_vec(unrefined.clone(), (1, n, 132), &model.device)?;
+        let x = Tensor::from_vec(unrefined.clone(), (1, n, POSE_DIM), &model.device)?;
         model.refiner.forward_seq(&x)?.flatten_all()?.to_vec1()?
     } else {
         unrefined.clone()

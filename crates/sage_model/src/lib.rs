@@ -65,3 +65,7 @@ pub use engine::{Engine, split_ranges};
 pub use estimator::{Estimator, PoseEstimate, StreamState, estimate_clip, step_batch};
 pub use fast::FastModel;
 pub use model::SageModel;
+
+/// Values per frame of the model's pose output: the 6D rotations (`[c0 | c1]`) of the 22 joints,
+/// the root's first, `6 × 22 = 132` (the decoder's and the refiner's width, `PoseEstimate::rot6d`).
+pub const POSE_DIM: usize = 6 * sage_body::NUM_JOINTS;

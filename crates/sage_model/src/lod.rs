@@ -5,6 +5,7 @@
 //! same on a whole clip, with the noise of every model step the one the full-rate run gives the
 //! same frame (matched seeds), so the difference to [`crate::estimate_clip`] is the rate alone.
 
+use crate::POSE_DIM;
 use crate::estimator::{PoseEstimate, clip_outputs, to_pose};
 use crate::fast::{FastModel, Workspace};
 use candle_core::Result;
@@ -36,7 +37,7 @@ pub fn estimate_clip_every(
     let mut st: Vec<Vec<f32>> = vec![vec![0.0; cfg.refiner.hidden]; cfg.refiner.layers];
     let steps: Vec<(usize, PoseEstimate)> = model_frames(yaws.len(), every)
         .map(|i| {
-            let u = &unrefined[i * 132..(i + 1) * 132];
+            let u = &unrefined[i * POSE_DIM..(i + 1) * POSE_DIM];
             let r = if use_refiner {
                 model.refine_step(u, 1, &mut st, &mut ws)
             } else {

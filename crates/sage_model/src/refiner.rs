@@ -2,6 +2,7 @@
 //! `out = in + Linear(GRU(in))`, zero initial state. candle's GRU is one layer, so layers are
 //! stacked (`refine_net.l{k}.*_l0` here, `refine_net.*_l{k}` in the official checkpoint).
 
+use crate::POSE_DIM;
 use crate::config::SageConfig;
 use crate::nn::{Linear, linear};
 use candle_core::{Module, Result, Tensor};
@@ -29,7 +30,7 @@ impl Refiner {
         let r = &cfg.refiner;
         let layers = (0..r.layers)
             .map(|k| {
-                let input = if k == 0 { 132 } else { r.hidden };
+                let input = if k == 0 { POSE_DIM } else { r.hidden };
                 gru(
                     input,
                     r.hidden,
@@ -40,7 +41,7 @@ impl Refiner {
             .collect::<Result<_>>()?;
         Ok(Self {
             layers,
-            linear: linear(r.hidden, 132, vb.pp("linear"))?,
+            linear: linear(r.hidden, POSE_DIM, vb.pp("linear"))?,
             hidden: r.hidden,
         })
     }

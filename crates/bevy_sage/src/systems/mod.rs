@@ -34,6 +34,7 @@ use bevy::transform::helper::TransformHelper;
 use sage_body::{
     Joint, NUM_JOINTS, bevy_to_model_pos, bevy_to_model_rot, forward_kinematics, model_to_bevy_rot,
 };
+use sage_model::POSE_DIM;
 use sage_model::estimator::{PreparedStep, StreamState, pose_from_output};
 use sage_model::fast::Workspace;
 use sage_motion::features::TrackerFrame;

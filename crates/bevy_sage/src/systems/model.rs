@@ -108,7 +108,7 @@ fn infer_chunked(
     wss: &mut Vec<Workspace>,
 ) -> Vec<f32> {
     let n = ranges.last().map_or(0, |r| r.end);
-    let mut unrefined = vec![0.0; n * 132];
+    let mut unrefined = vec![0.0; n * POSE_DIM];
     if n == 0 {
         return unrefined;
     }
@@ -120,11 +120,11 @@ fn infer_chunked(
         .into_iter()
         .zip(split_mut(upper, ranges, su))
         .zip(split_mut(lower, ranges, sl))
-        .zip(split_mut(&mut unrefined, ranges, 132))
+        .zip(split_mut(&mut unrefined, ranges, POSE_DIM))
         .zip(wss.iter_mut())
         .collect();
     run_parts(Exec::Threads, parts, |((((w, u), l), out), ws)| {
-        let k = out.len() / 132;
+        let k = out.len() / POSE_DIM;
         model.sample_upper(w, k, u, ws);
         model.sample_lower(w, k, u, l, ws);
         out.copy_from_slice(&model.decode_last(w, k, u, l, ws));
@@ -178,15 +178,15 @@ fn for_each_part(b: &mut StepBatch, r: &[Range<usize>], f: impl Fn(Part) + Sync)
         ..
     } = b;
     let (sw, su, sl) = strides(windows, upper, lower, n);
-    unrefined.resize(n * 132, 0.0);
+    unrefined.resize(n * POSE_DIM, 0.0);
     let parts: Vec<Part> = split_ref(windows, r, sw)
         .into_iter()
         .zip(split_mut(upper, r, su))
         .zip(split_mut(lower, r, sl))
-        .zip(split_mut(unrefined, r, 132))
+        .zip(split_mut(unrefined, r, POSE_DIM))
         .zip(wss.iter_mut())
         .map(|((((windows, upper), lower), unrefined), ws)| Part {
-            n: unrefined.len() / 132,
+            n: unrefined.len() / POSE_DIM,
             windows,
             upper,
             lower,
@@ -251,11 +251,12 @@ fn refine_rounds(
         let mut st: Vec<&mut StreamState> = order.into_iter().map(|(_, s)| s).collect();
         let x: Vec<f32> = idx
             .iter()
-            .flat_map(|&i| unrefined[i * 132..(i + 1) * 132].iter().copied())
+            .flat_map(|&i| unrefined[i * POSE_DIM..(i + 1) * POSE_DIM].iter().copied())
             .collect();
         let y = model.refine_batch(ws, &mut st, &x);
         for (k, &i) in idx.iter().enumerate() {
-            refined[i * 132..(i + 1) * 132].copy_from_slice(&y[k * 132..(k + 1) * 132]);
+            refined[i * POSE_DIM..(i + 1) * POSE_DIM]
+                .copy_from_slice(&y[k * POSE_DIM..(k + 1) * POSE_DIM]);
         }
     }
     refined

@@ -18,13 +18,13 @@ pub(crate) fn solve(
             b.poses.push(None);
             continue;
         };
-        if b.refined.len() < (i + 1) * 132 || b.unrefined.len() < (i + 1) * 132 {
+        if b.refined.len() < (i + 1) * POSE_DIM || b.unrefined.len() < (i + 1) * POSE_DIM {
             b.poses.push(None);
             continue;
         }
         let est = pose_from_output(
-            &b.refined[i * 132..(i + 1) * 132],
-            &b.unrefined[i * 132..(i + 1) * 132],
+            &b.refined[i * POSE_DIM..(i + 1) * POSE_DIM],
+            &b.unrefined[i * POSE_DIM..(i + 1) * POSE_DIM],
             job.yaw,
         );
         let mut local = est.local_rotations;

@@ -2,6 +2,7 @@
 
 use super::Workspace;
 use super::nn::*;
+use crate::POSE_DIM;
 use crate::kernels::Mat;
 use candle_core::{Device, Result, Tensor};
 use sage_motion::features::FEATURE_DIM;
@@ -79,7 +80,7 @@ impl FastRegressor {
         layer_norm(&mut ws.tmp, w, 1e-5, Some((&self.ln_f.0, &self.ln_f.1)));
         ws.n.resize(batch * w, 0.0);
         linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
-        let mut out = vec![0.0; batch * 132];
+        let mut out = vec![0.0; batch * POSE_DIM];
         rotation_heads(&ws.n, batch, w, &self.root, &self.body, &mut out);
         out
     }

@@ -5,6 +5,7 @@ use super::Workspace;
 use super::decoder::Decoder;
 use super::diffusion::Diffusion;
 use super::refiner::Refiner;
+use crate::POSE_DIM;
 use crate::config::SageConfig;
 use candle_core::{Result, Tensor};
 use std::collections::HashMap;
@@ -113,7 +114,7 @@ impl FastModel {
         } else {
             std::borrow::Cow::Borrowed(&[][..])
         };
-        let mut out = vec![0.0; batch * 132];
+        let mut out = vec![0.0; batch * POSE_DIM];
         self.decoder
             .forward_last(windows, &up, &lo, batch, t, lat, ws, &mut out);
         out

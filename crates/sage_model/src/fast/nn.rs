@@ -4,6 +4,7 @@
 //! ([`crate::nn::Head`]), and the sparse-input encoder the diffusion models and the decoder share.
 
 use super::{Workspace, flops};
+use crate::POSE_DIM;
 use crate::kernels::{self, Mat};
 use candle_core::{Result, Tensor};
 use std::collections::HashMap;
@@ -327,7 +328,8 @@ pub(super) fn rotation_heads(
         let mut y = vec![0.0; batch * dim];
         linear(&hid, batch, w, &head[1].0, Some(&head[1].1), dim, &mut y);
         for b in 0..batch {
-            out[b * 132 + off..b * 132 + off + dim].copy_from_slice(&y[b * dim..(b + 1) * dim]);
+            out[b * POSE_DIM + off..b * POSE_DIM + off + dim]
+                .copy_from_slice(&y[b * dim..(b + 1) * dim]);
         }
     }
 }

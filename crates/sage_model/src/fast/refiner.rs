@@ -3,6 +3,7 @@
 
 use super::Workspace;
 use super::nn::*;
+use crate::POSE_DIM;
 use crate::config::SageConfig;
 use crate::kernels::{self, Mat};
 use candle_core::{Result, Tensor};
@@ -36,7 +37,7 @@ impl Refiner {
                     w_hh: get_mat(tensors, &format!("{p}weight_hh_l0"))?,
                     b_ih: get(tensors, &format!("{p}bias_ih_l0"))?,
                     b_hh: get(tensors, &format!("{p}bias_hh_l0"))?,
-                    input: if k == 0 { 132 } else { h },
+                    input: if k == 0 { POSE_DIM } else { h },
                 })
             })
             .collect::<Result<_>>()?;
@@ -92,14 +93,14 @@ impl Refiner {
             }
             input.clone_from(s);
         }
-        let mut out = vec![0.0; batch * 132];
+        let mut out = vec![0.0; batch * POSE_DIM];
         linear(
             &input,
             batch,
             h,
             &self.out_w,
             Some(&self.out_b),
-            132,
+            POSE_DIM,
             &mut out,
         );
         for (o, xi) in out.iter_mut().zip(x) {

@@ -5,6 +5,7 @@
 //! the velocities). Each window draws its own augmentation, so an epoch sees every clip many
 //! times in different variants, as the official `TRAIN_DATASET_REPEAT_TIMES` does with crops.
 
+use crate::POSE_DIM;
 use crate::config::Canonicalization;
 use crate::input::canonicalize;
 use candle_core::{Device, Result, Tensor};
@@ -258,7 +259,7 @@ impl WindowSampler {
         let feats = SparseFeatures::from_clip(&seg, &self.skeleton); // n − 1 frames
         let m = feats.num_frames();
         let mut windows = Vec::with_capacity(m * t * FEATURE_DIM);
-        let mut targets = Vec::with_capacity(m * 132);
+        let mut targets = Vec::with_capacity(m * POSE_DIM);
         for i in 0..m {
             let mut w: Vec<f32> = (0..t)
                 .flat_map(|k| feats.frame((i + k + 1).saturating_sub(t)).to_vec())

@@ -13,6 +13,7 @@ pub mod loss;
 pub mod optim;
 pub mod stages;
 
+use crate::POSE_DIM;
 use crate::config::SageConfig;
 use crate::model::SageModel;
 use candle_core::{DType, Device, Result, Tensor};
@@ -225,9 +226,9 @@ impl Trainer {
         let (loss, terms) = if self.stage == Stage::Refiner {
             let engine = self.engine.as_ref().expect("refiner stage has an engine");
             let (windows, target) = sampler.sequence(self.schedule.batch, seed);
-            let n = target.len() / 132;
+            let n = target.len() / POSE_DIM;
             let mut ws = crate::fast::Workspace::default();
-            let mut x = Vec::with_capacity(n * 132);
+            let mut x = Vec::with_capacity(n * POSE_DIM);
             let cfg = &self.model.config;
             let (half, lat) = (cfg.window / 2, cfg.latent_dim);
             for chunk in 0..n.div_ceil(64) {
@@ -250,9 +251,9 @@ impl Trainer {
                 x.extend(engine.infer_windows(w, b - a, &nu, &nl, &mut ws));
             }
             let dev = &self.model.device;
-            let xin = Tensor::from_vec(x, (1, n, 132), dev)?;
+            let xin = Tensor::from_vec(x, (1, n, POSE_DIM), dev)?;
             let pred = self.model.refiner.forward_seq(&xin)?.squeeze(0)?;
-            let tgt = Tensor::from_vec(target, (n, 132), dev)?;
+            let tgt = Tensor::from_vec(target, (n, POSE_DIM), dev)?;
             stages::refiner_loss(&pred, &tgt)?
         } else {
             let batch = sampler.batch(self.schedule.batch, seed, &self.model.device)?;
@@ -456,7 +457,7 @@ impl RegressionTrainer {
         let batch = sampler.batch(self.schedule.batch, seed, &Device::Cpu)?;
         let b = batch.sparse.dim(0)?;
         let pred = self.model.forward(&batch.sparse, true)?;
-        let target = stages::last_frame(&batch.rot6d)?.reshape((b, 132))?;
+        let target = stages::last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
         let (loss, terms) = stages::pose_loss(&pred, &target, &batch.pos_last)?;
         let missing = self.opt.backward_step(&loss)?;
         self.step += 1;

@@ -9,6 +9,7 @@
 use super::data::Batch;
 use super::fk::{fk_positions, identity6d};
 use super::loss::{mean_l2, smooth_l1};
+use crate::POSE_DIM;
 use crate::model::SageModel;
 use crate::vqvae::Part;
 use candle_core::{D, Device, IndexOp, Result, Tensor};
@@ -416,7 +417,7 @@ fn decoder_loss(
         .forward(&(up * su as f64)?, lo.as_ref(), &batch.sparse, true)?;
     let t = y.dim(1)?;
     let pred = y.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, 132)
-    let target = last_frame(&batch.rot6d)?.reshape((b, 132))?;
+    let target = last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
     pose_loss(&pred, &target, &batch.pos_last)
 }
 
