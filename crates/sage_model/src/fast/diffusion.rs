@@ -253,14 +253,9 @@ impl Diffusion {
     ) {
         let w = self.width;
         let part = |k: usize| &m[k * w..(k + 1) * w];
-        let norm = |buf: &mut [f32], sub: usize| {
-            layer_norm(buf, w, 1e-6, None);
-            let (sh, sc) = (part(3 * sub), part(3 * sub + 1));
-            for row in buf.chunks_exact_mut(w) {
-                for ((v, s), c) in row.iter_mut().zip(sh).zip(sc) {
-                    *v = *v * (1.0 + c) + s;
-                }
-            }
+        let norm = |src: &[f32], dst: &mut [f32], sub: usize| {
+            let modulation = (part(3 * sub), part(3 * sub + 1));
+            layer_norm_into(src, dst, w, 1e-6, None, Some(modulation));
         };
         let d = Dims {
             batch,

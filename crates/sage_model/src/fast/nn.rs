@@ -75,6 +75,62 @@ pub(super) fn layer_norm(x: &mut [f32], dim: usize, eps: f32, affine: Option<(&[
     }
 }
 
+/// [`layer_norm`] of `src` into `dst` (same length), then `dst = dst ⊙ (1 + scale) + shift` when
+/// `modulate` is given (the DiT's adaLN): one pass over each row instead of a copy, a norm and a
+/// modulation.
+pub(super) fn layer_norm_into(
+    src: &[f32],
+    dst: &mut [f32],
+    dim: usize,
+    eps: f32,
+    affine: Option<(&[f32], &[f32])>,
+    modulate: Option<(&[f32], &[f32])>,
+) {
+    for (row, out) in src.chunks_exact(dim).zip(dst.chunks_exact_mut(dim)) {
+        let mean = row.iter().sum::<f32>() / dim as f32;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / dim as f32;
+        let inv = 1.0 / (var + eps).sqrt();
+        match (affine, modulate) {
+            (Some((w, b)), None) => {
+                for (((o, v), wi), bi) in out.iter_mut().zip(row).zip(w).zip(b) {
+                    *o = (*v - mean) * inv * wi + bi;
+                }
+            }
+            (None, Some((shift, scale))) => {
+                for (((o, v), sh), sc) in out.iter_mut().zip(row).zip(shift).zip(scale) {
+                    *o = (*v - mean) * inv * (1.0 + sc) + sh;
+                }
+            }
+            (None, None) => {
+                for (o, v) in out.iter_mut().zip(row) {
+                    *o = (*v - mean) * inv;
+                }
+            }
+            (Some((w, b)), Some((shift, scale))) => {
+                for (i, (o, v)) in out.iter_mut().zip(row).enumerate() {
+                    *o = ((*v - mean) * inv * w[i] + b[i]) * (1.0 + scale[i]) + shift[i];
+                }
+            }
+        }
+    }
+}
+
+/// `a · b` with eight partial sums (vectorised by the compiler; the order differs from a
+/// sequential sum only in rounding).
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
 /// Self-attention over `batch` sequences of `len` tokens: `q, k, v` read from rows of `qkv`
 /// (row stride `stride`, at column offsets `oq, ok, ov`), result `(batch·len, width)`.
 #[allow(clippy::too_many_arguments)]
@@ -101,7 +157,7 @@ pub(super) fn attention(
                 let mut max = f32::NEG_INFINITY;
                 for j in 0..len {
                     let kj = &qkv[(b * len + j) * stride + ok + h * d..][..d];
-                    let s = qi.iter().zip(kj).map(|(a, c)| a * c).sum::<f32>() * scale;
+                    let s = dot(qi, kj) * scale;
                     scores[j] = s;
                     max = max.max(s);
                 }
@@ -243,13 +299,16 @@ pub(super) struct Dims {
     pub(super) mlp: usize,
 }
 
+/// `norm(src, dst, k)`: writes `src` normalised for sub-block `k` into `dst`.
+pub(super) type NormInto<'a> = &'a dyn Fn(&[f32], &mut [f32], usize);
+
 /// One pre-norm block on `ws.h` (`B·L × W`): `h += g1 ⊙ proj(attn(norm(h, 0)))`, then
-/// `h += g2 ⊙ fc2(act(fc1(norm(h, 1))))`. `norm(buf, k)` normalises (and for DiT modulates) a
+/// `h += g2 ⊙ fc2(act(fc1(norm(h, 1))))`. `norm(h, out, k)` writes `h` normalised (and for DiT modulated) into `out`, a
 /// copy of `h` for sub-block `k`; `gates` are the DiT gates (none for minGPT blocks).
 pub(super) fn transformer_block(
     b: &BlockWeights,
     d: Dims,
-    norm: &dyn Fn(&mut [f32], usize),
+    norm: NormInto,
     gates: Option<(&[f32], &[f32])>,
     act: fn(&mut [f32]),
     ws: &mut Workspace,
@@ -269,9 +328,8 @@ pub(super) fn transformer_block(
             }
         }
     };
-    ws.n.clear();
-    ws.n.extend_from_slice(&ws.h);
-    norm(&mut ws.n, 0);
+    ws.n.resize(n * w, 0.0);
+    norm(&ws.h, &mut ws.n, 0);
     ws.qkv.resize(n * 3 * w, 0.0);
     linear(&ws.n, n, w, &b.qkv_w, Some(&b.qkv_b), 3 * w, &mut ws.qkv);
     ws.att.resize(n * w, 0.0);
@@ -289,9 +347,8 @@ pub(super) fn transformer_block(
     ws.tmp.resize(n * w, 0.0);
     linear(&ws.att, n, w, &b.proj_w, Some(&b.proj_b), w, &mut ws.tmp);
     residual(&mut ws.h, &ws.tmp, gates.map(|g| g.0));
-    ws.n.clear();
-    ws.n.extend_from_slice(&ws.h);
-    norm(&mut ws.n, 1);
+    ws.n.resize(n * w, 0.0);
+    norm(&ws.h, &mut ws.n, 1);
     ws.mlp.resize(n * d.mlp, 0.0);
     linear(&ws.n, n, w, &b.fc1_w, Some(&b.fc1_b), d.mlp, &mut ws.mlp);
     act(&mut ws.mlp);
@@ -378,9 +435,9 @@ pub(super) fn gpt_blocks(
 /// Runs minGPT `blocks` on `ws.h` (`B·L × W`).
 pub(super) fn gpt_stack(blocks: &[GptBlock], d: Dims, ws: &mut Workspace) {
     for blk in blocks {
-        let norm = |buf: &mut [f32], sub: usize| {
+        let norm = |src: &[f32], dst: &mut [f32], sub: usize| {
             let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
-            layer_norm(buf, d.width, 1e-5, Some((lw, lb)));
+            layer_norm_into(src, dst, d.width, 1e-5, Some((lw, lb)), None);
         };
         transformer_block(&blk.w, d, &norm, None, kernels::gelu_erf_inplace, ws);
     }
