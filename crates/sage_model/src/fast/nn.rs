@@ -87,8 +87,8 @@ pub(super) fn layer_norm_into(
     modulate: Option<(&[f32], &[f32])>,
 ) {
     for (row, out) in src.chunks_exact(dim).zip(dst.chunks_exact_mut(dim)) {
-        let mean = row.iter().sum::<f32>() / dim as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / dim as f32;
+        let mean = sum8(row, |v| v) / dim as f32;
+        let var = sum8(row, |v| (v - mean) * (v - mean)) / dim as f32;
         let inv = 1.0 / (var + eps).sqrt();
         match (affine, modulate) {
             (Some((w, b)), None) => {
@@ -113,6 +113,21 @@ pub(super) fn layer_norm_into(
             }
         }
     }
+}
+
+/// `Σ f(x)` over `x` with eight partial sums (vectorised by the compiler; the order differs from
+/// a sequential sum only in rounding).
+#[inline]
+fn sum8(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let c = x.chunks_exact(8);
+    let tail: f32 = c.remainder().iter().map(|&v| f(v)).sum();
+    for ch in c {
+        for k in 0..8 {
+            acc[k] += f(ch[k]);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// `a · b` with eight partial sums (vectorised by the compiler; the order differs from a
