@@ -602,7 +602,8 @@ fn poses(refined: &[f32], unrefined: &[f32], yaws: &[f32]) -> Vec<PoseEstimate> 
 }
 
 /// Offline inference of a whole feature sequence: every window batched (`batch` at a time), then
-/// the refiner over the sequence. Equal to pushing the frames one by one with the same seed.
+/// the refiner over the sequence. Equal to pushing the frames one by one with the same seed
+/// (it is [`crate::lod::estimate_clip_every`] with a model step on every frame).
 pub fn estimate_clip(
     model: &FastModel,
     features: &SparseFeatures,
@@ -610,25 +611,7 @@ pub fn estimate_clip(
     batch: usize,
     use_refiner: bool,
 ) -> Result<Vec<PoseEstimate>> {
-    let cfg = &model.config;
-    let mut ws = Workspace::default();
-    let (unrefined, yaws) = clip_outputs(cfg, features, seed, batch, |w, b, nu, nl| {
-        Ok(model.infer_windows(w, b, nu, nl, &mut ws))
-    })?;
-    let mut refined = unrefined.clone();
-    if use_refiner {
-        let mut st: Vec<Vec<f32>> = vec![vec![0.0; cfg.refiner.hidden]; cfg.refiner.layers];
-        for i in 0..yaws.len() {
-            let y = model.refine_step(
-                &unrefined[i * POSE_DIM..(i + 1) * POSE_DIM],
-                1,
-                &mut st,
-                &mut ws,
-            );
-            refined[i * POSE_DIM..(i + 1) * POSE_DIM].copy_from_slice(&y);
-        }
-    }
-    Ok(poses(&refined, &unrefined, &yaws))
+    crate::lod::estimate_clip_every(model, features, seed, batch, use_refiner, 1)
 }
 
 /// [`estimate_clip`] on the candle modules (the reference path): for tests and for evaluating

@@ -92,19 +92,22 @@ mod tests {
             .map(|i| ((i * 37) % 101) as f32 * 0.01)
             .collect();
         let f = SparseFeatures { data };
-        let full = crate::estimate_clip(&model, &f, 7, 16, true).unwrap();
-        let one = estimate_clip_every(&model, &f, 7, 16, true, 1).unwrap();
+        // every = 1 is the full-rate estimate: what a stream pushed frame by frame gives
+        let full = estimate_clip_every(&model, &f, 7, 16, true, 1).unwrap();
         assert_eq!(full.len(), n);
-        for (f, (a, b)) in one.iter().zip(&full).enumerate() {
-            let d = a
+        let mut stream = crate::Estimator::new(std::sync::Arc::new(model.clone()), 7);
+        for (i, q) in full.iter().enumerate() {
+            let frame: [f32; 54] = f.frame(i).try_into().unwrap();
+            let p = stream.push_features(&frame).unwrap();
+            let d = p
                 .rot6d
                 .iter()
-                .zip(&b.rot6d)
+                .zip(&q.rot6d)
                 .map(|(x, y)| (x - y).abs())
                 .fold(0.0, f32::max);
             assert!(
-                d == 0.0,
-                "every = 1: frame {f} differs by {d} from the full-rate estimate"
+                d <= 1e-5,
+                "every = 1: frame {i} differs by {d} from the stream"
             );
         }
         let half = estimate_clip_every(&model, &f, 7, 16, true, 2).unwrap();
