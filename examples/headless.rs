@@ -7,6 +7,8 @@
 //! cargo run --release --example headless -- --fast --avatars 16
 //! cargo run --release --example headless -- --fast --avatars 16 --model-threads 1   # one core
 //! cargo run --release --example headless -- --fast --avatars 16 --far 12   # 4 at 60 Hz, 12 at 30
+//! cargo run --release --example headless -- --fast --avatars 16 --far 12 --far-model tiny --far-every 1
+//!                                      # 4 on cpu-64, 12 on the bundled tiny, all at 60 Hz
 //! cargo run --release --example headless -- --soak 3600        # one simulated hour, 4 avatars
 //! ```
 //!
@@ -23,8 +25,8 @@ use sage_avatar::body::{Skeleton, bevy_to_model_rot};
 use sage_avatar::motion::metrics::{Metrics, evaluate_sequence};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    BodyPose, HeadHeight, PoseSource, RecordingPlayer, SageAvatar, SagePlugin, SagePlugins,
-    SageStats, SpawnSageAvatar, spawn_playback_trackers,
+    AvatarModel, BodyPose, HeadHeight, ModelSource, PoseSource, RecordingPlayer, SageAvatar,
+    SagePlugin, SagePlugins, SageStats, SpawnSageAvatar, spawn_playback_trackers,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -59,10 +61,18 @@ struct Args {
     /// Run the model on the AsyncComputeTaskPool (one frame behind) instead of inline.
     #[arg(long)]
     async_inference: bool,
-    /// Level of detail: the last N avatars run the model at 30 Hz (`SageAvatar::model_every`
-    /// 2), the others at 60 Hz.
+    /// Level of detail: the last N avatars are far ones: they run the model on every
+    /// `--far-every`-th tick (`SageAvatar::model_every`, default 2: 30 Hz) and on `--far-model`
+    /// if given; the others on every tick with the main weights.
     #[arg(long, default_value_t = 0)]
     far: usize,
+    /// The far avatars' model rate divider (`SageAvatar::model_every`).
+    #[arg(long, default_value_t = 2)]
+    far_every: u32,
+    /// The far avatars' own model (`AvatarModel`): `tiny` for the bundled tiny weights, or a
+    /// weight file.
+    #[arg(long)]
+    far_model: Option<String>,
     /// Chunks each frame's model steps split into, run on the ComputeTaskPool (0: as many as it
     /// runs; 1: one thread). Poses are the same for any value.
     #[arg(long, default_value_t = 0)]
@@ -171,18 +181,33 @@ fn main() -> anyhow::Result<()> {
     }
     app.finish();
     app.cleanup();
+    let far_model = match args.far_model.as_deref() {
+        None => None,
+        Some("tiny") => ModelSource::BundledTiny.load()?,
+        Some(path) => ModelSource::File(path.into()).load()?,
+    };
+    if args.far > 0 {
+        println!(
+            "far avatars: the last {} of {}, model every {} tick(s), on {}",
+            args.far.min(args.avatars),
+            args.avatars,
+            args.far_every,
+            far_model.as_ref().map_or("the main weights", |m| m.name())
+        );
+    }
     let mut avatars = Vec::new();
     {
         let world = app.world_mut();
         let mut commands = world.commands();
         for i in 0..args.avatars {
             let rec = recordings[i % recordings.len()].clone();
+            let far = i + args.far >= args.avatars;
             let a = commands
                 .spawn_sage_avatar(
                     SageAvatar::default()
                         .with_seed(10 + i as u64)
                         .with_head_height(HeadHeight::Model)
-                        .with_model_every(if i + args.far >= args.avatars { 2 } else { 1 })
+                        .with_model_every(if far { args.far_every } else { 1 })
                         .with_solve(if args.no_solve {
                             sage_avatar::solve::SolveSettings::off()
                         } else {
@@ -190,6 +215,9 @@ fn main() -> anyhow::Result<()> {
                         }),
                 )
                 .root;
+            if let (true, Some(m)) = (far, &far_model) {
+                commands.entity(a).insert(AvatarModel(m.clone()));
+            }
             let p = spawn_playback_trackers(&mut commands, a, rec.clone());
             avatars.push((a, p, rec));
         }

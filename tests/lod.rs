@@ -1,9 +1,13 @@
-//! Level of detail per avatar (`SageAvatar::model_every`): the model runs on every n-th tick,
-//! the window still slides every tick, and changing it at run time moves the shown pose on
-//! smoothly (the display delay eases; the shown time never stands still or jumps).
+//! Level of detail per avatar: the rate (`SageAvatar::model_every`: the model runs on every
+//! n-th tick, the window still slides every tick, and changing it at run time moves the shown
+//! pose on smoothly — the display delay eases; the shown time never stands still or jumps) and
+//! the model (`AvatarModel`: avatars on different weights share a frame as each would run alone,
+//! and a switch at run time blends instead of jumping).
 
 use bevy::prelude::*;
-use sage_avatar::plugin::{AvatarJoint, AvatarRuntime, BodyPose, PoseSource, SageAvatar};
+use sage_avatar::plugin::{
+    AvatarJoint, AvatarModel, AvatarRuntime, BodyPose, PoseSource, SageAvatar,
+};
 
 mod common;
 
@@ -42,14 +46,19 @@ fn legs_change(a: &Frame, b: &Frame) -> f32 {
 
 /// Runs `frames` frames at 60 Hz with `model_every` set per frame by `every`.
 fn run(frames: usize, every: impl Fn(usize) -> u32) -> Vec<Frame> {
+    run_with(frames, |f, w, a| {
+        w.get_mut::<SageAvatar>(a).unwrap().model_every = every(f);
+    })
+}
+
+/// Runs `frames` frames at 60 Hz of one avatar on 12_01, calling `before(frame, world, avatar)`
+/// before each update.
+fn run_with(frames: usize, before: impl Fn(usize, &mut World, Entity)) -> Vec<Frame> {
     let mut app = common::app(60.0);
     let avatar = common::spawn_played_avatar(&mut app, "12_01");
     let mut out = Vec::new();
     for f in 0..frames {
-        app.world_mut()
-            .get_mut::<SageAvatar>(avatar)
-            .unwrap()
-            .model_every = every(f);
+        before(f, app.world_mut(), avatar);
         app.update();
         let w = app.world_mut();
         let mut shown = [Quat::IDENTITY; 22];
@@ -207,4 +216,116 @@ fn far_avatars_take_turns_whatever_the_spawn_order() {
         .collect();
     let (per_tick, per_second) = far_steps_per_tick(&spawn);
     assert_turns(4, &per_tick, &per_second);
+}
+
+/// Avatars on different models share a frame (one batch per model) and each moves exactly as it
+/// would in an app of its own: a near avatar on the shared `cpu-64` weights and a far one on its
+/// own `tiny` (`AvatarModel`) give, frame by frame, the very poses each gives alone.
+#[test]
+fn avatars_on_two_models_in_one_frame_move_as_each_would_alone() {
+    let mut mixed = common::app(60.0);
+    let near = common::spawn_played_avatar(&mut mixed, "12_01");
+    let far = common::spawn_played_avatar(&mut mixed, "05_09");
+    mixed
+        .world_mut()
+        .entity_mut(far)
+        .insert(AvatarModel(common::tiny_engine()));
+    let mut near_alone = common::app(60.0);
+    let near2 = common::spawn_played_avatar(&mut near_alone, "12_01");
+    let mut far_alone = common::app_on(60.0, common::tiny_engine(), |p| p);
+    let far2 = common::spawn_played_avatar(&mut far_alone, "05_09");
+    let pose = |app: &App, e: Entity| app.world().get::<BodyPose>(e).unwrap().clone();
+    let mut estimated = 0;
+    for f in 0..90 {
+        for app in [&mut mixed, &mut near_alone, &mut far_alone] {
+            app.update();
+        }
+        for (a, b) in [
+            (pose(&mixed, near), pose(&near_alone, near2)),
+            (pose(&mixed, far), pose(&far_alone, far2)),
+        ] {
+            assert_eq!(a.source, b.source, "frame {f}");
+            assert_eq!(a.tick, b.tick, "frame {f}");
+            assert_eq!(a.local_rotations, b.local_rotations, "frame {f}");
+            assert_eq!(a.positions, b.positions, "frame {f}");
+            estimated += usize::from(a.source == PoseSource::Estimated);
+        }
+    }
+    assert!(estimated > 150, "only {estimated} estimated poses compared");
+    // and the two models do give different poses (the far avatar really ran on tiny)
+    let mut on_cpu64 = common::app(60.0);
+    let far3 = common::spawn_played_avatar(&mut on_cpu64, "05_09");
+    for _ in 0..90 {
+        on_cpu64.update();
+    }
+    assert_ne!(
+        pose(&mixed, far).local_rotations,
+        pose(&on_cpu64, far3).local_rotations
+    );
+}
+
+/// A switch of an avatar's model at run time (`cpu-64` → its own `tiny` at 2 s, back to the
+/// shared `cpu-64` at 3.5 s) keeps the stream (a model step on every tick, no restart) and,
+/// blended (`SageAvatar::model_blend`, 0.3 s), shows no jump: no frame's change of the shown
+/// legs is larger than the largest of the same clip on either model alone. Switched at once
+/// (`model_blend = 0`) it is a jump, so the blend is what keeps it smooth.
+#[test]
+fn switching_an_avatars_model_blends_without_a_jump() {
+    let switched = |blend: f32| {
+        run_with(300, move |f, w, a| {
+            w.get_mut::<SageAvatar>(a).unwrap().model_blend = blend;
+            if f == 120 {
+                w.entity_mut(a).insert(AvatarModel(common::tiny_engine()));
+            }
+            if f == 210 {
+                w.entity_mut(a).remove::<AvatarModel>();
+            }
+        })
+    };
+    let largest = |run: &[Frame], frames: std::ops::Range<usize>| {
+        run.windows(2)
+            .enumerate()
+            .filter(|(f, _)| frames.contains(&(f + 1)))
+            .map(|(_, w)| legs_change(&w[0], &w[1]))
+            .fold(0.0, f32::max)
+    };
+    let on_cpu64 = run_with(300, |_, _, _| {});
+    let on_tiny = run_with(300, |f, w, a| {
+        if f == 0 {
+            w.entity_mut(a).insert(AvatarModel(common::tiny_engine()));
+        }
+    });
+    // 12_01 loops after 4.3 s (a jump in the recording itself), so frames 30..250
+    let reference = largest(&on_cpu64, 30..250).max(largest(&on_tiny, 30..250));
+    let blended = switched(0.3);
+    let abrupt = switched(0.0);
+    // the stream goes on through both switches: one model step per tick, always estimated
+    let steps = blended[260].steps - blended[100].steps;
+    assert_eq!(steps, 160, "model steps from frame 100 to 260");
+    for (f, fr) in blended.iter().enumerate().skip(30) {
+        assert_eq!(fr.step.source, PoseSource::Estimated, "frame {f}");
+    }
+    let at_switch = |run: &[Frame]| largest(run, 120..135).max(largest(run, 210..225));
+    let (smooth, jump) = (at_switch(&blended), at_switch(&abrupt));
+    let worst = largest(&blended, 30..250);
+    println!(
+        "legs' largest change per frame: on either model alone {reference:.4} rad; \
+         at the switches blended {smooth:.4}, at once {jump:.4}; blended run overall {worst:.4}"
+    );
+    assert!(
+        worst <= 1.5 * reference,
+        "blended: a change of {worst} rad against {reference} on either model alone"
+    );
+    assert!(
+        jump > 4.0 * reference,
+        "switched at once, the change ({jump} rad) is no jump against {reference}: the test \
+         cannot tell a blend from none"
+    );
+    // and after the blend the avatar shows the new model's pose: the same as tiny alone
+    // (the window is the same; only the refiner started afresh at the switch)
+    let legs_apart = |a: &Frame, b: &Frame| legs_change(a, b);
+    assert!(
+        legs_apart(&blended[200], &on_tiny[200]) < legs_apart(&blended[200], &on_cpu64[200]),
+        "at frame 200 the avatar is nearer cpu-64's pose than tiny's"
+    );
 }

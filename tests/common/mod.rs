@@ -13,15 +13,31 @@ pub fn asset(p: &str) -> std::path::PathBuf {
         .join(p)
 }
 
-/// The shipped weights, loaded once per test binary.
-pub fn engine() -> Arc<sage_model::Engine> {
-    static E: OnceLock<Arc<sage_model::Engine>> = OnceLock::new();
-    E.get_or_init(|| {
+/// The SAGE weight file `assets/models/<file>`, loaded into `cell` once per test binary.
+fn shipped(
+    cell: &'static OnceLock<Arc<sage_model::Engine>>,
+    file: &str,
+) -> Arc<sage_model::Engine> {
+    cell.get_or_init(|| {
+        let path = asset(&format!("models/{file}"));
         Arc::new(sage_model::Engine::Sage(
-            sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap(),
+            sage_model::io::load_engine(path).unwrap(),
         ))
     })
     .clone()
+}
+
+/// The shipped weights, loaded once per test binary.
+pub fn engine() -> Arc<sage_model::Engine> {
+    static E: OnceLock<Arc<sage_model::Engine>> = OnceLock::new();
+    shipped(&E, "sage-cpu64-v1.safetensors")
+}
+
+/// The shipped `tiny` weights (for far avatars), loaded once per test binary.
+#[allow(dead_code)] // not every test binary uses it
+pub fn tiny_engine() -> Arc<sage_model::Engine> {
+    static E: OnceLock<Arc<sage_model::Engine>> = OnceLock::new();
+    shipped(&E, "sage-tiny-v1.safetensors")
 }
 
 /// MinimalPlugins + TransformPlugin + the plugin on the shipped weights, `hz` frames per second.
@@ -36,12 +52,22 @@ pub fn app_with(
     hz: f64,
     f: impl FnOnce(sage_avatar::plugin::SagePlugin) -> sage_avatar::plugin::SagePlugin,
 ) -> App {
+    app_on(hz, engine(), f)
+}
+
+/// [`app_with`] on the weights of `model`.
+#[allow(dead_code)] // not every test binary uses it
+pub fn app_on(
+    hz: f64,
+    model: Arc<sage_model::Engine>,
+    f: impl FnOnce(sage_avatar::plugin::SagePlugin) -> sage_avatar::plugin::SagePlugin,
+) -> App {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
         TransformPlugin,
         sage_avatar::plugin::SagePlugins.set(f(sage_avatar::plugin::SagePlugin::default()
-            .with_model_source(sage_avatar::plugin::ModelSource::Loaded(engine())))),
+            .with_model_source(sage_avatar::plugin::ModelSource::Loaded(model)))),
     ))
     .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_secs_f64(
         1.0 / hz,

@@ -105,6 +105,13 @@ pub struct SageAvatar {
     /// not all or none. The accuracy cost at 2 is small: `sage eval --model-every 2` gives the
     /// shipped model 9.08 cm MPJPE on the CMU test split against 9.05 at every tick.
     pub model_every: u32,
+    /// Seconds over which a change of this avatar's model (inserting, replacing or removing its
+    /// [`crate::AvatarModel`], e.g. `cpu-64` near and `tiny` far) blends from the old model's
+    /// pose into the new one's. The stream keeps its tracker window, so the new model's first
+    /// step already sees the real motion; the difference between the two models' poses at the
+    /// switch is carried as a per-joint rotation offset that eases to zero over this time
+    /// (inertialization), so the shown pose does not jump. Default 0.3 s; 0 switches at once.
+    pub model_blend: f32,
 }
 
 /// The per-hand tracking-loss policy: the body keeps going on the head and the other hand.
@@ -201,6 +208,7 @@ impl Default for SageAvatar {
             missing_joints: [false; NUM_JOINTS],
             teleport_distance: 0.5,
             model_every: 1,
+            model_blend: 0.3,
         }
     }
 }
@@ -224,6 +232,12 @@ impl SageAvatar {
     /// [`SageAvatar::model_every`]).
     pub fn with_model_every(mut self, n: u32) -> Self {
         self.model_every = n.max(1);
+        self
+    }
+
+    /// Sets the blend time of a model switch ([`SageAvatar::model_blend`]).
+    pub fn with_model_blend(mut self, seconds: f32) -> Self {
+        self.model_blend = seconds.max(0.0);
         self
     }
 
@@ -363,6 +377,64 @@ pub enum TrackingStatus {
     },
 }
 
+/// The model an avatar's stream runs on.
+#[derive(Clone, Debug)]
+pub(crate) struct RunsOn {
+    /// The engine (held, so its address cannot be reused by another one while compared).
+    pub engine: std::sync::Arc<sage_model::Engine>,
+    /// `Some(n)`: the shared [`crate::SageModel`] as of its n-th insertion or change; `None`:
+    /// the avatar's own [`crate::AvatarModel`].
+    pub shared: Option<u64>,
+}
+
+/// The blend of a switch between two models (see [`SageAvatar::model_blend`]).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct ModelBlend {
+    /// The model's pose (local rotations, Bevy; offset applied) at the newest step and at the
+    /// one before.
+    pub last: Option<[Quat; NUM_JOINTS]>,
+    pub before: Option<[Quat; NUM_JOINTS]>,
+    /// A switch happened: the next step measures the offset.
+    pub pending: bool,
+    /// The blend under way: the step time it started and the offset (old · new⁻¹ per joint).
+    pub offset: Option<(f64, [Quat; NUM_JOINTS])>,
+}
+
+impl ModelBlend {
+    /// Applies the blend to a new step's model pose `local` at `time`, and keeps the result as
+    /// the newest pose.
+    pub fn apply(&mut self, local: &mut [Quat; NUM_JOINTS], time: f64, seconds: f32) {
+        if std::mem::take(&mut self.pending)
+            && seconds > 0.0
+            && let Some(last) = self.last
+        {
+            // the old model's pose carried one step on at its last velocity (so the shown pose
+            // does not stand still for a step), then the new pose offset to meet it
+            let mut offset = [Quat::IDENTITY; NUM_JOINTS];
+            for j in 0..NUM_JOINTS {
+                let carried = match self.before {
+                    Some(b) => (last[j] * b[j].inverse()).normalize() * last[j],
+                    None => last[j],
+                };
+                offset[j] = (carried * local[j].inverse()).normalize();
+            }
+            self.offset = Some((time, offset));
+        }
+        if let Some((since, offset)) = self.offset {
+            let u = ((time - since) as f32 / seconds).clamp(0.0, 1.0);
+            let u = u * u * (3.0 - 2.0 * u);
+            if u >= 1.0 || !seconds.is_finite() {
+                self.offset = None;
+            } else {
+                for j in 0..NUM_JOINTS {
+                    local[j] = (offset[j].slerp(Quat::IDENTITY, u) * local[j]).normalize();
+                }
+            }
+        }
+        self.before = self.last.replace(*local);
+    }
+}
+
 /// A timed display pose: pelvis position (world) and local rotations (joint 0 global, Bevy).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct TimedPose {
@@ -431,10 +503,13 @@ pub struct AvatarRuntime {
     /// The head pose fed to the last model step (world), for jump detection.
     #[reflect(ignore)]
     pub(crate) last_head: Option<Vec3>,
-    /// Which [`crate::SageModel`] the stream belongs to (counted per insertion or change of
-    /// the resource): another one restarts the stream.
+    /// The model the stream runs on: a change of the shared [`crate::SageModel`] restarts the
+    /// stream, a change to or from an avatar's own [`crate::AvatarModel`] blends.
     #[reflect(ignore)]
-    pub(crate) engine: Option<u64>,
+    pub(crate) engine: Option<RunsOn>,
+    /// The blend of a model switch in progress.
+    #[reflect(ignore)]
+    pub(crate) blend: ModelBlend,
     /// How far behind the frame the interpolated pose is shown (seconds) and the frame time it
     /// was last set at: eases toward `model_every` model steps.
     #[reflect(ignore)]
@@ -680,5 +755,64 @@ impl SpawnSageAvatar for Commands<'_, '_> {
             joints,
             extra_joints,
         }
+    }
+}
+
+#[cfg(test)]
+mod blend_tests {
+    use super::*;
+
+    /// Every joint turned by `a` radians about X.
+    fn pose(a: f32) -> [Quat; NUM_JOINTS] {
+        [Quat::from_rotation_x(a); NUM_JOINTS]
+    }
+
+    /// Well conditioned for small angles (`angle_between` goes through `acos`).
+    fn angle(p: Quat, q: Quat) -> f32 {
+        2.0 * (p.inverse() * q).xyz().length().min(1.0).asin()
+    }
+
+    /// The step after a switch shows the old pose carried on at its velocity (no jump, no
+    /// standstill); the offset then eases out and is gone after the blend time; with no
+    /// switch, or a blend of 0, poses pass through unchanged.
+    #[test]
+    fn a_switch_starts_where_the_old_model_was_heading_and_eases_out() {
+        let dt = 1.0 / 60.0;
+        let mut b = ModelBlend::default();
+        // the old model turning 0.01 rad per step
+        for k in 0..3 {
+            let mut p = pose(0.01 * k as f32);
+            b.apply(&mut p, k as f64 * dt, 0.3);
+            assert!(
+                angle(p[5], pose(0.01 * k as f32)[5]) < 1e-6,
+                "no switch: unchanged"
+            );
+        }
+        // switch at step 3: the new model's pose is 0.5 rad away
+        b.pending = true;
+        let mut p = pose(0.5 + 0.03);
+        b.apply(&mut p, 3.0 * dt, 0.3);
+        assert!(
+            angle(p[5], pose(0.03)[5]) < 1e-5,
+            "{}",
+            angle(p[5], pose(0.03)[5])
+        );
+        // mid-blend: between the two
+        let mut p = pose(0.5 + 0.12);
+        b.apply(&mut p, 12.0 * dt, 0.3);
+        let (to_old, to_new) = (angle(p[5], pose(0.12)[5]), angle(p[5], pose(0.62)[5]));
+        assert!(to_old > 0.05 && to_new > 0.05, "{to_old} {to_new}");
+        // after the blend time: the new pose as it is
+        let mut p = pose(0.5 + 0.25);
+        b.apply(&mut p, 3.0 * dt + 0.3, 0.3);
+        assert!(angle(p[5], pose(0.75)[5]) < 1e-6);
+        assert!(b.offset.is_none());
+        // a blend of 0: the switch shows the new pose at once
+        let mut b = ModelBlend::default();
+        b.apply(&mut pose(0.0), 0.0, 0.0);
+        b.pending = true;
+        let mut p = pose(0.5);
+        b.apply(&mut p, dt, 0.0);
+        assert!(angle(p[5], pose(0.5)[5]) < 1e-6);
     }
 }

@@ -105,12 +105,12 @@ use std::sync::Arc;
 /// The names most users need.
 pub mod prelude {
     pub use crate::{
-        AvatarJoint, BodyPose, CalibrationDone, HeadHeight, Joint, LoadFailure, ModelLoadFailed,
-        PoseEstimated, PoseKind, PoseSource, Recalibrate, RecordingPlayer, RecordingSaved,
-        SageAvatar, SageClock, SageModel, SagePlugin, SagePlugins, SageStats, SageSystems,
-        SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording, StopRecording,
-        TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource, TrackingLost,
-        TrackingOriginMoved, TrackingRestored, TrackingStatus,
+        AvatarJoint, AvatarModel, BodyPose, CalibrationDone, HeadHeight, Joint, LoadFailure,
+        ModelLoadFailed, PoseEstimated, PoseKind, PoseSource, Recalibrate, RecordingPlayer,
+        RecordingSaved, SageAvatar, SageClock, SageModel, SagePlugin, SagePlugins, SageStats,
+        SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording,
+        StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource,
+        TrackingLost, TrackingOriginMoved, TrackingRestored, TrackingStatus,
     };
 }
 
@@ -118,12 +118,21 @@ pub mod prelude {
 #[cfg(feature = "bundled-weights")]
 pub const BUNDLED_WEIGHTS: &[u8] = include_bytes!("../weights/sage-cpu64-v1.safetensors");
 
+/// The shipped `tiny` weights (the smallest preset, trained on the CMU train split): about a
+/// fifth of `cpu-64`'s work per step for 2 cm more MPJPE, for far avatars ([`AvatarModel`]).
+/// In a binary only if it is used.
+#[cfg(feature = "bundled-weights")]
+pub const BUNDLED_TINY_WEIGHTS: &[u8] = include_bytes!("../weights/sage-tiny-v1.safetensors");
+
 /// Where the plugin gets its weights.
 #[derive(Clone)]
 pub enum ModelSource {
     /// [`BUNDLED_WEIGHTS`] (feature `bundled-weights`, on by default).
     #[cfg(feature = "bundled-weights")]
     Bundled,
+    /// [`BUNDLED_TINY_WEIGHTS`] (feature `bundled-weights`): the `tiny` preset, for far avatars.
+    #[cfg(feature = "bundled-weights")]
+    BundledTiny,
     /// A `.safetensors` weight file.
     File(PathBuf),
     /// Weight-file bytes, with a name for messages.
@@ -143,6 +152,8 @@ impl std::fmt::Debug for ModelSource {
         match self {
             #[cfg(feature = "bundled-weights")]
             Self::Bundled => write!(f, "Bundled"),
+            #[cfg(feature = "bundled-weights")]
+            Self::BundledTiny => write!(f, "BundledTiny"),
             Self::File(p) => write!(f, "File({})", p.display()),
             Self::Bytes(n, b) => write!(f, "Bytes({n}, {} bytes)", b.len()),
             Self::Loaded(m) => write!(f, "Loaded({})", m.name()),
@@ -158,6 +169,8 @@ impl ModelSource {
         match self {
             #[cfg(feature = "bundled-weights")]
             Self::Bundled => "bundled sage-cpu64-v1".into(),
+            #[cfg(feature = "bundled-weights")]
+            Self::BundledTiny => "bundled sage-tiny-v1".into(),
             Self::File(p) => p.display().to_string(),
             Self::Bytes(n, _) => n.clone(),
             Self::Loaded(m) => format!("loaded {}", m.name()),
@@ -173,6 +186,8 @@ impl ModelSource {
         let r = match self {
             #[cfg(feature = "bundled-weights")]
             Self::Bundled => Engine::load_from_bytes(BUNDLED_WEIGHTS, "bundled"),
+            #[cfg(feature = "bundled-weights")]
+            Self::BundledTiny => Engine::load_from_bytes(BUNDLED_TINY_WEIGHTS, "bundled tiny"),
             Self::File(p) => Engine::load(p),
             Self::Bytes(n, b) => Engine::load_from_bytes(b, n),
             Self::Loaded(m) => return Ok(Some(m.clone())),
@@ -190,6 +205,34 @@ impl ModelSource {
 #[reflect(opaque)]
 #[reflect(Resource, Clone)]
 pub struct SageModel(pub Arc<Engine>);
+
+/// An avatar's own model, instead of the shared [`SageModel`]: level of detail by preset, e.g.
+/// the shipped `cpu-64` for the avatars near the camera and the bundled `tiny`
+/// ([`ModelSource::BundledTiny`], about a fifth of the work per step) for the far ones. Any
+/// weight file kind runs (SAGE or the regression baseline); load it once and share the `Arc`.
+///
+/// Insert, replace or remove it at run time, as often as the game likes: the avatar's stream
+/// moves to the new model without a restart (its tracker window is kept, so the new model's
+/// first step sees the real motion), the old model's refiner state is dropped, and the shown
+/// pose blends from the old model's pose into the new one's over
+/// [`SageAvatar::model_blend`] seconds, so it does not jump. Each frame the plugin batches the
+/// avatars of each model together (one batch per model, each split over
+/// [`SageSettings::model_threads`]). Combine with [`SageAvatar::model_every`] for the rate.
+///
+/// ```no_run
+/// # use bevy::prelude::*;
+/// # use bevy_sage::{AvatarModel, ModelSource};
+/// fn far_avatars_go_tiny(mut commands: Commands, far: Query<Entity, With<bevy_sage::SageAvatar>>) {
+///     let tiny = ModelSource::BundledTiny.load().unwrap().unwrap(); // load once, share the Arc
+///     for e in &far {
+///         commands.entity(e).insert(AvatarModel(tiny.clone()));
+///     }
+/// }
+/// ```
+#[derive(Component, Clone, Reflect)]
+#[reflect(opaque)]
+#[reflect(Component, Clone)]
+pub struct AvatarModel(pub Arc<Engine>);
 
 /// Plugin settings, as built.
 #[derive(Resource, Clone, Debug, Reflect)]

@@ -204,6 +204,7 @@ pub(crate) fn register_types(app: &mut App) {
         .register_type::<TrackerRecorder>()
         .register_type::<RecordingPlayer>()
         .register_type::<SageModel>()
+        .register_type::<AvatarModel>()
         .register_type::<SageSettings>()
         .register_type::<SageClock>()
         .register_type::<SageStats>()

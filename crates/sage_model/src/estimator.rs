@@ -66,6 +66,8 @@ pub struct StreamState {
     window: VecDeque<[f32; FEATURE_DIM]>,
     frames: u64,
     refiner: Option<Vec<Vec<f32>>>,
+    /// The stream switched models: the new refiner's state is warmed up on its first input.
+    warm_refiner: bool,
     last_trackers: Option<TrackerFrame>,
     /// Sampling seed.
     pub seed: u64,
@@ -80,6 +82,7 @@ impl StreamState {
             window: VecDeque::new(),
             frames: 0,
             refiner: None,
+            warm_refiner: false,
             last_trackers: None,
             seed,
             use_refiner: true,
@@ -124,11 +127,26 @@ impl StreamState {
         self.refiner = state;
     }
 
+    /// The stream moves on to another model (a level-of-detail switch, e.g. `cpu-64` near and
+    /// `tiny` far): the tracker history is kept, so the new model's first step sees the whole
+    /// window of real motion (a longer window is padded with the oldest frame, a shorter one
+    /// takes the newest frames); the refiner's GRU state belongs to the old model and is dropped.
+    /// The new refiner's state is then warmed up on its first input ([`REFINER_WARM_STEPS`]
+    /// steps on that one decoder output, outputs discarded) instead of starting from zero as at
+    /// the start of a stream, so its first outputs do not settle visibly over the next frames.
+    pub fn switch_model(&mut self) {
+        self.refiner = None;
+        self.warm_refiner = true;
+    }
+
     fn push(&mut self, f: &[f32; FEATURE_DIM], window: usize) -> Vec<f32> {
         if self.window.is_empty() {
-            for _ in 0..window - 1 {
-                self.window.push_back(*f);
-            }
+            self.window.push_back(*f);
+        }
+        // a new stream, or one switched to a model with a longer window: the oldest frame repeated
+        while self.window.len() < window.saturating_sub(1) {
+            let first = self.window[0];
+            self.window.push_front(first);
         }
         self.window.push_back(*f);
         while self.window.len() > window {
@@ -263,6 +281,10 @@ impl StreamState {
     }
 }
 
+/// Refiner steps run on a switched stream's first decoder output to warm up the new refiner's
+/// state ([`StreamState::switch_model`]).
+pub const REFINER_WARM_STEPS: usize = 10;
+
 /// The refiner stage for many streams at once: `unrefined (B, 132)` → refined `(B, 132)`, each
 /// stream carrying its own GRU state; streams with the refiner off pass through unchanged.
 pub fn refine_batch(
@@ -291,12 +313,35 @@ pub fn refine_batch(
         .map(|l| {
             idx.iter()
                 .flat_map(|&i| match &states[i].refiner {
-                    Some(s) => s[l].clone(),
-                    None => vec![0.0; hid],
+                    // a state of another shape (another model's) counts as none
+                    Some(s) if s.len() == layers && s[l].len() == hid => s[l].clone(),
+                    _ => vec![0.0; hid],
                 })
                 .collect()
         })
         .collect();
+    // streams that just switched models: their new state is warmed up on this input first
+    let warm: Vec<usize> = (0..idx.len())
+        .filter(|&k| states[idx[k]].warm_refiner && states[idx[k]].refiner.is_none())
+        .collect();
+    if !warm.is_empty() {
+        let xw: Vec<f32> = warm
+            .iter()
+            .flat_map(|&k| x[k * POSE_DIM..(k + 1) * POSE_DIM].iter().copied())
+            .collect();
+        let mut sw: Vec<Vec<f32>> = vec![vec![0.0; warm.len() * hid]; layers];
+        for _ in 0..REFINER_WARM_STEPS {
+            model.refine_step(&xw, warm.len(), &mut sw, ws);
+        }
+        for (w, &k) in warm.iter().enumerate() {
+            for l in 0..layers {
+                st[l][k * hid..(k + 1) * hid].copy_from_slice(&sw[l][w * hid..(w + 1) * hid]);
+            }
+        }
+    }
+    for &i in &idx {
+        states[i].warm_refiner = false;
+    }
     let y = model.refine_step(&x, idx.len(), &mut st, ws);
     for (k, &i) in idx.iter().enumerate() {
         refined[i * POSE_DIM..(i + 1) * POSE_DIM]
@@ -634,4 +679,78 @@ pub fn estimate_clip_reference(
         unrefined.clone()
     };
     Ok(poses(&refined, &unrefined, &yaws))
+}
+
+#[cfg(test)]
+mod switch_tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn frame(v: f32) -> [f32; FEATURE_DIM] {
+        [v; FEATURE_DIM]
+    }
+
+    /// The frames of a pushed window, by their (constant) value.
+    fn values(w: &[f32]) -> Vec<f32> {
+        w.chunks(FEATURE_DIM).map(|f| f[0]).collect()
+    }
+
+    /// A new stream repeats its first frame; a stream switched to a longer window repeats its
+    /// oldest frame in front; a shorter window keeps the newest frames.
+    #[test]
+    fn the_window_keeps_its_history_across_window_lengths() {
+        let mut s = StreamState::new(1);
+        assert_eq!(values(&s.push(&frame(1.0), 4)), [1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(values(&s.push(&frame(2.0), 4)), [1.0, 1.0, 1.0, 2.0]);
+        s.switch_model();
+        assert_eq!(
+            values(&s.push(&frame(3.0), 6)),
+            [1.0, 1.0, 1.0, 1.0, 2.0, 3.0]
+        );
+        assert_eq!(values(&s.push(&frame(4.0), 3)), [2.0, 3.0, 4.0]);
+    }
+
+    /// After a switch the new refiner's state is warmed on the first input
+    /// ([`REFINER_WARM_STEPS`] steps, then the real one), not started from zero: the output
+    /// equals the last of `REFINER_WARM_STEPS + 1` cold steps on that input, differs from one
+    /// cold step, and the next frame steps on normally.
+    #[test]
+    fn a_switched_stream_warms_its_new_refiner() {
+        let cfg = SageConfig::preset("tiny").unwrap();
+        let (_, vm) = crate::model::SageModel::random(&cfg, 5, &Device::Cpu).unwrap();
+        let model = FastModel::new(&cfg, &crate::io::varmap_tensors(&vm)).unwrap();
+        let mut ws = Workspace::default();
+        let x: Vec<f32> = (0..POSE_DIM).map(|i| (i as f32 * 0.37).sin()).collect();
+        let cold = |steps: usize, ws: &mut Workspace| {
+            let mut s = StreamState::new(1);
+            let mut y = Vec::new();
+            for _ in 0..steps {
+                y = refine_batch(&model, ws, &mut [&mut s], &x);
+            }
+            y
+        };
+        let one = cold(1, &mut ws);
+        let warmed_ref = cold(REFINER_WARM_STEPS + 1, &mut ws);
+        let mut s = StreamState::new(1);
+        refine_batch(&model, &mut ws, &mut [&mut s], &x); // a state of the "old" model
+        s.switch_model();
+        assert!(s.refiner_state().is_none());
+        let warmed = refine_batch(&model, &mut ws, &mut [&mut s], &x);
+        let diff = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f32::max)
+        };
+        assert!(
+            diff(&warmed, &warmed_ref) <= 1e-6,
+            "{}",
+            diff(&warmed, &warmed_ref)
+        );
+        assert!(diff(&warmed, &one) > 1e-4, "warming changed nothing");
+        // only once: the next step goes on from the warmed state
+        let next = refine_batch(&model, &mut ws, &mut [&mut s], &x);
+        let next_ref = cold(REFINER_WARM_STEPS + 2, &mut ws);
+        assert!(diff(&next, &next_ref) <= 1e-6);
+    }
 }

@@ -135,8 +135,10 @@ pub struct SolveSettings {
     /// plugin's default: without it the avatar hovers when the model's pose is shorter than the
     /// user (6–12 cm on a walk).
     pub ground_feet: bool,
-    /// Above this (metres at the model's size) the lower foot counts as in the air (a jump) and
-    /// is left there.
+    /// Up to this height (metres at the model's size) a floating lower foot is brought down
+    /// all the way; above it the lowering fades out (smoothly, reaching none at 1.5 times this), so
+    /// a foot in the air (a jump) is left there and one rising through the threshold does not
+    /// snap.
     pub max_float: f32,
     /// Reach limit of the arms.
     pub arm_ik: TwoBoneSettings,
@@ -357,9 +359,15 @@ impl Solver {
                 .iter()
                 .map(|t| t.y - ground.height(t.x, t.z) - input.feet.toe)
                 .fold(f32::INFINITY, f32::min);
-            if s.ground_feet && float > 0.0 && float < s.max_float * scale {
+            let max_float = s.max_float * scale;
+            if s.ground_feet && float > 0.0 && float < 1.5 * max_float {
+                // all of it up to max_float, then less and less up to 1.5 times that: a foot rising
+                // through the threshold (a step up, a jump) is let go smoothly, not in one step
+                // (a hard threshold snapped the legs by up to max_float from one step to the next)
+                let u = ((float - max_float) / (0.5 * max_float)).clamp(0.0, 1.0);
+                let lower = float * (1.0 - u * u * (3.0 - 2.0 * u));
                 for t in toes.iter_mut() {
-                    t.y -= float;
+                    t.y -= lower;
                 }
             }
             for (side, leg) in LEGS.iter().enumerate() {

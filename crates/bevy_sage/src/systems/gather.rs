@@ -67,7 +67,12 @@ pub(crate) fn gather(
     ctx: GatherContext,
     mut batch: ResMut<StepBatch>,
     mut trackers: Query<(Entity, &Tracker, &mut TrackerSamples)>,
-    mut avatars: Query<(Entity, &SageAvatar, &mut AvatarRuntime)>,
+    mut avatars: Query<(
+        Entity,
+        &SageAvatar,
+        &mut AvatarRuntime,
+        Option<&crate::AvatarModel>,
+    )>,
     messages: GatherMessages,
     mut model_generation: Local<u64>,
     mut next_lod_phase: Local<HashMap<u32, u32>>,
@@ -106,7 +111,7 @@ pub(crate) fn gather(
                 s.move_origin(rotation, m.translation, m.before);
             }
         }
-        if let Ok((_, a, mut rt)) = avatars.get_mut(m.avatar) {
+        if let Ok((_, a, mut rt, _)) = avatars.get_mut(m.avatar) {
             let floor = a.floor_height;
             rt.move_origin(rotation, m.translation, floor);
         }
@@ -134,7 +139,7 @@ pub(crate) fn gather(
     }
     let roles = tracker_slots(trackers.iter().map(|(e, t, _)| (e, t)));
     let recal: Vec<Entity> = recalibrate.read().map(|m| m.avatar).collect();
-    for (avatar, settings_a, mut rt) in &mut avatars {
+    for (avatar, settings_a, mut rt, own_model) in &mut avatars {
         let slots = roles.get(&avatar).copied().unwrap_or_default();
         // tracking check
         let mut bad = Vec::new();
@@ -263,18 +268,36 @@ pub(crate) fn gather(
                 }
             }
         }
-        let Some(model) = model.as_ref() else {
-            continue;
+        // the avatar's own model, else the shared one
+        let (engine_arc, shared) = match (own_model, model.as_ref()) {
+            (Some(m), _) => (m.0.clone(), None),
+            (None, Some(m)) => (m.0.clone(), Some(*model_generation)),
+            (None, None) => continue,
         };
-        let engine = &*model.0;
-        // weights swapped at run time: this avatar's stream starts again on the new engine
-        // (its window, noise and refiner state belong to the old one)
-        let key = *model_generation;
-        if rt.engine.is_some_and(|k| k != key) {
-            rt.restart();
-            rt.stream = None;
+        if let Some(on) = &rt.engine {
+            match (on.shared, shared) {
+                // the shared weights swapped at run time (a reload): the stream starts again on
+                // the new engine (its window, noise and refiner state belong to the old one)
+                (Some(a), Some(b)) if a != b => {
+                    rt.restart();
+                    rt.stream = None;
+                }
+                // a switch to or from the avatar's own model (level of detail): the window is
+                // kept, the refiner starts afresh, and the pose blends (`SageAvatar::model_blend`)
+                _ if !Arc::ptr_eq(&on.engine, &engine_arc) => {
+                    if let Some(s) = rt.stream.as_mut() {
+                        s.switch_model();
+                    }
+                    rt.blend.pending = true;
+                }
+                _ => {}
+            }
         }
-        rt.engine = Some(key);
+        rt.engine = Some(crate::avatar::RunsOn {
+            engine: engine_arc.clone(),
+            shared,
+        });
+        let engine = &*engine_arc;
         // the model waits for the head, and for a hand only while its samples keep coming
         // (a hand silent for more than two model steps is extrapolated until it counts as
         // lost, instead of stalling the whole body)
@@ -385,6 +408,7 @@ pub(crate) fn gather(
                 }
             }
             batch.add(
+                &engine_arc,
                 Job {
                     avatar,
                     tick,
@@ -400,9 +424,7 @@ pub(crate) fn gather(
             round += 1;
         }
     }
-    if !batch.jobs.is_empty() {
-        batch.engine = model.map(|m| m.0.clone());
-    }
+    batch.finish();
     let n = batch.jobs.len();
     batch.count_steps(n);
     batch.plugin_time(start);

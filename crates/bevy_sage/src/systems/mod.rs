@@ -39,6 +39,8 @@ use sage_model::estimator::{PreparedStep, StreamState, pose_from_output};
 use sage_model::fast::Workspace;
 use sage_motion::features::TrackerFrame;
 use sage_solve::{FootClearance, JointTarget, SolveInput};
+use std::ops::Range;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// One prepared model step.
@@ -86,13 +88,39 @@ pub(crate) struct Counters {
     pub total_solve_seconds: f64,
 }
 
-/// The model steps of this frame, passed from stage to stage, and timing counters.
+/// The steps of one model in this frame's batch: contiguous ranges of the batch's jobs and
+/// buffers.
+#[derive(Clone)]
+pub(crate) struct Group {
+    /// The engine the jobs were prepared for (the model stages run on it, so a model replaced
+    /// mid-frame cannot meet a window of the other model).
+    engine: Arc<sage_model::Engine>,
+    /// The group's jobs (also its rows of `unrefined` and `refined`).
+    jobs: Range<usize>,
+    windows: Range<usize>,
+    upper: Range<usize>,
+    lower: Range<usize>,
+}
+
+/// One model's steps as `Gather` prepares them, before they join the batch.
+struct Pending {
+    engine: Arc<sage_model::Engine>,
+    jobs: Vec<Job>,
+    windows: Vec<f32>,
+    upper: Vec<f32>,
+    lower: Vec<f32>,
+}
+
+/// The model steps of this frame, passed from stage to stage, and timing counters. The jobs are
+/// grouped by model (an avatar's own [`crate::AvatarModel`] or the shared one): each group runs
+/// as one batch.
 #[derive(Resource, Default)]
 pub(crate) struct StepBatch {
     pub(crate) jobs: Vec<Job>,
-    /// The engine the jobs were prepared for (the model stages run on it, so a
-    /// [`crate::SageModel`] replaced mid-frame cannot meet a window of the other model).
-    engine: Option<std::sync::Arc<sage_model::Engine>>,
+    /// The jobs' groups by model, in the order their first job was prepared.
+    groups: Vec<Group>,
+    /// The groups while `Gather` fills them.
+    pending: Vec<Pending>,
     windows: Vec<f32>,
     upper: Vec<f32>,
     lower: Vec<f32>,
@@ -109,7 +137,8 @@ pub(crate) struct StepBatch {
 impl StepBatch {
     fn clear(&mut self) {
         self.jobs.clear();
-        self.engine = None;
+        self.groups.clear();
+        self.pending.clear();
         self.windows.clear();
         self.upper.clear();
         self.lower.clear();
@@ -133,11 +162,46 @@ impl StepBatch {
         self.c.solve_seconds += s;
         self.c.total_solve_seconds += s;
     }
-    fn add(&mut self, job: Job, p: PreparedStep) {
-        self.windows.extend(p.window);
-        self.upper.extend(p.noise_upper);
-        self.lower.extend(p.noise_lower);
-        self.jobs.push(job);
+    /// Adds a prepared step of `engine`'s to its group.
+    fn add(&mut self, engine: &Arc<sage_model::Engine>, job: Job, p: PreparedStep) {
+        let g = match self
+            .pending
+            .iter()
+            .position(|g| Arc::ptr_eq(&g.engine, engine))
+        {
+            Some(i) => &mut self.pending[i],
+            None => {
+                self.pending.push(Pending {
+                    engine: engine.clone(),
+                    jobs: Vec::new(),
+                    windows: Vec::new(),
+                    upper: Vec::new(),
+                    lower: Vec::new(),
+                });
+                self.pending.last_mut().expect("pushed")
+            }
+        };
+        g.windows.extend(p.window);
+        g.upper.extend(p.noise_upper);
+        g.lower.extend(p.noise_lower);
+        g.jobs.push(job);
+    }
+    /// Lays the groups `Gather` filled out one after the other in the batch's buffers.
+    fn finish(&mut self) {
+        for p in std::mem::take(&mut self.pending) {
+            let at = |v: &Vec<f32>, n: usize| v.len()..v.len() + n;
+            self.groups.push(Group {
+                engine: p.engine,
+                jobs: self.jobs.len()..self.jobs.len() + p.jobs.len(),
+                windows: at(&self.windows, p.windows.len()),
+                upper: at(&self.upper, p.upper.len()),
+                lower: at(&self.lower, p.lower.len()),
+            });
+            self.jobs.extend(p.jobs);
+            self.windows.extend(p.windows);
+            self.upper.extend(p.upper);
+            self.lower.extend(p.lower);
+        }
     }
     fn model_time(&mut self, t: Instant) {
         self.model_seconds(t.elapsed().as_secs_f64());
@@ -165,6 +229,7 @@ impl AvatarRuntime {
         self.solver.reset();
         self.last_head = None;
         self.last_solve = None;
+        self.blend = Default::default();
     }
 }
 

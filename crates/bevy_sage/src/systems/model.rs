@@ -6,7 +6,6 @@
 #[allow(unused_imports)]
 use super::*;
 use bevy::tasks::ComputeTaskPool;
-use std::ops::Range;
 
 /// The chunks `n` steps split into: `model_threads`, or when it is 0 the machine's cores
 /// (`available_parallelism`, asked once: on Linux it reads the cgroup quota files, too slow for
@@ -97,20 +96,20 @@ fn strides(windows: &[f32], upper: &[f32], lower: &[f32], n: usize) -> (usize, u
     (windows.len() / n, upper.len() / n, lower.len() / n)
 }
 
-/// The three sampling and decoding stages of `n` steps (all in one pass per chunk), returning
-/// the decoder's outputs `(n, 132)`: what the async task runs.
+/// The three sampling and decoding stages of `n` steps of one model (all in one pass per
+/// chunk), writing the decoder's outputs `(n, 132)` to `unrefined`: what the async task runs.
 fn infer_chunked(
     model: &sage_model::Engine,
     ranges: &[Range<usize>],
     windows: &[f32],
     upper: &mut [f32],
     lower: &mut [f32],
+    unrefined: &mut [f32],
     wss: &mut Vec<Workspace>,
-) -> Vec<f32> {
+) {
     let n = ranges.last().map_or(0, |r| r.end);
-    let mut unrefined = vec![0.0; n * POSE_DIM];
     if n == 0 {
-        return unrefined;
+        return;
     }
     let (sw, su, sl) = strides(windows, upper, lower, n);
     if wss.len() < ranges.len() {
@@ -120,7 +119,7 @@ fn infer_chunked(
         .into_iter()
         .zip(split_mut(upper, ranges, su))
         .zip(split_mut(lower, ranges, sl))
-        .zip(split_mut(&mut unrefined, ranges, POSE_DIM))
+        .zip(split_mut(unrefined, ranges, POSE_DIM))
         .zip(wss.iter_mut())
         .collect();
     run_parts(Exec::Threads, parts, |((((w, u), l), out), ws)| {
@@ -129,28 +128,28 @@ fn infer_chunked(
         model.sample_lower(w, k, u, l, ws);
         out.copy_from_slice(&model.decode_last(w, k, u, l, ws));
     });
-    unrefined
 }
 
-/// Runs a model stage on this frame's steps (if there are any), on the engine they were
-/// prepared for, split into chunks (with a workspace each), timing it.
+/// Runs a model stage on this frame's steps (if there are any), group by group on the engine
+/// each group was prepared for, each group split into chunks (with a workspace each), timing it.
 fn model_stage(
     mut batch: ResMut<StepBatch>,
     settings: &SageSettings,
-    f: impl FnOnce(&sage_model::Engine, &mut StepBatch, &[Range<usize>]),
+    f: impl Fn(&sage_model::Engine, Part) + Sync,
 ) {
-    let (Some(engine), n) = (batch.engine.clone(), batch.jobs.len()) else {
-        return;
-    };
-    if n == 0 {
+    if batch.jobs.is_empty() {
         return;
     }
     let start = Instant::now();
-    let ranges = chunk_ranges(settings.model_threads, n);
-    if batch.wss.len() < ranges.len() {
-        batch.wss.resize_with(ranges.len(), Workspace::default);
+    let b = &mut *batch;
+    b.unrefined.resize(b.jobs.len() * POSE_DIM, 0.0);
+    for g in b.groups.clone() {
+        let ranges = chunk_ranges(settings.model_threads, g.jobs.len());
+        if b.wss.len() < ranges.len() {
+            b.wss.resize_with(ranges.len(), Workspace::default);
+        }
+        for_each_part(b, &g, &ranges, |p| f(&g.engine, p));
     }
-    f(&engine, &mut batch, &ranges);
     batch.model_time(start);
 }
 
@@ -165,10 +164,10 @@ struct Part<'a> {
     ws: &'a mut Workspace,
 }
 
-/// Runs `f` on every chunk of the batch, in parallel: the chunks' slices of every buffer, each
-/// with its own workspace.
-fn for_each_part(b: &mut StepBatch, r: &[Range<usize>], f: impl Fn(Part) + Sync) {
-    let n = b.jobs.len();
+/// Runs `f` on every chunk of group `g` of the batch, in parallel: the chunks' slices of every
+/// buffer, each with its own workspace.
+fn for_each_part(b: &mut StepBatch, g: &Group, r: &[Range<usize>], f: impl Fn(Part) + Sync) {
+    let n = g.jobs.len();
     let StepBatch {
         windows,
         upper,
@@ -177,8 +176,11 @@ fn for_each_part(b: &mut StepBatch, r: &[Range<usize>], f: impl Fn(Part) + Sync)
         wss,
         ..
     } = b;
+    let windows = &windows[g.windows.clone()];
+    let upper = &mut upper[g.upper.clone()];
+    let lower = &mut lower[g.lower.clone()];
+    let unrefined = &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM];
     let (sw, su, sl) = strides(windows, upper, lower, n);
-    unrefined.resize(n * POSE_DIM, 0.0);
     let parts: Vec<Part> = split_ref(windows, r, sw)
         .into_iter()
         .zip(split_mut(upper, r, su))
@@ -199,27 +201,23 @@ fn for_each_part(b: &mut StepBatch, r: &[Range<usize>], f: impl Fn(Part) + Sync)
 
 /// Stage 2: upper-body latent diffusion of every prepared step.
 pub(crate) fn upper(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
-    model_stage(batch, &settings, |m, b, r| {
-        for_each_part(b, r, |p| m.sample_upper(p.windows, p.n, p.upper, p.ws));
+    model_stage(batch, &settings, |m, p| {
+        m.sample_upper(p.windows, p.n, p.upper, p.ws)
     });
 }
 
 /// Stage 3: lower-body latent diffusion, conditioned on the upper latents.
 pub(crate) fn lower(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
-    model_stage(batch, &settings, |m, b, r| {
-        for_each_part(b, r, |p| {
-            m.sample_lower(p.windows, p.n, p.upper, p.lower, p.ws)
-        });
+    model_stage(batch, &settings, |m, p| {
+        m.sample_lower(p.windows, p.n, p.upper, p.lower, p.ws)
     });
 }
 
 /// Stage 4: the full-body decoder.
 pub(crate) fn decode(batch: ResMut<StepBatch>, settings: Res<SageSettings>) {
-    model_stage(batch, &settings, |m, b, r| {
-        for_each_part(b, r, |p| {
-            let out = m.decode_last(p.windows, p.n, p.upper, p.lower, p.ws);
-            p.unrefined.copy_from_slice(&out);
-        });
+    model_stage(batch, &settings, |m, p| {
+        let out = m.decode_last(p.windows, p.n, p.upper, p.lower, p.ws);
+        p.unrefined.copy_from_slice(&out);
     });
 }
 
@@ -233,7 +231,7 @@ fn refine_rounds(
     states: &mut HashMap<Entity, &mut StreamState>,
 ) -> Vec<f32> {
     let n = jobs.len();
-    let mut refined = unrefined.to_vec();
+    let mut refined = unrefined[..n * POSE_DIM].to_vec();
     let rounds = jobs.iter().map(|j| j.round).max().map_or(0, |r| r + 1);
     for r in 0..rounds {
         let idx: Vec<usize> = (0..n).filter(|&i| jobs[i].round == r).collect();
@@ -265,18 +263,47 @@ fn refine_rounds(
 /// Stage 5: the refiner, round by round (an avatar's steps of this frame in order), each round
 /// batching every avatar, on one thread (a GRU step is ~2 % of a model step's work).
 pub(crate) fn refine(
-    batch: ResMut<StepBatch>,
-    settings: Res<SageSettings>,
+    mut batch: ResMut<StepBatch>,
     mut avatars: Query<(Entity, &mut AvatarRuntime)>,
 ) {
-    model_stage(batch, &settings, |m, b, _| {
-        let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
-        let mut states: HashMap<Entity, &mut StreamState> = rts
-            .iter_mut()
-            .filter_map(|(e, rt)| Some((*e, rt.stream.as_mut()?)))
-            .collect();
-        b.refined = refine_rounds(m, &mut b.wss[0], &b.jobs, &b.unrefined, &mut states);
-    });
+    if batch.jobs.is_empty() {
+        return;
+    }
+    let start = Instant::now();
+    let b = &mut *batch;
+    let mut rts: HashMap<Entity, Mut<AvatarRuntime>> = avatars.iter_mut().collect();
+    let mut states: HashMap<Entity, &mut StreamState> = rts
+        .iter_mut()
+        .filter_map(|(e, rt)| Some((*e, rt.stream.as_mut()?)))
+        .collect();
+    b.refined = refine_groups(&b.groups, &mut b.wss, &b.jobs, &b.unrefined, &mut states);
+    batch.model_time(start);
+}
+
+/// [`refine_rounds`] group by group, each on its own engine: the refined outputs of every job.
+fn refine_groups(
+    groups: &[Group],
+    wss: &mut Vec<Workspace>,
+    jobs: &[Job],
+    unrefined: &[f32],
+    states: &mut HashMap<Entity, &mut StreamState>,
+) -> Vec<f32> {
+    if wss.is_empty() {
+        wss.push(Workspace::default());
+    }
+    let mut refined = unrefined.to_vec();
+    for g in groups {
+        let rows = g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM;
+        let y = refine_rounds(
+            &g.engine,
+            &mut wss[0],
+            &jobs[g.jobs.clone()],
+            &unrefined[rows.clone()],
+            states,
+        );
+        refined[rows].copy_from_slice(&y);
+    }
+    refined
 }
 
 /// A GRU state per refiner layer.
@@ -324,7 +351,8 @@ pub(crate) fn run_async(
     }
     let b = &mut *batch;
     let jobs = std::mem::take(&mut b.jobs);
-    if let (false, Some(model)) = (jobs.is_empty(), b.engine.clone()) {
+    let groups = std::mem::take(&mut b.groups);
+    if !jobs.is_empty() {
         let windows = std::mem::take(&mut b.windows);
         let mut up = std::mem::take(&mut b.upper);
         let mut lo = std::mem::take(&mut b.lower);
@@ -337,14 +365,26 @@ pub(crate) fn run_async(
             }
         }
         let mut wss = inflight.wss.take().unwrap_or_default();
-        let ranges = chunk_ranges(settings.model_threads, jobs.len());
+        let threads = settings.model_threads;
         inflight.task = Some(AsyncComputeTaskPool::get().spawn(async move {
             let t = Instant::now();
-            let unrefined = infer_chunked(&model, &ranges, &windows, &mut up, &mut lo, &mut wss);
+            let mut unrefined = vec![0.0; jobs.len() * POSE_DIM];
+            for g in &groups {
+                let ranges = chunk_ranges(threads, g.jobs.len());
+                infer_chunked(
+                    &g.engine,
+                    &ranges,
+                    &windows[g.windows.clone()],
+                    &mut up[g.upper.clone()],
+                    &mut lo[g.lower.clone()],
+                    &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM],
+                    &mut wss,
+                );
+            }
             let refined = {
                 let mut refs: HashMap<Entity, &mut StreamState> =
                     states.iter_mut().map(|(e, (_, s))| (*e, s)).collect();
-                refine_rounds(&model, &mut wss[0], &jobs, &unrefined, &mut refs)
+                refine_groups(&groups, &mut wss, &jobs, &unrefined, &mut refs)
             };
             let refiner = states
                 .into_iter()

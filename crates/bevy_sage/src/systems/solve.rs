@@ -29,6 +29,8 @@ pub(crate) fn solve(
         );
         let mut local = est.local_rotations;
         local[0] = model_to_bevy_rot(local[0]);
+        // after a switch of the avatar's model: the old model's pose eases into the new one's
+        rt.blend.apply(&mut local, job.time, a.model_blend);
         if a.missing_joints.iter().any(|m| *m) {
             sage_character::share_missing(&a.missing_joints, &mut local);
         }
