@@ -132,9 +132,14 @@ mod avx2 {
 
     /// See [`super::matmul`]. Small weights: row blocks outside; large ones: column panels
     /// outside, so a panel of the weights (`k × 16`) is read from memory once and then served
-    /// from cache to every row block. Panels of 16 columns (blocks of up to 4 rows × 16 columns in 8 registers), then
+    /// from cache to every row block. Panels of 16 columns (blocks of up to 6 rows × 16 columns in 12 registers), then
     /// of 8, then single columns with scalar FMA — the same operations per element in every
     /// case.
+    /// Rows per block: 6 rows × 16 columns is 12 accumulators, with the two weight vectors and
+    /// the broadcast 15 of the 16 `ymm` registers (the classic AVX2 sgemm block), enough
+    /// independent FMAs to cover their latency on both FMA units.
+    const ROWS: usize = 6;
+
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn matmul(
         x: &[f32],
@@ -146,13 +151,17 @@ mod avx2 {
         let m = w.m;
         // SAFETY (every call below): rows i..i+rows < n and columns j..j+width ≤ m are inside
         // x, out, W and the bias (the caller's assert).
-        // a block of rows × a panel of columns: 16 or 8 wide, up to 4 rows
+        // a block of rows × a panel of columns: 16 or 8 wide, up to 6 rows
         let block = |i: usize, r: usize, j: usize, wide: bool, out: &mut [f32]| unsafe {
             match (wide, r) {
+                (true, 6) => panel::<6, 2>(x, i, j, w, bias, out),
+                (true, 5) => panel::<5, 2>(x, i, j, w, bias, out),
                 (true, 4) => panel::<4, 2>(x, i, j, w, bias, out),
                 (true, 3) => panel::<3, 2>(x, i, j, w, bias, out),
                 (true, 2) => panel::<2, 2>(x, i, j, w, bias, out),
                 (true, _) => panel::<1, 2>(x, i, j, w, bias, out),
+                (false, 6) => panel::<6, 1>(x, i, j, w, bias, out),
+                (false, 5) => panel::<5, 1>(x, i, j, w, bias, out),
                 (false, 4) => panel::<4, 1>(x, i, j, w, bias, out),
                 (false, 3) => panel::<3, 1>(x, i, j, w, bias, out),
                 (false, 2) => panel::<2, 1>(x, i, j, w, bias, out),
@@ -170,7 +179,7 @@ mod avx2 {
             // the weights fit in L2 (≤ 256 KiB): rows outside, each row block's inputs stay in L1
             let mut i = 0;
             while i < n {
-                let r = (n - i).min(4);
+                let r = (n - i).min(ROWS);
                 for (j, wide) in panels() {
                     block(i, r, j, wide, out);
                 }
@@ -182,7 +191,7 @@ mod avx2 {
             for (j, wide) in panels() {
                 let mut i = 0;
                 while i < n {
-                    let r = (n - i).min(4);
+                    let r = (n - i).min(ROWS);
                     block(i, r, j, wide, out);
                     i += r;
                 }
@@ -347,7 +356,7 @@ mod tests {
 
     #[test]
     fn matmul_equals_a_double_precision_product_at_every_shape_class() {
-        // column counts that exercise the 16-, 8- and 1-wide paths, row counts 1..=4 blocks
+        // column counts that exercise the 16-, 8- and 1-wide paths, row counts giving blocks of 1 to 6 rows
         for &(n, k, m) in &[
             (1, 64, 64),
             (10, 64, 192),
