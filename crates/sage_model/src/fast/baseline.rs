@@ -77,11 +77,12 @@ impl FastRegressor {
         for b in 0..batch {
             ws.tmp[b * w..(b + 1) * w].copy_from_slice(&ws.h[(b * t + t - 1) * w..(b * t + t) * w]);
         }
-        layer_norm(&mut ws.tmp, w, 1e-5, Some((&self.ln_f.0, &self.ln_f.1)));
         ws.n.resize(batch * w, 0.0);
-        linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
+        let ln_f = RowPost::Affine(&self.ln_f.0, &self.ln_f.1);
+        layer_norm_into(&ws.tmp, &mut ws.n, w, 1e-5, ln_f);
+        linear(&ws.n, batch, w, &self.head, None, w, &mut ws.tmp);
         let mut out = vec![0.0; batch * POSE_DIM];
-        rotation_heads(&ws.n, batch, w, &self.root, &self.body, &mut out);
+        rotation_heads(&ws.tmp, batch, w, &self.root, &self.body, &mut out);
         out
     }
 }

@@ -134,14 +134,11 @@ impl Decoder {
             w,
             &mut ws.tmp,
         );
-        layer_norm(
-            &mut ws.tmp[..batch * w],
-            w,
-            1e-5,
-            Some((&self.ln_f.0, &self.ln_f.1)),
-        );
         ws.n.resize(batch * w, 0.0);
-        linear(&ws.tmp, batch, w, &self.head, None, w, &mut ws.n);
-        rotation_heads(&ws.n, batch, w, &self.root, &self.body, out);
+        let ln_f = RowPost::Affine(&self.ln_f.0, &self.ln_f.1);
+        layer_norm_into(&ws.tmp[..batch * w], &mut ws.n, w, 1e-5, ln_f);
+        ws.tmp.resize(batch * w, 0.0);
+        linear(&ws.n, batch, w, &self.head, None, w, &mut ws.tmp);
+        rotation_heads(&ws.tmp, batch, w, &self.root, &self.body, out);
     }
 }

@@ -254,8 +254,8 @@ impl Diffusion {
         let w = self.width;
         let part = |k: usize| &m[k * w..(k + 1) * w];
         let norm = |src: &[f32], dst: &mut [f32], sub: usize| {
-            let modulation = (part(3 * sub), part(3 * sub + 1));
-            layer_norm_into(src, dst, w, 1e-6, None, Some(modulation));
+            let (shift, scale) = (part(3 * sub), part(3 * sub + 1));
+            layer_norm_into(src, dst, w, 1e-6, RowPost::Modulate { shift, scale });
         };
         let d = Dims {
             batch,

@@ -55,60 +55,37 @@ pub(super) fn linear(
     kernels::matmul(x, n, w, b, out);
 }
 
-pub(super) fn layer_norm(x: &mut [f32], dim: usize, eps: f32, affine: Option<(&[f32], &[f32])>) {
-    for row in x.chunks_exact_mut(dim) {
-        let mean = row.iter().sum::<f32>() / dim as f32;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / dim as f32;
-        let inv = 1.0 / (var + eps).sqrt();
-        match affine {
-            Some((w, b)) => {
-                for ((v, wi), bi) in row.iter_mut().zip(w).zip(b) {
-                    *v = (*v - mean) * inv * wi + bi;
-                }
-            }
-            None => {
-                for v in row.iter_mut() {
-                    *v = (*v - mean) * inv;
-                }
-            }
-        }
-    }
+/// What [`layer_norm_into`] does to each normalised row.
+#[derive(Clone, Copy)]
+pub(super) enum RowPost<'a> {
+    /// LayerNorm's own affine map `x ⊙ weight + bias`.
+    Affine(&'a [f32], &'a [f32]),
+    /// The DiT's adaLN modulation `x ⊙ (1 + scale) + shift`.
+    Modulate {
+        /// Added after scaling.
+        shift: &'a [f32],
+        /// Added to 1 and multiplied.
+        scale: &'a [f32],
+    },
 }
 
-/// [`layer_norm`] of `src` into `dst` (same length), then `dst = dst ⊙ (1 + scale) + shift` when
-/// `modulate` is given (the DiT's adaLN): one pass over each row instead of a copy, a norm and a
-/// modulation.
-pub(super) fn layer_norm_into(
-    src: &[f32],
-    dst: &mut [f32],
-    dim: usize,
-    eps: f32,
-    affine: Option<(&[f32], &[f32])>,
-    modulate: Option<(&[f32], &[f32])>,
-) {
+/// LayerNorm over rows of `dim` (population variance, `eps` inside the root) of `src` into
+/// `dst` (same length), then the row's [`RowPost`]: one pass over each row (no copy of `src`,
+/// no separate modulation); the mean and variance sums with eight partial sums.
+pub(super) fn layer_norm_into(src: &[f32], dst: &mut [f32], dim: usize, eps: f32, post: RowPost) {
     for (row, out) in src.chunks_exact(dim).zip(dst.chunks_exact_mut(dim)) {
         let mean = sum8(row, |v| v) / dim as f32;
         let var = sum8(row, |v| (v - mean) * (v - mean)) / dim as f32;
         let inv = 1.0 / (var + eps).sqrt();
-        match (affine, modulate) {
-            (Some((w, b)), None) => {
+        match post {
+            RowPost::Affine(w, b) => {
                 for (((o, v), wi), bi) in out.iter_mut().zip(row).zip(w).zip(b) {
                     *o = (*v - mean) * inv * wi + bi;
                 }
             }
-            (None, Some((shift, scale))) => {
+            RowPost::Modulate { shift, scale } => {
                 for (((o, v), sh), sc) in out.iter_mut().zip(row).zip(shift).zip(scale) {
                     *o = (*v - mean) * inv * (1.0 + sc) + sh;
-                }
-            }
-            (None, None) => {
-                for (o, v) in out.iter_mut().zip(row) {
-                    *o = (*v - mean) * inv;
-                }
-            }
-            (Some((w, b)), Some((shift, scale))) => {
-                for (i, (o, v)) in out.iter_mut().zip(row).enumerate() {
-                    *o = ((*v - mean) * inv * w[i] + b[i]) * (1.0 + scale[i]) + shift[i];
                 }
             }
         }
@@ -452,7 +429,7 @@ pub(super) fn gpt_stack(blocks: &[GptBlock], d: Dims, ws: &mut Workspace) {
     for blk in blocks {
         let norm = |src: &[f32], dst: &mut [f32], sub: usize| {
             let (lw, lb) = if sub == 0 { &blk.ln1 } else { &blk.ln2 };
-            layer_norm_into(src, dst, d.width, 1e-5, Some((lw, lb)), None);
+            layer_norm_into(src, dst, d.width, 1e-5, RowPost::Affine(lw, lb));
         };
         transformer_block(&blk.w, d, &norm, None, kernels::gelu_erf_inplace, ws);
     }
