@@ -59,11 +59,10 @@ pub struct PrepareArgs {
     /// Split manifest used for the statistics printed at the end.
     #[arg(long, default_value = "data/split.toml")]
     pub split: PathBuf,
-    /// Drop clips that fail the sanity check (`sage_motion::sanity`) instead of keeping them
-    /// with a warning. Off for now: CMU 09_10 fails it (a root glitch), and dropping or fixing
-    /// it changes the test split every documented table was measured on.
+    /// Keep clips that fail the sanity check (`sage_motion::sanity`), printed as `CHECK … kept,
+    /// but …` with the reasons, instead of dropping them as failed (the default).
     #[arg(long)]
-    pub strict: bool,
+    pub keep_suspect: bool,
 }
 
 #[derive(Args)]
@@ -320,7 +319,7 @@ fn prepare(a: PrepareArgs) -> Result<()> {
                 }
                 if !problems.is_empty() {
                     let why = format!("the imported body is implausible: {}", problems.join("; "));
-                    if a.strict {
+                    if !a.keep_suspect {
                         failed.push((f.relative.clone(), why));
                         continue;
                     }
@@ -350,6 +349,13 @@ fn prepare(a: PrepareArgs) -> Result<()> {
         }
     }
     if clips.is_empty() {
+        // say why before giving up
+        for (f, why) in &skipped {
+            println!("  skipped {f}: {why}");
+        }
+        for (f, why) in &failed {
+            println!("  FAILED  {f}: {why}");
+        }
         bail!(
             "no clips imported ({} failed, {} skipped)",
             failed.len(),
