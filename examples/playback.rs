@@ -8,8 +8,9 @@
 //! ```
 //!
 //! Mouse: left-drag orbits, wheel zooms. The panel picks the clip, plays / pauses / scrubs /
-//! changes speed, toggles the ghost, trackers, skeleton and refiner, and shows live metrics
-//! against the ground truth and the model's time per frame.
+//! changes speed, toggles the ghost, trackers, skeleton and refiner, switches the avatar to the
+//! bundled `tiny` model (the far-avatar level of detail; `--tiny` starts on it) and back, and
+//! shows live metrics against the ground truth and the model's time per frame.
 
 mod common;
 
@@ -21,9 +22,9 @@ use sage_avatar::body::skeleton::METRIC_LOWER;
 use sage_avatar::body::{NUM_JOINTS, Skeleton, forward_kinematics};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    AvatarEntities, AvatarJoint, HeadHeight, Joint, PoseEstimated, RecordingPlayer, SageAvatar,
-    SageGizmos, SageMannequin, SagePlugins, SageStats, SageSystems, SpawnSageAvatar,
-    model_head_height, rig_head_height, spawn_playback_trackers,
+    AvatarEntities, AvatarJoint, AvatarModel, HeadHeight, Joint, ModelSource, PoseEstimated,
+    RecordingPlayer, SageAvatar, SageGizmos, SageMannequin, SagePlugins, SageStats, SageSystems,
+    SpawnSageAvatar, model_head_height, rig_head_height, spawn_playback_trackers,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -44,6 +45,9 @@ struct Args {
     /// Seconds into the clip for `--screenshot`.
     #[arg(long, default_value_t = 3.0)]
     at: f64,
+    /// Start on the bundled `tiny` model (`AvatarModel`) instead of the shared `cpu-64`.
+    #[arg(long)]
+    tiny: bool,
 }
 
 /// The clips, the avatar, the ghost, and the live statistics.
@@ -59,6 +63,8 @@ struct Demo {
     speed: f64,
     stats: Stats,
     model_ms: f64,
+    /// The bundled `tiny` engine while the avatar runs on it (`AvatarModel`).
+    tiny: Option<Arc<sage_avatar::model::Engine>>,
 }
 
 /// Errors of the estimate against the ground truth since the clip (re)started.
@@ -109,6 +115,7 @@ fn main() -> AppExit {
             clips,
             current,
             show_ghost: !args.no_ghost,
+            tiny: args.tiny,
         })
         .add_systems(Startup, setup)
         .add_systems(
@@ -134,6 +141,7 @@ struct Startup0 {
     clips: Vec<(String, Arc<Recording>)>,
     current: usize,
     show_ghost: bool,
+    tiny: bool,
 }
 
 fn setup(
@@ -172,7 +180,11 @@ fn setup(
         speed: 1.0,
         stats: Stats::default(),
         model_ms: 0.0,
+        tiny: None,
     };
+    if start.tiny {
+        set_tiny(&mut commands, &mut demo, true);
+    }
     play(&mut commands, &mut demo, None);
     commands.insert_resource(demo);
 }
@@ -380,6 +392,13 @@ fn ui(
                     }
                 }
             });
+            let mut tiny = demo.tiny.is_some();
+            if ui
+                .checkbox(&mut tiny, "tiny model (far-avatar LOD; blends over 0.3 s)")
+                .changed()
+            {
+                set_tiny(&mut commands, demo, tiny);
+            }
             ui.separator();
             let s = &demo.stats;
             let n = s.ticks.max(1) as f64;
@@ -442,4 +461,21 @@ fn ui(
         play(&mut commands, demo, old.as_ref());
     }
     Ok(())
+}
+
+/// Puts the avatar on the bundled `tiny` model (`AvatarModel`) or back on the shared one.
+fn set_tiny(commands: &mut Commands, demo: &mut Demo, on: bool) {
+    if !on {
+        demo.tiny = None;
+        commands.entity(demo.avatar).remove::<AvatarModel>();
+        return;
+    }
+    match ModelSource::BundledTiny.load() {
+        Ok(Some(engine)) => {
+            demo.tiny = Some(engine.clone());
+            commands.entity(demo.avatar).insert(AvatarModel(engine));
+        }
+        Ok(None) => {}
+        Err(e) => warn!("the bundled tiny model does not load: {e}"),
+    }
 }
