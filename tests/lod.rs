@@ -220,7 +220,8 @@ fn far_avatars_take_turns_whatever_the_spawn_order() {
 
 /// Avatars on different models share a frame (one batch per model) and each moves exactly as it
 /// would in an app of its own: a near avatar on the shared `cpu-64` weights and a far one on its
-/// own `tiny` (`AvatarModel`) give, frame by frame, the very poses each gives alone.
+/// own `tiny` (`AvatarModel`) give, frame by frame, the very poses each gives alone; with async
+/// inference, the same poses one frame later.
 #[test]
 fn avatars_on_two_models_in_one_frame_move_as_each_would_alone() {
     let mut mixed = common::app(60.0);
@@ -234,12 +235,37 @@ fn avatars_on_two_models_in_one_frame_move_as_each_would_alone() {
     let near2 = common::spawn_played_avatar(&mut near_alone, "12_01");
     let mut far_alone = common::app_on(60.0, common::tiny_engine(), |p| p);
     let far2 = common::spawn_played_avatar(&mut far_alone, "05_09");
+    // the same mix with the model stages in the async task: the same poses, one frame later
+    let mut mixed_async = common::app_with(60.0, |p| p.with_async_inference(true));
+    let near4 = common::spawn_played_avatar(&mut mixed_async, "12_01");
+    let far4 = common::spawn_played_avatar(&mut mixed_async, "05_09");
+    mixed_async
+        .world_mut()
+        .entity_mut(far4)
+        .insert(AvatarModel(common::tiny_engine()));
     let pose = |app: &App, e: Entity| app.world().get::<BodyPose>(e).unwrap().clone();
     let mut estimated = 0;
+    let mut previous: Option<[BodyPose; 2]> = None;
     for f in 0..90 {
-        for app in [&mut mixed, &mut near_alone, &mut far_alone] {
+        for app in [
+            &mut mixed,
+            &mut near_alone,
+            &mut far_alone,
+            &mut mixed_async,
+        ] {
             app.update();
         }
+        if let Some(prev) = &previous {
+            for (a, b) in prev
+                .iter()
+                .zip([pose(&mixed_async, near4), pose(&mixed_async, far4)])
+            {
+                assert_eq!(a.tick, b.tick, "async, frame {f}");
+                assert_eq!(a.source, b.source, "async, frame {f}");
+                assert_eq!(a.local_rotations, b.local_rotations, "async, frame {f}");
+            }
+        }
+        previous = Some([pose(&mixed, near), pose(&mixed, far)]);
         for (a, b) in [
             (pose(&mixed, near), pose(&near_alone, near2)),
             (pose(&mixed, far), pose(&far_alone, far2)),

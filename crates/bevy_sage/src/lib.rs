@@ -221,11 +221,28 @@ pub struct SageModel(pub Arc<Engine>);
 ///
 /// ```no_run
 /// # use bevy::prelude::*;
-/// # use bevy_sage::{AvatarModel, ModelSource};
-/// fn far_avatars_go_tiny(mut commands: Commands, far: Query<Entity, With<bevy_sage::SageAvatar>>) {
-///     let tiny = ModelSource::BundledTiny.load().unwrap().unwrap(); // load once, share the Arc
+/// # use bevy_sage::{AvatarModel, ModelSource, SageAvatar};
+/// # use std::sync::Arc;
+/// /// The game's own marker of avatars far from the camera.
+/// #[derive(Component)]
+/// struct Far;
+///
+/// fn far_avatars_go_tiny(
+///     mut commands: Commands,
+///     far: Query<Entity, (With<SageAvatar>, Added<Far>)>,
+///     mut near: RemovedComponents<Far>,
+///     mut tiny: Local<Option<Arc<sage_model::Engine>>>,
+/// ) {
+///     // loaded once, shared by every far avatar
+///     let tiny = tiny.get_or_insert_with(|| ModelSource::BundledTiny.load().unwrap().unwrap());
 ///     for e in &far {
 ///         commands.entity(e).insert(AvatarModel(tiny.clone()));
+///     }
+///     // back on the shared model when the game removes `Far`
+///     for e in near.read() {
+///         if let Ok(mut e) = commands.get_entity(e) {
+///             e.remove::<AvatarModel>();
+///         }
 ///     }
 /// }
 /// ```
