@@ -3,8 +3,9 @@
 //! non-unit quaternions, time stamps backwards, repeated and far in the future, hitches of 1 ms
 //! to 2 s, 100 m teleports, trackers despawned and respawned, a tracker pointing at a despawned
 //! or a non-avatar entity, a second avatar despawned mid-stream, the weights swapped at run time
-//! (SAGE, SAGE loaded again, a regression baseline) and recordings started into writers that
-//! fail after a few bytes. No panic, every pose finite, every failed recording reported once with
+//! (SAGE, SAGE loaded again, a regression baseline), the avatar's own model switched (`tiny`, a
+//! baseline, back to the shared one) and recordings started into writers that fail after a few
+//! bytes. No panic, every pose finite, every failed recording reported once with
 //! every line it wrote readable, and once good input returns the body tracks again within a
 //! stated time.
 
@@ -12,8 +13,8 @@ use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use sage_avatar::plugin::{
-    BodyPose, HeadHeight, PoseKind, PoseSource, RecordingSaved, SageAvatar, SageModel, SageTime,
-    SpawnSageAvatar, StartRecording, Tracker, TrackerRole, TrackerSample, TrackerSamples,
+    AvatarModel, BodyPose, HeadHeight, PoseKind, PoseSource, RecordingSaved, SageAvatar, SageModel,
+    SageTime, SpawnSageAvatar, StartRecording, Tracker, TrackerRole, TrackerSample, TrackerSamples,
     TrackerSource,
 };
 use sage_model::Engine;
@@ -50,7 +51,7 @@ fn collect_saved(mut r: MessageReader<RecordingSaved>, mut saved: ResMut<Saved>)
     saved.0.extend(r.read().cloned());
 }
 
-const KINDS: [&str; 14] = [
+const KINDS: [&str; 15] = [
     "NaN position",
     "Inf / 1e30 position",
     "zero quaternion",
@@ -65,6 +66,7 @@ const KINDS: [&str; 14] = [
     "tracker for a non-avatar entity",
     "weights swapped (SAGE, SAGE reloaded, a baseline)",
     "recording started whose writes fail",
+    "the avatar's own model switched (tiny, a baseline, removed)",
 ];
 
 #[allow(clippy::too_many_arguments)]
@@ -153,6 +155,18 @@ fn feed(
                 let i = f.rng.below(n);
                 let e = f.engines[i].clone();
                 commands.insert_resource(SageModel(e));
+            }
+            14 => {
+                let avatar = f.avatar;
+                match f.rng.below(3) {
+                    0 => commands
+                        .entity(avatar)
+                        .insert(AvatarModel(common::tiny_engine())),
+                    1 => commands
+                        .entity(avatar)
+                        .insert(AvatarModel(f.engines[2].clone())),
+                    _ => commands.entity(avatar).remove::<AvatarModel>(),
+                };
             }
             _ => {
                 let written = Arc::new(Mutex::new(Vec::new()));
@@ -248,6 +262,8 @@ fn faults_never_panic_and_tracking_recovers() {
             // seeded baseline in place)
             let e = common::engine();
             app.insert_resource(SageModel(e));
+            // and the avatar back on it (a switch may have left it on the seeded baseline)
+            app.world_mut().entity_mut(avatar).remove::<AvatarModel>();
         }
         app.update();
         let body = app.world().get::<BodyPose>(avatar).unwrap();
