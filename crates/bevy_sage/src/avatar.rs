@@ -393,6 +393,7 @@ pub(crate) struct ModelBlend {
     /// The model's pose (local rotations, Bevy; offset applied) at the newest step and at the
     /// one before.
     pub last: Option<[Quat; NUM_JOINTS]>,
+    /// See `last`.
     pub before: Option<[Quat; NUM_JOINTS]>,
     /// A switch happened: the next step measures the offset.
     pub pending: bool,
@@ -406,6 +407,7 @@ impl ModelBlend {
     pub fn apply(&mut self, local: &mut [Quat; NUM_JOINTS], time: f64, seconds: f32) {
         if std::mem::take(&mut self.pending)
             && seconds > 0.0
+            && seconds.is_finite()
             && let Some(last) = self.last
         {
             // the old model's pose carried one step on at its last velocity (so the shown pose
@@ -423,7 +425,7 @@ impl ModelBlend {
         if let Some((since, offset)) = self.offset {
             let u = ((time - since) as f32 / seconds).clamp(0.0, 1.0);
             let u = u * u * (3.0 - 2.0 * u);
-            if u >= 1.0 || !seconds.is_finite() {
+            if u >= 1.0 {
                 self.offset = None;
             } else {
                 for j in 0..NUM_JOINTS {

@@ -130,16 +130,16 @@ mod avx2 {
     use super::Mat;
     use std::arch::x86_64::*;
 
-    /// See [`super::matmul`]. Small weights: row blocks outside; large ones: column panels
-    /// outside, so a panel of the weights (`k × 16`) is read from memory once and then served
-    /// from cache to every row block. Panels of 16 columns (blocks of up to 6 rows × 16 columns in 12 registers), then
-    /// of 8, then single columns with scalar FMA — the same operations per element in every
-    /// case.
     /// Rows per block: 6 rows × 16 columns is 12 accumulators, with the two weight vectors and
     /// the broadcast 15 of the 16 `ymm` registers (the classic AVX2 sgemm block), enough
     /// independent FMAs to cover their latency on both FMA units.
     const ROWS: usize = 6;
 
+    /// See [`super::matmul`]. Small weights: row blocks outside; large ones: column panels
+    /// outside, so a panel of the weights (`k × 16`) is read from memory once and then served
+    /// from cache to every row block. Panels of 16 columns (blocks of up to [`ROWS`] rows × 16
+    /// columns in 12 registers), then of 8, then single columns with scalar FMA — the same
+    /// operations per element in every case.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn matmul(
         x: &[f32],
