@@ -1,6 +1,8 @@
 //! `sage scaling`: the data-scaling study's table and chart from the evaluation JSON files
 //! `scripts/data-scaling.sh` writes (`<model>-b<percent>-<test set>[-noise|-solve].json`, e.g.
-//! `sage-b25-bandai2-noise.json`; `b0` is the CMU-only model).
+//! `sage-b25-bandai2-noise.json`; `b0` is the CMU-only model). Two kinds of run beside the plain
+//! ones get rows of their own when their files exist: the stated 1 : 1 mix (`mixsage-b100-…`)
+//! and the 4× schedule (`sage-b100-x4-…`).
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -24,6 +26,16 @@ pub struct ScalingArgs {
     /// Write the markdown table here too (it is always printed).
     #[arg(long)]
     pub table: Option<PathBuf>,
+    /// Leave these clips out of every mean, `CLIP,…` (recomputed from a file's per-clip rows,
+    /// as `sage eval` averages them: one weight per clip). A file without per-clip rows (the
+    /// Bandai-2 ones: means only) is used as it is, but a file that has rows and lacks a named
+    /// clip is an error. E.g. `--without 09_10`: the CMU test split without the clip whose
+    /// glitch `data/quirks.toml` mends, the same on either preparation of the split.
+    #[arg(long, value_delimiter = ',')]
+    pub without: Vec<String>,
+    /// Only this test split's columns (`cmu` or `bandai2`).
+    #[arg(long)]
+    pub set: Option<String>,
 }
 
 /// The two models of the study, as named in the files.
@@ -32,11 +44,25 @@ const MODELS: [(&str, &str); 2] = [("sage", "SAGE cpu-64"), ("base", "regression
 const SETS: [(&str, &str); 2] = [("cmu", "CMU test"), ("bandai2", "Bandai-2 test")];
 /// The evaluation variants.
 const VARIANTS: [(&str, &str); 3] = [("", "clean"), ("-noise", "headset"), ("-solve", "solved")];
+/// The kinds of run: (key, file-name prefix, file-name suffix after the size, row label).
+/// The plain runs draw windows as if the datasets were one, at the shipped schedule's steps.
+const KINDS: [(&str, &str, &str, &str); 3] = [
+    ("", "", "", ""),
+    ("mix", "mix", "", ", mix 1 : 1"),
+    ("x4", "", "-x4", ", 4× schedule"),
+];
 
 /// One evaluation's means.
 type Means = BTreeMap<String, f64>;
 
-fn read_means(p: &Path) -> Result<Means> {
+fn numbers(m: &serde_json::Map<String, serde_json::Value>) -> Means {
+    m.iter()
+        .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
+        .collect()
+}
+
+/// A file's means, or with `without` named, the mean of its other clips' rows.
+fn read_means(p: &Path, without: &[String]) -> Result<Means> {
     let v: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
     )
@@ -44,9 +70,41 @@ fn read_means(p: &Path) -> Result<Means> {
     let m = v["mean"]
         .as_object()
         .with_context(|| format!("{}: no `mean` object", p.display()))?;
-    Ok(m.iter()
-        .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
-        .collect())
+    let rows = match v["per_sequence"].as_array() {
+        Some(rows) if !without.is_empty() => rows,
+        _ => return Ok(numbers(m)),
+    };
+    let mut kept: Vec<Means> = Vec::new();
+    let mut dropped = 0;
+    for r in rows {
+        let (name, values) = (r[0].as_str(), r[1].as_object());
+        let (Some(name), Some(values)) = (name, values) else {
+            bail!("{}: a per-clip row is not [name, {{…}}]", p.display());
+        };
+        if without.iter().any(|w| w == name) {
+            dropped += 1;
+        } else {
+            kept.push(numbers(values));
+        }
+    }
+    if dropped != without.len() {
+        bail!(
+            "{}: --without names {} clip(s), {dropped} found in its rows",
+            p.display(),
+            without.len()
+        );
+    }
+    if kept.is_empty() {
+        bail!("{}: no clip is left", p.display());
+    }
+    let mut out = Means::new();
+    for k in m.keys() {
+        let vals: Vec<f64> = kept.iter().filter_map(|r| r.get(k).copied()).collect();
+        if vals.len() == kept.len() {
+            out.insert(k.clone(), vals.iter().sum::<f64>() / vals.len() as f64);
+        }
+    }
+    Ok(out)
 }
 
 fn parse_minutes(s: &str) -> Result<Vec<(u32, f64)>> {
@@ -64,18 +122,21 @@ fn parse_minutes(s: &str) -> Result<Vec<(u32, f64)>> {
     Ok(out)
 }
 
-/// Every evaluation found: (model, percent, set, variant) → means.
-type Found = BTreeMap<(String, u32, String, String), Means>;
+/// Every evaluation found: (model, percent, kind, set, variant) → means.
+type Found = BTreeMap<(String, u32, String, String, String), Means>;
 
-fn gather(dir: &Path, sizes: &[(u32, f64)]) -> Result<Found> {
+fn gather(dir: &Path, sizes: &[(u32, f64)], without: &[String]) -> Result<Found> {
     let mut found = Found::new();
     for (m, _) in MODELS {
         for (p, _) in sizes {
-            for (s, _) in SETS {
-                for (v, _) in VARIANTS {
-                    let f = dir.join(format!("{m}-b{p}-{s}{v}.json"));
-                    if f.exists() {
-                        found.insert((m.into(), *p, s.into(), v.into()), read_means(&f)?);
+            for (kind, pre, post, _) in KINDS {
+                for (s, _) in SETS {
+                    for (v, _) in VARIANTS {
+                        let f = dir.join(format!("{pre}{m}-b{p}{post}-{s}{v}.json"));
+                        if f.exists() {
+                            let key = (m.into(), *p, kind.into(), s.into(), v.into());
+                            found.insert(key, read_means(&f, without)?);
+                        }
                     }
                 }
             }
@@ -84,39 +145,61 @@ fn gather(dir: &Path, sizes: &[(u32, f64)]) -> Result<Found> {
     Ok(found)
 }
 
-/// The markdown table: one row per model × size, MPJPE and Lower PE on both test splits, clean,
-/// with the headset model and solved; Hand PE and Jitter clean. `—` where no file exists.
-pub fn table(found: &Found, sizes: &[(u32, f64)]) -> String {
-    let mut md = String::from(
-        "| model | training data | motion (min) | CMU MPJPE | CMU Lower PE | CMU Hand PE | CMU Jitter | CMU MPJPE headset | CMU MPJPE solved | Bandai-2 MPJPE | Bandai-2 Lower PE | Bandai-2 Hand PE | Bandai-2 Jitter | Bandai-2 MPJPE headset | Bandai-2 MPJPE solved |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    let cell = |m: &str, p: u32, s: &str, v: &str, k: &str| -> String {
+/// The columns of each test split: (variant, metric, header).
+const COLUMNS: [(&str, &str, &str); 6] = [
+    ("", "mpjpe", "MPJPE"),
+    ("", "lower_pe", "Lower PE"),
+    ("", "hand_pe", "Hand PE"),
+    ("", "jitter", "Jitter"),
+    ("-noise", "mpjpe", "MPJPE headset"),
+    ("-solve", "mpjpe", "MPJPE solved"),
+];
+
+/// The markdown table: one row per model × size (and per mixed or 4× run found), MPJPE and
+/// Lower PE on the test splits in `sets` (both when `None`), clean, with the headset model and
+/// solved; Hand PE and Jitter clean. `—` where no file exists.
+pub fn table(found: &Found, sizes: &[(u32, f64)], sets: Option<&str>) -> String {
+    let sets: Vec<(&str, &str)> = SETS
+        .into_iter()
+        .filter(|(s, _)| sets.is_none_or(|x| x == *s))
+        .collect();
+    let mut md = String::from("| model | training data | motion (min) |");
+    let mut rule = String::from("|---|---|---|");
+    for (_, title) in &sets {
+        let title = title.trim_end_matches(" test");
+        for (_, _, h) in COLUMNS {
+            md += &format!(" {title} {h} |");
+            rule += "---|";
+        }
+    }
+    md += &format!("\n{rule}\n");
+    let cell = |m: &str, p: u32, kind: &str, s: &str, v: &str, k: &str| -> String {
         found
-            .get(&(m.to_string(), p, s.to_string(), v.to_string()))
+            .get(&(m.into(), p, kind.into(), s.into(), v.into()))
             .and_then(|x| x.get(k))
             .map_or("—".into(), |x| format!("{x:.2}"))
     };
     for (m, name) in MODELS {
-        for &(p, min) in sizes {
-            let data = if p == 0 {
-                "CMU".to_string()
-            } else {
-                format!("CMU + {p} % Bandai-2")
-            };
-            md += &format!("| {name} | {data} | {min:.1} |");
-            for (s, _) in SETS {
-                for (v, k) in [
-                    ("", "mpjpe"),
-                    ("", "lower_pe"),
-                    ("", "hand_pe"),
-                    ("", "jitter"),
-                    ("-noise", "mpjpe"),
-                    ("-solve", "mpjpe"),
-                ] {
-                    md += &format!(" {} |", cell(m, p, s, v, k));
+        for (kind, _, _, label) in KINDS {
+            for &(p, min) in sizes {
+                // the plain runs always have a row; a mixed or 4× run only where one was evaluated
+                let any = found.keys().any(|x| x.0 == m && x.1 == p && x.2 == kind);
+                if !kind.is_empty() && !any {
+                    continue;
                 }
+                let data = if p == 0 {
+                    "CMU".to_string()
+                } else {
+                    format!("CMU + {p} % Bandai-2")
+                };
+                md += &format!("| {name} | {data}{label} | {min:.1} |");
+                for (s, _) in &sets {
+                    for (v, k, _) in COLUMNS {
+                        md += &format!(" {} |", cell(m, p, kind, s, v, k));
+                    }
+                }
+                md.push('\n');
             }
-            md.push('\n');
         }
     }
     md
@@ -133,7 +216,7 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
     let colours = [RGBColor(31, 119, 180), RGBColor(214, 96, 39)];
     for (panel, (s, title)) in panels.iter().zip(SETS) {
         let mut ymax: f64 = 1.0;
-        for ((_, _, set, v), means) in found {
+        for ((_, _, _, set, v), means) in found {
             if set == s && v.is_empty() {
                 for k in ["mpjpe", "lower_pe"] {
                     ymax = ymax.max(means.get(k).copied().unwrap_or(0.0));
@@ -159,7 +242,8 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                 let pts: Vec<(f64, f64)> = sizes
                     .iter()
                     .filter_map(|&(p, min)| {
-                        let x = found.get(&(m.to_string(), p, s.to_string(), String::new()))?;
+                        let key = (m.to_string(), p, String::new(), s.into(), String::new());
+                        let x = found.get(&key)?;
                         Some((min, *x.get(k)?))
                     })
                     .collect();
@@ -192,6 +276,19 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                     colour.filled()
                 };
                 c.draw_series(pts.iter().map(|&p| Circle::new(p, 5, dot)))?;
+                // the 4× schedule: a cross at its size, labelled once per model and metric
+                let x4: Vec<(f64, f64)> = sizes
+                    .iter()
+                    .filter_map(|&(p, min)| {
+                        let key = (m.to_string(), p, "x4".into(), s.into(), String::new());
+                        Some((min, *found.get(&key)?.get(k)?))
+                    })
+                    .collect();
+                if !x4.is_empty() {
+                    c.draw_series(x4.iter().map(|&p| Cross::new(p, 7, colour.stroke_width(3))))?
+                        .label(format!("{name}: {label}, 4× schedule"))
+                        .legend(move |(x, y)| Cross::new((x + 11, y), 5, colour.stroke_width(2)));
+                }
             }
         }
         // where the lines are not: CMU's errors sit high, Bandai-2's fall to the right
@@ -214,14 +311,19 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
 /// `sage scaling`.
 pub fn run(a: ScalingArgs) -> Result<()> {
     let sizes = parse_minutes(&a.minutes)?;
-    let found = gather(&a.dir, &sizes)?;
+    if let Some(s) = &a.set
+        && !SETS.iter().any(|x| x.0 == s)
+    {
+        bail!("--set {s}: not one of cmu, bandai2");
+    }
+    let found = gather(&a.dir, &sizes, &a.without)?;
     if found.is_empty() {
         bail!(
             "no `<sage|base>-b<percent>-<cmu|bandai2>[-noise|-solve].json` in {}",
             a.dir.display()
         );
     }
-    let md = table(&found, &sizes);
+    let md = table(&found, &sizes, a.set.as_deref());
     println!("{md}");
     if let Some(t) = &a.table {
         std::fs::write(t, &md)?;
@@ -250,9 +352,10 @@ mod tests {
         write("sage-b0-cmu.json", 9.05);
         write("base-b100-bandai2-solve.json", 7.125);
         let sizes = parse_minutes("0=27.95,100=219.06").unwrap();
-        let found = gather(dir.path(), &sizes).unwrap();
+        let found = gather(dir.path(), &sizes, &[]).unwrap();
         assert_eq!(found.len(), 2);
-        let md = table(&found, &sizes);
+        let md = table(&found, &sizes, None);
+        assert!(!md.contains("4×") && !md.contains("mix"), "{md}");
         let sage0 = md
             .lines()
             .find(|l| l.starts_with("| SAGE cpu-64 | CMU |"))
@@ -271,5 +374,44 @@ mod tests {
         chart(&found, &sizes, &png).unwrap();
         assert!(std::fs::metadata(&png).unwrap().len() > 1000);
         assert!(parse_minutes("25").is_err());
+    }
+
+    #[test]
+    fn clips_left_out_are_averaged_away_and_runs_of_other_kinds_get_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        // two clips, as `sage eval --json` writes them; the mean is over clips
+        let rows = r#"{"label":"x","mean":{"mpjpe":6.0,"jitter":20.0},
+            "per_sequence":[["01_01",{"mpjpe":4.0,"jitter":10.0}],["09_10",{"mpjpe":8.0,"jitter":30.0}]]}"#;
+        std::fs::write(dir.path().join("sage-b100-x4-cmu.json"), rows).unwrap();
+        std::fs::write(dir.path().join("mixbase-b100-cmu.json"), rows).unwrap();
+        // means only (Bandai-2): used as it is
+        std::fs::write(
+            dir.path().join("sage-b100-x4-bandai2.json"),
+            r#"{"label":"x","mean":{"mpjpe":3.5}}"#,
+        )
+        .unwrap();
+        let sizes = parse_minutes("0=27.95,100=219.06").unwrap();
+        let all = gather(dir.path(), &sizes, &[]).unwrap();
+        let key =
+            |m: &str, kind: &str, s: &str| (m.into(), 100, kind.into(), s.into(), String::new());
+        assert_eq!(all[&key("sage", "x4", "cmu")]["mpjpe"], 6.0);
+        let without = gather(dir.path(), &sizes, &["09_10".into()]).unwrap();
+        assert_eq!(without[&key("sage", "x4", "cmu")]["mpjpe"], 4.0);
+        assert_eq!(without[&key("sage", "x4", "cmu")]["jitter"], 10.0);
+        assert_eq!(without[&key("base", "mix", "cmu")]["mpjpe"], 4.0);
+        assert_eq!(without[&key("sage", "x4", "bandai2")]["mpjpe"], 3.5);
+        // a clip a file with rows does not hold is an error, not a silent full mean
+        let err = gather(dir.path(), &sizes, &["99_99".into()]).unwrap_err();
+        assert!(format!("{err:#}").contains("1 clip(s), 0 found"), "{err:#}");
+        let md = table(&without, &sizes, Some("cmu"));
+        let x4 = md
+            .lines()
+            .find(|l| l.starts_with("| SAGE cpu-64 | CMU + 100 % Bandai-2, 4× schedule |"))
+            .unwrap();
+        assert!(x4.contains("| 4.00 | — | — | 10.00 |"), "{x4}");
+        assert!(md.contains("| regression baseline | CMU + 100 % Bandai-2, mix 1 : 1 |"));
+        assert!(!md.contains("Bandai-2 MPJPE"), "{md}");
+        let png = dir.path().join("c.png");
+        chart(&without, &sizes, &png).unwrap();
     }
 }
