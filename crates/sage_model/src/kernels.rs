@@ -57,7 +57,7 @@ impl Mat {
 }
 
 #[cfg(target_arch = "x86_64")]
-fn has_avx2_fma() -> bool {
+pub(crate) fn has_avx2_fma() -> bool {
     // std caches the CPUID answer; this is an atomic load after the first call
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
@@ -72,23 +72,29 @@ pub fn kernel_isa() -> &'static str {
 }
 
 /// Runs `$body` (an expression over the arguments) compiled for AVX2+FMA when the CPU has them,
-/// else as compiled for the build target.
+/// else as compiled for the build target; it `return`s from the function it is in, so it must
+/// be that function's whole body. Rust never contracts `a * b + c` into a fused
+/// multiply-add on its own, so plain arithmetic in `$body` gives bit-identical results on both
+/// paths: only wider vectors. (Used by the engine's layers too: `crate::kernels::dispatch`.)
 macro_rules! dispatch {
     ($name:ident, fn($($a:ident: $t:ty),*) $body:block) => {{
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx2,fma")]
+            #[allow(clippy::too_many_arguments)]
             fn $name($($a: $t),*) $body
-            if has_avx2_fma() {
+            if $crate::kernels::has_avx2_fma() {
                 // SAFETY: the CPU has the features the function was compiled for.
                 return unsafe { $name($($a),*) };
             }
         }
         #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
         fn portable($($a: $t),*) $body
         portable($($a),*)
     }};
 }
+pub(crate) use dispatch;
 
 /// `out (n × m) = bias + x (n × k) · Wᵀ`: for each output element, the bias (or 0) and then
 /// `x[i, p] · W[j, p]` added for `p = 0, 1, …, k−1` in order.
@@ -308,11 +314,37 @@ pub(crate) fn gelu_tanh_inplace(xs: &mut [f32]) {
     })
 }
 
-/// Exact GELU `½x(1 + erf(x/√2))` (minGPT's), in place.
+/// Exact GELU `½x(1 + erf(x/√2))` (minGPT's), branch-free: `erfc` as the Chebyshev fit of
+/// *Numerical Recipes* (`erfcc`, fractional error under 1.2·10⁻⁷ everywhere; `t·e^(−z² + P(t))`
+/// with `t = 1/(1 + z/2)`, `z = |x|/√2`), through [`exp`], so the loop vectorises
+/// (`libm::erff`, one call per input, does not).
+#[inline(always)]
+fn gelu_erf(x: f32) -> f32 {
+    let z = x.abs() * std::f32::consts::FRAC_1_SQRT_2;
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let mut p = 0.170_872_77_f32;
+    p = p * t - 0.822_152_23;
+    p = p * t + 1.488_515_9;
+    p = p * t - 1.135_204;
+    p = p * t + 0.278_868_07;
+    p = p * t - 0.186_288_06;
+    p = p * t + 0.096_784_18;
+    p = p * t + 0.374_091_96;
+    p = p * t + 1.000_023_7;
+    p = p * t - 1.265_512_2;
+    let erfc = t * exp(-z * z + p); // erfc(|x|/√2)
+    // 1 + erf(x/√2) is 2 − erfc for x ≥ 0 and erfc for x < 0
+    let one_plus_erf = if x >= 0.0 { 2.0 - erfc } else { erfc };
+    0.5 * x * one_plus_erf
+}
+
+/// Exact GELU (minGPT's, [`gelu_erf`]), in place.
 pub(crate) fn gelu_erf_inplace(xs: &mut [f32]) {
-    for v in xs.iter_mut() {
-        *v = 0.5 * *v * (1.0 + libm::erff(*v / std::f32::consts::SQRT_2));
-    }
+    dispatch!(gelu_erf_avx2, fn(xs: &mut [f32]) {
+        for v in xs.iter_mut() {
+            *v = gelu_erf(*v);
+        }
+    })
 }
 
 /// SiLU `x · sigmoid(x)`, in place.
@@ -445,13 +477,33 @@ mod tests {
     }
 
     #[test]
+    fn gelu_erf_matches_the_exact_function() {
+        let mut worst = 0.0f64;
+        for i in -40_000..=40_000 {
+            let x = i as f32 * 0.000_5; // −20 … 20
+            let xd = x as f64;
+            let exact = 0.5 * xd * (1.0 + libm::erf(xd / std::f64::consts::SQRT_2));
+            worst = worst.max((gelu_erf(x) as f64 - exact).abs() / xd.abs().max(1.0));
+        }
+        assert!(worst < 5e-7, "gelu_erf error {worst}");
+        assert_eq!(gelu_erf(0.0), 0.0);
+        // far below: e^(−z²) is clamped at e^(−87), so about −1e-38 rather than −0
+        assert!(gelu_erf(-30.0).abs() < 1e-30);
+        assert_eq!(gelu_erf(30.0), 30.0);
+        assert!(gelu_erf(f32::NAN).is_nan());
+    }
+
+    #[test]
     fn the_vectorised_activations_equal_the_scalar_ones_bit_for_bit() {
         let xs: Vec<f32> = values(1003, 7).iter().map(|v| v * 12.0).collect();
         let mut g = xs.clone();
         gelu_tanh_inplace(&mut g);
         let mut s = xs.clone();
         silu_inplace(&mut s);
+        let mut e = xs.clone();
+        gelu_erf_inplace(&mut e);
         for (i, x) in xs.iter().enumerate() {
+            assert_eq!(e[i].to_bits(), gelu_erf(*x).to_bits());
             assert_eq!(g[i].to_bits(), gelu_tanh(*x).to_bits());
             assert_eq!(s[i].to_bits(), (x * sigmoid(*x)).to_bits());
         }

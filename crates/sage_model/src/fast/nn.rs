@@ -5,7 +5,7 @@
 
 use super::{Workspace, flops};
 use crate::POSE_DIM;
-use crate::kernels::{self, Mat};
+use crate::kernels::{self, Mat, dispatch};
 use candle_core::{Result, Tensor};
 use std::collections::HashMap;
 
@@ -73,6 +73,7 @@ pub(super) enum RowPost<'a> {
 /// `dst` (same length), then the row's [`RowPost`]: one pass over each row (no copy of `src`,
 /// no separate modulation); the mean and variance sums with eight partial sums.
 pub(super) fn layer_norm_into(src: &[f32], dst: &mut [f32], dim: usize, eps: f32, post: RowPost) {
+    dispatch!(layer_norm_avx2, fn(src: &[f32], dst: &mut [f32], dim: usize, eps: f32, post: RowPost) {
     for (row, out) in src.chunks_exact(dim).zip(dst.chunks_exact_mut(dim)) {
         let mean = sum8(row, |v| v) / dim as f32;
         let var = sum8(row, |v| (v - mean) * (v - mean)) / dim as f32;
@@ -90,11 +91,12 @@ pub(super) fn layer_norm_into(src: &[f32], dst: &mut [f32], dim: usize, eps: f32
             }
         }
     }
+    })
 }
 
 /// `Σ f(x)` over `x` with eight partial sums (vectorised by the compiler; the order differs from
 /// a sequential sum only in rounding).
-#[inline]
+#[inline(always)]
 fn sum8(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let mut acc = [0.0f32; 8];
     let c = x.chunks_exact(8);
@@ -109,7 +111,7 @@ fn sum8(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
 
 /// `a · b` with eight partial sums (vectorised by the compiler; the order differs from a
 /// sequential sum only in rounding).
-#[inline]
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -137,6 +139,7 @@ pub(super) fn attention(
     out: &mut [f32],
     scores: &mut Vec<f32>,
 ) {
+    dispatch!(attention_avx2, fn(qkv: &[f32], stride: usize, oq: usize, ok: usize, ov: usize, batch: usize, len: usize, width: usize, heads: usize, out: &mut [f32], scores: &mut Vec<f32>) {
     let d = width / heads;
     let scale = 1.0 / (d as f32).sqrt();
     scores.resize(len, 0.0);
@@ -153,9 +156,12 @@ pub(super) fn attention(
                     scores[j] = s;
                     max = max.max(s);
                 }
-                let mut sum = 0.0;
+                // two loops: the first vectorises, the sum keeps its order
                 for s in scores.iter_mut() {
                     *s = kernels::exp(*s - max);
+                }
+                let mut sum = 0.0;
+                for s in scores.iter() {
                     sum += *s;
                 }
                 let o = &mut out[(b * len + i) * width + h * d..][..d];
@@ -170,6 +176,7 @@ pub(super) fn attention(
             }
         }
     }
+    })
 }
 
 /// `y[b, o, :] = Σ_t w[o, t] · x[b, t, :] + bias[o]` — a 1×1 conv over the time axis.
@@ -184,6 +191,7 @@ pub(super) fn time_conv(
     bias: &[f32],
     out: &mut [f32],
 ) {
+    dispatch!(time_conv_avx2, fn(x: &[f32], batch: usize, t_in: usize, t_out: usize, width: usize, w: &[f32], bias: &[f32], out: &mut [f32]) {
     flops::add(2 * batch * t_out * t_in * width);
     for b in 0..batch {
         for o in 0..t_out {
@@ -198,6 +206,7 @@ pub(super) fn time_conv(
             }
         }
     }
+    })
 }
 
 /// The sparse-input encoder shared by the diffusion models and the decoder: a 1×1 conv from 3
@@ -248,22 +257,30 @@ impl CondEncoder {
         ws.resize(n * j * 18 + n * self.out, 0.0);
         let (virt, enc) = ws.split_at_mut(n * j * 18);
         flops::add(2 * n * j * 18 * 3);
-        for r in 0..n {
-            let x = &sparse[r * 54..][..54];
-            for jj in 0..j {
-                for c in 0..18 {
-                    let mut s = self.b1[jj];
-                    for i in 0..3 {
-                        s += self.w1[jj * 3 + i] * x[i * 18 + c];
-                    }
-                    virt[(r * j + jj) * 18 + c] = s;
-                }
-            }
-        }
+        tracker_conv(&sparse[..n * 54], virt, &self.w1, &self.b1, j);
         linear(virt, n, j * 18, &self.w2, Some(&self.b2), self.out, enc);
         out.resize(batch * (t / 2) * self.out, 0.0);
         time_conv(enc, batch, t, t / 2, self.out, &self.wt, &self.bt, out);
     }
+}
+
+/// The encoder's 1×1 conv from the 3 trackers to `j` virtual joints, row by row of `sparse`
+/// (`54` = 3 × 18 per row) into `virt` (`j × 18` per row): per element the bias, then the three
+/// trackers in order (vectorised over the 18 features).
+fn tracker_conv(sparse: &[f32], virt: &mut [f32], w1: &[f32], b1: &[f32], j: usize) {
+    dispatch!(tracker_conv_avx2, fn(sparse: &[f32], virt: &mut [f32], w1: &[f32], b1: &[f32], j: usize) {
+        for (x, rows) in sparse.chunks_exact(54).zip(virt.chunks_exact_mut(j * 18)) {
+            for (jj, dst) in rows.chunks_exact_mut(18).enumerate() {
+                dst.fill(b1[jj]);
+                for i in 0..3 {
+                    let w = w1[jj * 3 + i];
+                    for (d, v) in dst.iter_mut().zip(&x[i * 18..(i + 1) * 18]) {
+                        *d += w * v;
+                    }
+                }
+            }
+        }
+    })
 }
 
 /// Weights of one transformer block: fused `q | k | v` projection, output projection, MLP.
@@ -291,6 +308,26 @@ pub(super) struct Dims {
     pub(super) mlp: usize,
 }
 
+/// `h += y`, or with DiT gates `h += g ⊙ y` (`g` one row of `w`, the same for every row).
+fn residual(h: &mut [f32], y: &[f32], w: usize, g: Option<&[f32]>) {
+    dispatch!(residual_avx2, fn(h: &mut [f32], y: &[f32], w: usize, g: Option<&[f32]>) {
+        match g {
+            Some(g) => {
+                for (row, t) in h.chunks_exact_mut(w).zip(y.chunks_exact(w)) {
+                    for ((hv, v), gv) in row.iter_mut().zip(t).zip(g) {
+                        *hv += gv * v;
+                    }
+                }
+            }
+            None => {
+                for (hv, v) in h.iter_mut().zip(y) {
+                    *hv += v;
+                }
+            }
+        }
+    })
+}
+
 /// `norm(src, dst, k)`: writes `src` normalised for sub-block `k` into `dst`.
 pub(super) type NormInto<'a> = &'a dyn Fn(&[f32], &mut [f32], usize);
 
@@ -306,20 +343,6 @@ pub(super) fn transformer_block(
     ws: &mut Workspace,
 ) {
     let (w, n) = (d.width, d.batch * d.len);
-    let residual = |h: &mut [f32], y: &[f32], g: Option<&[f32]>| match g {
-        Some(g) => {
-            for (row, t) in h.chunks_exact_mut(w).zip(y.chunks_exact(w)) {
-                for ((hv, v), gv) in row.iter_mut().zip(t).zip(g) {
-                    *hv += gv * v;
-                }
-            }
-        }
-        None => {
-            for (hv, v) in h.iter_mut().zip(y) {
-                *hv += v;
-            }
-        }
-    };
     ws.n.resize(n * w, 0.0);
     norm(&ws.h, &mut ws.n, 0);
     ws.qkv.resize(n * 3 * w, 0.0);
@@ -338,14 +361,14 @@ pub(super) fn transformer_block(
     );
     ws.tmp.resize(n * w, 0.0);
     linear(&ws.att, n, w, &b.proj_w, Some(&b.proj_b), w, &mut ws.tmp);
-    residual(&mut ws.h, &ws.tmp, gates.map(|g| g.0));
+    residual(&mut ws.h, &ws.tmp, w, gates.map(|g| g.0));
     ws.n.resize(n * w, 0.0);
     norm(&ws.h, &mut ws.n, 1);
     ws.mlp.resize(n * d.mlp, 0.0);
     linear(&ws.n, n, w, &b.fc1_w, Some(&b.fc1_b), d.mlp, &mut ws.mlp);
     act(&mut ws.mlp);
     linear(&ws.mlp, n, d.mlp, &b.fc2_w, Some(&b.fc2_b), w, &mut ws.tmp);
-    residual(&mut ws.h, &ws.tmp, gates.map(|g| g.1));
+    residual(&mut ws.h, &ws.tmp, w, gates.map(|g| g.1));
 }
 
 #[derive(Clone, Debug)]
