@@ -88,27 +88,37 @@ pub(crate) struct Counters {
     pub total_solve_seconds: f64,
 }
 
-/// The steps of one model in this frame's batch: contiguous ranges of the batch's jobs and
-/// buffers.
-#[derive(Clone)]
+/// The model inputs of one group's steps, one step after another: tracker windows, and the
+/// upper and lower latents (the diffusion's starting noise, sampled in place). Kept from frame
+/// to frame and refilled, so a frame allocates nothing once the batch has reached its size.
+#[derive(Default)]
+pub(crate) struct GroupBuffers {
+    /// The group's jobs while `Gather` adds them (moved to [`StepBatch::jobs`] at the end).
+    jobs: Vec<Job>,
+    windows: Vec<f32>,
+    upper: Vec<f32>,
+    lower: Vec<f32>,
+}
+
+impl GroupBuffers {
+    fn clear(&mut self) {
+        self.jobs.clear();
+        self.windows.clear();
+        self.upper.clear();
+        self.lower.clear();
+    }
+}
+
+/// The steps of one model in this frame's batch: a contiguous range of the batch's jobs, and
+/// the group's own input buffers (filled by `Gather`, read by the model stages where they are:
+/// never copied into a batch-wide buffer).
 pub(crate) struct Group {
     /// The engine the jobs were prepared for (the model stages run on it, so a model replaced
     /// mid-frame cannot meet a window of the other model).
     engine: Arc<sage_model::Engine>,
     /// The group's jobs (also its rows of `unrefined` and `refined`).
     jobs: Range<usize>,
-    windows: Range<usize>,
-    upper: Range<usize>,
-    lower: Range<usize>,
-}
-
-/// One model's steps as `Gather` prepares them, before they join the batch.
-struct Pending {
-    engine: Arc<sage_model::Engine>,
-    jobs: Vec<Job>,
-    windows: Vec<f32>,
-    upper: Vec<f32>,
-    lower: Vec<f32>,
+    buf: GroupBuffers,
 }
 
 /// The model steps of this frame, passed from stage to stage, and timing counters. The jobs are
@@ -119,11 +129,9 @@ pub(crate) struct StepBatch {
     pub(crate) jobs: Vec<Job>,
     /// The jobs' groups by model, in the order their first job was prepared.
     groups: Vec<Group>,
-    /// The groups while `Gather` fills them.
-    pending: Vec<Pending>,
-    windows: Vec<f32>,
-    upper: Vec<f32>,
-    lower: Vec<f32>,
+    /// Buffers of past frames' groups, for the next groups to reuse (no engine is kept alive
+    /// by them).
+    spare: Vec<GroupBuffers>,
     unrefined: Vec<f32>,
     refined: Vec<f32>,
     /// The solved pose of every job (`None`: its avatar is gone).
@@ -137,11 +145,8 @@ pub(crate) struct StepBatch {
 impl StepBatch {
     fn clear(&mut self) {
         self.jobs.clear();
-        self.groups.clear();
-        self.pending.clear();
-        self.windows.clear();
-        self.upper.clear();
-        self.lower.clear();
+        let spare = self.groups.drain(..).map(|g| g.buf);
+        self.spare.extend(spare);
         self.unrefined.clear();
         self.refined.clear();
         self.poses.clear();
@@ -162,46 +167,42 @@ impl StepBatch {
         self.c.solve_seconds += s;
         self.c.total_solve_seconds += s;
     }
-    /// Adds a prepared step of `engine`'s to its group.
+    /// Adds a prepared step of `engine`'s to its group (a new group takes spare buffers).
     fn add(&mut self, engine: &Arc<sage_model::Engine>, job: Job, p: PreparedStep) {
-        let g = match self
-            .pending
+        let i = match self
+            .groups
             .iter()
             .position(|g| Arc::ptr_eq(&g.engine, engine))
         {
-            Some(i) => &mut self.pending[i],
+            Some(i) => i,
             None => {
-                self.pending.push(Pending {
+                let mut buf = self.spare.pop().unwrap_or_default();
+                buf.clear();
+                self.groups.push(Group {
                     engine: engine.clone(),
-                    jobs: Vec::new(),
-                    windows: Vec::new(),
-                    upper: Vec::new(),
-                    lower: Vec::new(),
+                    jobs: 0..0,
+                    buf,
                 });
-                self.pending.last_mut().expect("pushed")
+                self.groups.len() - 1
             }
         };
-        g.windows.extend(p.window);
-        g.upper.extend(p.noise_upper);
-        g.lower.extend(p.noise_lower);
-        g.jobs.push(job);
+        let b = &mut self.groups[i].buf;
+        b.windows.extend(p.window);
+        b.upper.extend(p.noise_upper);
+        b.lower.extend(p.noise_lower);
+        b.jobs.push(job);
     }
-    /// Lays the groups `Gather` filled out one after the other in the batch's buffers.
+    /// Lays the groups' jobs out one group after the other in [`Self::jobs`] (their inputs stay
+    /// in the groups' buffers).
     fn finish(&mut self) {
-        for p in std::mem::take(&mut self.pending) {
-            let at = |v: &Vec<f32>, n: usize| v.len()..v.len() + n;
-            self.groups.push(Group {
-                engine: p.engine,
-                jobs: self.jobs.len()..self.jobs.len() + p.jobs.len(),
-                windows: at(&self.windows, p.windows.len()),
-                upper: at(&self.upper, p.upper.len()),
-                lower: at(&self.lower, p.lower.len()),
-            });
-            self.jobs.extend(p.jobs);
-            self.windows.extend(p.windows);
-            self.upper.extend(p.upper);
-            self.lower.extend(p.lower);
+        for g in &mut self.groups {
+            g.jobs = self.jobs.len()..self.jobs.len() + g.buf.jobs.len();
+            self.jobs.append(&mut g.buf.jobs);
         }
+    }
+    /// Takes back the buffers of groups that have been through the model (async mode).
+    fn recycle(&mut self, groups: Vec<Group>) {
+        self.spare.extend(groups.into_iter().map(|g| g.buf));
     }
     fn model_time(&mut self, t: Instant) {
         self.model_seconds(t.elapsed().as_secs_f64());

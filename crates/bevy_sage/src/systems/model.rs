@@ -143,12 +143,20 @@ fn model_stage(
     let start = Instant::now();
     let b = &mut *batch;
     b.unrefined.resize(b.jobs.len() * POSE_DIM, 0.0);
-    for g in b.groups.clone() {
+    let StepBatch {
+        groups,
+        unrefined,
+        wss,
+        ..
+    } = b;
+    for g in groups.iter_mut() {
         let ranges = chunk_ranges(settings.model_threads, g.jobs.len());
-        if b.wss.len() < ranges.len() {
-            b.wss.resize_with(ranges.len(), Workspace::default);
+        if wss.len() < ranges.len() {
+            wss.resize_with(ranges.len(), Workspace::default);
         }
-        for_each_part(b, &g, &ranges, |p| f(&g.engine, p));
+        let rows = &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM];
+        let engine = g.engine.clone();
+        for_each_part(&mut g.buf, rows, wss, &ranges, |p| f(&engine, p));
     }
     batch.model_time(start);
 }
@@ -164,22 +172,22 @@ struct Part<'a> {
     ws: &'a mut Workspace,
 }
 
-/// Runs `f` on every chunk of group `g` of the batch, in parallel: the chunks' slices of every
-/// buffer, each with its own workspace.
-fn for_each_part(b: &mut StepBatch, g: &Group, r: &[Range<usize>], f: impl Fn(Part) + Sync) {
-    let n = g.jobs.len();
-    let StepBatch {
+/// Runs `f` on every chunk `r` of a group's buffers and its rows of `unrefined`, in parallel:
+/// the chunks' slices of every buffer, each with its own workspace.
+fn for_each_part(
+    buf: &mut GroupBuffers,
+    unrefined: &mut [f32],
+    wss: &mut [Workspace],
+    r: &[Range<usize>],
+    f: impl Fn(Part) + Sync,
+) {
+    let n = unrefined.len() / POSE_DIM;
+    let GroupBuffers {
         windows,
         upper,
         lower,
-        unrefined,
-        wss,
         ..
-    } = b;
-    let windows = &windows[g.windows.clone()];
-    let upper = &mut upper[g.upper.clone()];
-    let lower = &mut lower[g.lower.clone()];
-    let unrefined = &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM];
+    } = buf;
     let (sw, su, sl) = strides(windows, upper, lower, n);
     let parts: Vec<Part> = split_ref(windows, r, sw)
         .into_iter()
@@ -318,6 +326,8 @@ pub(crate) struct StepResult {
     refiner: Vec<(Entity, u64, Option<RefinerState>)>,
     seconds: f64,
     wss: Vec<Workspace>,
+    /// The task's groups, for their buffers to be reused.
+    groups: Vec<Group>,
 }
 
 /// The inference task in flight (async mode) and a spare workspace.
@@ -353,9 +363,7 @@ pub(crate) fn run_async(
     let jobs = std::mem::take(&mut b.jobs);
     let groups = std::mem::take(&mut b.groups);
     if !jobs.is_empty() {
-        let windows = std::mem::take(&mut b.windows);
-        let mut up = std::mem::take(&mut b.upper);
-        let mut lo = std::mem::take(&mut b.lower);
+        let mut groups = groups;
         let mut states: HashMap<Entity, (u64, StreamState)> = HashMap::default();
         for j in &jobs {
             if let Ok((_, rt)) = avatars.get(j.avatar)
@@ -369,14 +377,15 @@ pub(crate) fn run_async(
         inflight.task = Some(AsyncComputeTaskPool::get().spawn(async move {
             let t = Instant::now();
             let mut unrefined = vec![0.0; jobs.len() * POSE_DIM];
-            for g in &groups {
+            for g in &mut groups {
                 let ranges = chunk_ranges(threads, g.jobs.len());
+                let b = &mut g.buf;
                 infer_chunked(
                     &g.engine,
                     &ranges,
-                    &windows[g.windows.clone()],
-                    &mut up[g.upper.clone()],
-                    &mut lo[g.lower.clone()],
+                    &b.windows,
+                    &mut b.upper,
+                    &mut b.lower,
                     &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM],
                     &mut wss,
                 );
@@ -397,6 +406,7 @@ pub(crate) fn run_async(
                 refiner,
                 seconds: t.elapsed().as_secs_f64(),
                 wss,
+                groups,
             }
         }));
     }
@@ -408,6 +418,7 @@ pub(crate) fn run_async(
             b.refined = p.refined;
             b.model_seconds(p.seconds);
             inflight.wss.get_or_insert(p.wss);
+            b.recycle(p.groups);
         }
         None => b.jobs.clear(),
     }
