@@ -99,3 +99,37 @@ fn streaming_is_bit_identical_across_runs_and_batch_sizes() {
     let other = stream_bits(&engine, &[&clips[0]], &[11], frames);
     assert_ne!(alone[0], other[0]);
 }
+
+/// The shipped regression baseline (`assets/models/regression-64-v1.safetensors`, `sage train
+/// baseline` on the same CMU train split as v1) loads as the baseline kind, streams through the
+/// same seam as SAGE, and stays as good as recorded on the held-out walk.
+#[test]
+fn shipped_baseline_loads_and_tracks_a_held_out_walk() {
+    let path = asset("models/regression-64-v1.safetensors");
+    let engine = std::sync::Arc::new(sage_model::Engine::load(&path).unwrap());
+    assert_eq!(engine.kind(), sage_model::io::WeightKind::Regression);
+    assert!(!engine.has_refiner());
+    let rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
+    let gt = rec.ground_truth_clip(60.0).unwrap();
+    let s = Skeleton::smpl_mean();
+    let f = SparseFeatures::from_clip(&gt, &s);
+    let mut est = sage_model::estimator::Estimator::with_engine(engine, 10);
+    let pred: Vec<_> = (0..f.num_frames())
+        .map(|t| {
+            let p = est.push_features(f.frame(t).try_into().unwrap()).unwrap();
+            assert!(p.rot6d.iter().all(|v| v.is_finite()));
+            p.local_rotations
+        })
+        .collect();
+    let m = evaluate_sequence(
+        &s,
+        &pred,
+        &gt.local_rotations[1..],
+        &gt.root_translation[1..],
+        60.0,
+    );
+    println!("12_01: {m:?}");
+    // `sage eval` of this file on the CMU test split gives 12_01 MPJPE 4.88 cm, Hand PE 2.92 cm
+    // (v1: 6.33 / 3.32); a regression guard with margin
+    assert!(m.mpjpe < 6.0 && m.hand_pe < 4.0, "{m:?}");
+}
