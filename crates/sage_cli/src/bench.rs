@@ -97,9 +97,13 @@ pub fn flops_per_frame(model: &FastModel) -> Result<u64> {
 }
 
 /// One core's single-precision peak, GFLOP/s, and how it was derived: the widest vector unit
-/// the engine's kernels can use (`sage_model::kernels`: AVX2 + FMA, none for AVX-512), × 2 FMA
-/// units × 2 FLOPs per lane (without FMA: an add and a multiply unit) × the clock (the CPU's
-/// rated maximum where the OS says, else the current reading of /proc/cpuinfo).
+/// the engine's own kernels use (`sage_model::kernels`: AVX2 + FMA; `gemm`, which multiplies
+/// weights over 256 KiB, may use AVX-512 where there is one), × 2 FMA units × 2 FLOPs per lane
+/// (without FMA: an add and a multiply unit) × the clock (the CPU's rated maximum where the OS
+/// says, else the current reading of /proc/cpuinfo). A virtual machine's /proc/cpuinfo gives the
+/// nominal clock, and the core may run faster (turbo): where it can, the peak is also measured —
+/// a loop of independent FMAs on all 16 vector registers' worth of accumulators — and the larger
+/// of the two is the peak, so a fraction of it never exceeds 100 % because the clock was misread.
 pub fn core_peak() -> (f64, String) {
     // (f32 lanes, FLOPs per lane per cycle: 2 FMA units × 2, or an add and a multiply unit)
     #[cfg(target_arch = "x86_64")]
@@ -132,10 +136,64 @@ pub fn core_peak() -> (f64, String) {
         }
     };
     let per_cycle = lanes * per_lane;
-    (
-        per_cycle * ghz,
-        format!("{isa} → {per_cycle:.0} FLOP/cycle × {ghz:.2} GHz ({clock})"),
-    )
+    let nominal = per_cycle * ghz;
+    let how = format!("{isa} → {per_cycle:.0} FLOP/cycle × {ghz:.2} GHz ({clock})");
+    match measured_fma_peak() {
+        Some(m) if m > nominal => (
+            m,
+            format!(
+                "measured: a loop of independent FMAs, so {:.2} GHz; the nominal {nominal:.1} is {how}",
+                m / per_cycle
+            ),
+        ),
+        Some(m) => (nominal, format!("{how}; a loop of FMAs measured {m:.1}")),
+        None => (nominal, how),
+    }
+}
+
+/// GFLOP/s of a loop of independent AVX2 FMAs on one thread (best of 3 runs of about 30 ms),
+/// where the CPU has AVX2 and FMA.
+fn measured_fma_peak() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        const ITERS: usize = 2_000_000;
+        let mut best: f64 = 0.0;
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            std::hint::black_box(unsafe { fma_loop(std::hint::black_box(ITERS)) });
+            let flops = (ITERS * FMA_CHAINS * 8 * 2) as f64;
+            best = best.max(flops / t.elapsed().as_secs_f64() / 1e9);
+        }
+        return Some(best);
+    }
+    None
+}
+
+/// Independent FMA chains in [`fma_loop`]: enough to cover an FMA's latency on two units.
+#[cfg(target_arch = "x86_64")]
+const FMA_CHAINS: usize = 12;
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_loop(iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    let a = _mm256_set1_ps(0.999_999);
+    let b = _mm256_set1_ps(1e-7);
+    let mut acc = [_mm256_set1_ps(1.0); FMA_CHAINS];
+    for _ in 0..iters {
+        for v in acc.iter_mut() {
+            *v = _mm256_fmadd_ps(*v, a, b);
+        }
+    }
+    let mut s = _mm256_setzero_ps();
+    for v in acc {
+        s = _mm256_add_ps(s, v);
+    }
+    let mut out = [0f32; 8];
+    // SAFETY: `out` holds 8 floats.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+    out.iter().sum()
 }
 
 /// Throughput with `b` avatars, the batch split over `threads`: (ms per step, avatar-frames

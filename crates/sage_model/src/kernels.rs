@@ -9,9 +9,15 @@
 //! vectorises.
 //!
 //! Runtime CPU-feature detection: on x86-64 with AVX2 and FMA every kernel runs a copy compiled
-//! for them (the product with explicit FMA intrinsics, 4 rows × 16 columns per block, column
-//! panels outside so each weight is read from memory once per call); elsewhere
-//! the same code compiled for the baseline target. Results:
+//! for them (the product with explicit FMA intrinsics, 6 rows × 16 columns per block); elsewhere
+//! the same code compiled for the baseline target.
+//!
+//! Weights over 256 KiB (the `paper` preset's widths, 512–2048) go to the `gemm` crate instead
+//! (the one candle uses): at those sizes the rows' inputs no longer stay in cache across the
+//! weight panels, and `gemm`'s packing and cache blocking give 1.6–1.8× the throughput of the
+//! kernel here (docs/latency.md, session 16), with AVX-512 where the CPU has it. It is used for
+//! every call on such a weight whatever the row count (a single row is computed as two, since
+//! `gemm` takes another path for one), so the properties below hold for it too (tested). Results:
 //! - **do not depend on the batch size or on how a batch is split into chunks**: each output
 //!   element is computed by the same sequence of operations whatever the rows around it, so a
 //!   batch split over threads gives bit-identical results (tested);
@@ -96,14 +102,21 @@ macro_rules! dispatch {
 }
 pub(crate) use dispatch;
 
+/// Weights with more values than this (256 KiB) are multiplied by `gemm` ([`matmul_large`]).
+const LARGE: usize = 65_536;
+
 /// `out (n × m) = bias + x (n × k) · Wᵀ`: for each output element, the bias (or 0) and then
-/// `x[i, p] · W[j, p]` added for `p = 0, 1, …, k−1` in order.
+/// `x[i, p] · W[j, p]` added for `p = 0, 1, …, k−1` in order (weights over [`LARGE`]: the
+/// product as `gemm` blocks it, then the bias added).
 pub(crate) fn matmul(x: &[f32], n: usize, w: &Mat, bias: Option<&[f32]>, out: &mut [f32]) {
     let (k, m) = (w.k, w.m);
     assert!(
         x.len() >= n * k && out.len() >= n * m && bias.is_none_or(|b| b.len() == m),
         "matmul: bad buffer sizes"
     );
+    if k * m > LARGE && n > 0 {
+        return matmul_large(x, n, w, bias, out);
+    }
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the CPU has AVX2 and FMA; the assert above bounds every access.
@@ -111,6 +124,62 @@ pub(crate) fn matmul(x: &[f32], n: usize, w: &Mat, bias: Option<&[f32]>, out: &m
         return;
     }
     matmul_portable(x, n, w, bias, out);
+}
+
+/// [`matmul`] for large weights through `gemm` (single-threaded: the engine splits batches over
+/// threads itself): `out` starts as the bias rows (or zeros) and gets `x · Wᵀ` added. One row is
+/// computed as two (the row twice) so that a row's result never depends on how many rows came
+/// with it: `gemm` multiplies a single row by another method, whose sums round differently.
+fn matmul_large(x: &[f32], n: usize, w: &Mat, bias: Option<&[f32]>, out: &mut [f32]) {
+    let (k, m) = (w.k, w.m);
+    let run = |x: &[f32], n: usize, out: &mut [f32]| {
+        for o in out[..n * m].chunks_exact_mut(m) {
+            match bias {
+                Some(b) => o.copy_from_slice(b),
+                None => o.fill(0.0),
+            }
+        }
+        // SAFETY: `out` holds n × m values, `x` n × k and the weights k × m, all row-major with
+        // the strides given; gemm reads and writes nothing else.
+        unsafe {
+            gemm::gemm(
+                n,
+                m,
+                k,
+                out.as_mut_ptr(),
+                1,
+                m as isize,
+                true,
+                x.as_ptr(),
+                1,
+                k as isize,
+                w.wt.as_ptr(),
+                1,
+                m as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    };
+    if n == 1 {
+        thread_local! {
+            static TWO: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = Default::default();
+        }
+        TWO.with_borrow_mut(|(x2, o2)| {
+            x2.clear();
+            x2.extend_from_slice(&x[..k]);
+            x2.extend_from_slice(&x[..k]);
+            o2.resize(2 * m, 0.0);
+            run(x2, 2, o2);
+            out[..m].copy_from_slice(&o2[..m]);
+        });
+    } else {
+        run(x, n, out);
+    }
 }
 
 fn matmul_portable(x: &[f32], n: usize, w: &Mat, bias: Option<&[f32]>, out: &mut [f32]) {
@@ -141,11 +210,10 @@ mod avx2 {
     /// independent FMAs to cover their latency on both FMA units.
     const ROWS: usize = 6;
 
-    /// See [`super::matmul`]. Small weights: row blocks outside; large ones: column panels
-    /// outside, so a panel of the weights (`k × 16`) is read from memory once and then served
-    /// from cache to every row block. Panels of 16 columns (blocks of up to [`ROWS`] rows × 16
-    /// columns in 12 registers), then of 8, then single columns with scalar FMA — the same
-    /// operations per element in every case.
+    /// See [`super::matmul`] (weights up to 256 KiB, which stay in L2): row blocks outside, each
+    /// block's inputs in L1; panels of 16 columns (blocks of up to [`ROWS`] rows × 16 columns in
+    /// 12 registers), then of 8, then single columns with scalar FMA — the same operations per
+    /// element in every case.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn matmul(
         x: &[f32],
@@ -181,27 +249,13 @@ mod avx2 {
                 .chain((m % 16 >= 8).then_some((m / 16 * 16, false)))
         };
         let tail = m / 16 * 16 + if m % 16 >= 8 { 8 } else { 0 };
-        if w.k * m <= 65_536 {
-            // the weights fit in L2 (≤ 256 KiB): rows outside, each row block's inputs stay in L1
-            let mut i = 0;
-            while i < n {
-                let r = (n - i).min(ROWS);
-                for (j, wide) in panels() {
-                    block(i, r, j, wide, out);
-                }
-                i += r;
-            }
-        } else {
-            // large weights (the paper's widths): panels outside, so each weight is read from
-            // memory once per call and served from cache to every row block
+        let mut i = 0;
+        while i < n {
+            let r = (n - i).min(ROWS);
             for (j, wide) in panels() {
-                let mut i = 0;
-                while i < n {
-                    let r = (n - i).min(ROWS);
-                    block(i, r, j, wide, out);
-                    i += r;
-                }
+                block(i, r, j, wide, out);
             }
+            i += r;
         }
         let mut j = tail;
         let k = w.k;
@@ -396,6 +450,10 @@ mod tests {
             (5, 96, 8),
             (3, 1, 5),
             (20, 54, 132),
+            // weights over 256 KiB: through gemm (one row, a few, more than a block)
+            (1, 512, 160),
+            (4, 2048, 40),
+            (33, 300, 300),
         ] {
             let (x, w, b) = (values(n * k, 1), values(m * k, 2), values(m, 3));
             let mat = Mat::from_rows(&w, m);
@@ -422,13 +480,20 @@ mod tests {
 
     #[test]
     fn a_row_of_matmul_does_not_depend_on_the_rows_beside_it() {
-        let (k, m) = (64, 200);
-        let (x, w, b) = (values(9 * k, 4), values(m * k, 5), values(m, 6));
+        // the kernel here (64 × 200), and gemm's weights over 256 KiB (a long sum, split into
+        // blocks of k by gemm; a wide one)
+        for (k, m, rows) in [(64, 200, 9), (2048, 40, 24), (512, 160, 24)] {
+            rows_alone_equal_rows_in_a_batch(k, m, rows);
+        }
+    }
+
+    fn rows_alone_equal_rows_in_a_batch(k: usize, m: usize, rows: usize) {
+        let (x, w, b) = (values(rows * k, 4), values(m * k, 5), values(m, 6));
         let mat = Mat::from_rows(&w, m);
-        let mut all = vec![0.0; 9 * m];
-        matmul(&x, 9, &mat, Some(&b), &mut all);
-        for start in 0..9 {
-            for len in 1..=(9 - start) {
+        let mut all = vec![0.0; rows * m];
+        matmul(&x, rows, &mat, Some(&b), &mut all);
+        for start in 0..rows {
+            for len in 1..=(rows - start) {
                 let mut part = vec![0.0; len * m];
                 matmul(&x[start * k..], len, &mat, Some(&b), &mut part);
                 assert_eq!(
@@ -437,7 +502,7 @@ mod tests {
                         .iter()
                         .map(|v| v.to_bits())
                         .collect::<Vec<_>>(),
-                    "rows {start}..{}",
+                    "{k}×{m}: rows {start}..{}",
                     start + len
                 );
             }

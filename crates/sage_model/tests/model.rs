@@ -211,6 +211,8 @@ fn engine_equals_the_candle_modules() {
         ("tiny", Canonicalization::World, [1.0, 1.0]),
         ("cpu-64", Canonicalization::World, [1.0, 1.0]),
         ("tiny", Canonicalization::HeadRelativeYaw, [0.1, 0.3]),
+        // MLP weights of 256 × 1024: over 256 KiB, so the engine multiplies them through gemm
+        ("cpu-256", Canonicalization::World, [1.0, 1.0]),
     ] {
         let mut cfg = SageConfig::preset(name).unwrap();
         cfg.canonicalization = canon;
