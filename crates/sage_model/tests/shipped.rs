@@ -15,25 +15,29 @@ fn asset(p: &str) -> std::path::PathBuf {
 fn shipped_model_loads_and_tracks_a_held_out_walk() {
     let model = sage_model::io::load_engine(asset("models/sage-cpu64-v1.safetensors")).unwrap();
     assert_eq!(model.config.name, "cpu-64");
-    // 12_01 (walk) is a test-split clip; its recording carries the ground truth
-    let rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
-    let gt = rec.ground_truth_clip(60.0).unwrap();
-    let s = Skeleton::smpl_mean();
-    let f = SparseFeatures::from_clip(&gt, &s);
+    let f = features("12_01");
     let poses = sage_model::estimate_clip(&model, &f, 10, 128, true).unwrap();
     assert!(poses.iter().all(|p| p.rot6d.iter().all(|v| v.is_finite())));
-    let pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
+    let m = walk_metrics(poses.iter().map(|p| p.local_rotations).collect());
+    // measured when v1 was made: MPJPE 6.33 cm, Hand PE 3.32 cm (v0: 7.81 / 5.45); a regression
+    // guard with margin
+    assert!(m.mpjpe < 8.0 && m.hand_pe < 5.0, "{m:?}");
+}
+
+/// The metrics of poses estimated for 12_01 (walk), a test-split clip whose recording carries
+/// the ground truth (the poses start at its second frame, as the features do).
+fn walk_metrics(pred: Vec<[glam::Quat; sage_body::NUM_JOINTS]>) -> sage_motion::metrics::Metrics {
+    let rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
+    let gt = rec.ground_truth_clip(60.0).unwrap();
     let m = evaluate_sequence(
-        &s,
+        &Skeleton::smpl_mean(),
         &pred,
         &gt.local_rotations[1..],
         &gt.root_translation[1..],
         60.0,
     );
     println!("12_01: {m:?}");
-    // measured when v1 was made: MPJPE 6.33 cm, Hand PE 3.32 cm (v0: 7.81 / 5.45); a regression
-    // guard with margin
-    assert!(m.mpjpe < 8.0 && m.hand_pe < 5.0, "{m:?}");
+    m
 }
 
 /// Features of a recording's ground truth, and the recording's name.
@@ -109,10 +113,7 @@ fn shipped_baseline_loads_and_tracks_a_held_out_walk() {
     let engine = std::sync::Arc::new(sage_model::Engine::load(&path).unwrap());
     assert_eq!(engine.kind(), sage_model::io::WeightKind::Regression);
     assert!(!engine.has_refiner());
-    let rec = Recording::from_path(asset("recordings/12_01.sagerec")).unwrap();
-    let gt = rec.ground_truth_clip(60.0).unwrap();
-    let s = Skeleton::smpl_mean();
-    let f = SparseFeatures::from_clip(&gt, &s);
+    let f = features("12_01");
     let mut est = sage_model::estimator::Estimator::with_engine(engine, 10);
     let pred: Vec<_> = (0..f.num_frames())
         .map(|t| {
@@ -121,14 +122,7 @@ fn shipped_baseline_loads_and_tracks_a_held_out_walk() {
             p.local_rotations
         })
         .collect();
-    let m = evaluate_sequence(
-        &s,
-        &pred,
-        &gt.local_rotations[1..],
-        &gt.root_translation[1..],
-        60.0,
-    );
-    println!("12_01: {m:?}");
+    let m = walk_metrics(pred);
     // `sage eval` of this file on the CMU test split gives 12_01 MPJPE 4.88 cm, Hand PE 2.92 cm
     // (v1: 6.33 / 3.32); a regression guard with margin
     assert!(m.mpjpe < 6.0 && m.hand_pe < 4.0, "{m:?}");
