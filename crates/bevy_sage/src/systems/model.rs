@@ -11,18 +11,43 @@ use bevy::tasks::ComputeTaskPool;
 /// (`available_parallelism`, asked once: on Linux it reads the cgroup quota files, too slow for
 /// three stages a frame); one step per chunk at least.
 pub(crate) fn chunk_ranges(model_threads: usize, n: usize) -> Vec<Range<usize>> {
-    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     let threads = match model_threads {
-        0 => *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |c| c.get())),
+        0 => cores(),
         t => t,
     };
     sage_model::split_ranges(n, threads)
 }
 
+/// The machine's cores (`available_parallelism`, asked once).
+fn cores() -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |c| c.get()))
+}
+
+/// The plugin's own worker threads for the chunks beyond the first (the calling thread runs
+/// that one): cores − 1 of them (at least one), started on first use and parked between frames.
+/// A pool of its own, so the model neither waits for a game's work on rayon's global pool nor
+/// holds it up. `None` if the OS would not start them (the chunks then run on scoped threads).
+fn workers() -> Option<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(cores().saturating_sub(1).max(1))
+            .thread_name(|i| format!("sage-model-{i}"))
+            .build()
+            .map_err(|e| {
+                bevy::log::warn!("sage: no model worker threads ({e}); scoped threads instead")
+            })
+            .ok()
+    })
+    .as_ref()
+}
+
 /// Where a system's chunks run: the `ComputeTaskPool` when it has a thread per chunk, else
-/// scoped OS threads. (Bevy's default pools give the compute pool one thread on a 2-core
-/// machine — the rest go to the IO and async pools — and the system itself runs on it, so
-/// tasks on that pool would run one after the other: measured, no faster than one chunk.)
+/// the plugin's worker threads ([`workers`]). (Bevy's default pools give the compute pool one
+/// thread on a 2-core machine — the rest go to the IO and async pools — and the system itself
+/// runs on it, so tasks on that pool would run one after the other: measured, no faster than
+/// one chunk.)
 fn exec_for(chunks: usize) -> Exec {
     match ComputeTaskPool::try_get() {
         Some(pool) if pool.thread_num() >= chunks => Exec::Pool,
@@ -36,8 +61,11 @@ enum Exec {
     /// Tasks on the `ComputeTaskPool` (from a system: while it waits, the system's thread
     /// works on the pool's tasks, as `par_iter` does).
     Pool,
-    /// Scoped OS threads: from inside the async inference task, which must not tick the compute
-    /// pool — it could pick up the system that waits for this very task.
+    /// The plugin's worker threads ([`workers`]), the calling thread running the first chunk:
+    /// also from inside the async inference task, which must not tick the compute pool — it
+    /// could pick up the system that waits for this very task. (Until 2026-12-18 these were
+    /// OS threads started for every stage of every frame: three starts a frame, and 16 avatars'
+    /// model time a tick 3.6–4.3 ms against 3.5–3.7 on parked workers: docs/latency.md.)
     Threads,
 }
 
@@ -55,16 +83,21 @@ fn run_parts<T: Send>(exec: Exec, parts: Vec<T>, f: impl Fn(T) + Sync) {
                 }
             });
         }
-        _ => std::thread::scope(|s| {
-            let mut parts = parts.into_iter();
-            let first = parts.next();
-            for p in parts {
-                s.spawn(move || f(p));
+        _ => {
+            let mut rest = parts.into_iter();
+            let first = rest.next();
+            let here = move || first.into_iter().for_each(f);
+            match workers() {
+                Some(pool) => pool.in_place_scope(|s| {
+                    rest.for_each(|p| s.spawn(move |_| f(p)));
+                    here();
+                }),
+                None => std::thread::scope(|s| {
+                    rest.for_each(|p| drop(s.spawn(move || f(p))));
+                    here();
+                }),
             }
-            if let Some(p) = first {
-                f(p);
-            }
-        }),
+        }
     }
 }
 
