@@ -98,7 +98,7 @@ pub fn flops_per_frame(model: &FastModel) -> Result<u64> {
 
 /// One core's single-precision peak, GFLOP/s, and how it was derived: the widest vector unit
 /// the engine's own kernels use (`sage_model::kernels`: AVX2 + FMA; `gemm`, which multiplies
-/// weights over 256 KiB, may use AVX-512 where there is one), × 2 FMA units × 2 FLOPs per lane
+/// weights over 1 MiB, may use AVX-512 where there is one), × 2 FMA units × 2 FLOPs per lane
 /// (without FMA: an add and a multiply unit) × the clock (the CPU's rated maximum where the OS
 /// says, else the current reading of /proc/cpuinfo). A virtual machine's /proc/cpuinfo gives the
 /// nominal clock, and the core may run faster (turbo): where it can, the peak is also measured —

@@ -12,12 +12,14 @@
 //! for them (the product with explicit FMA intrinsics, 6 rows × 16 columns per block); elsewhere
 //! the same code compiled for the baseline target.
 //!
-//! Weights over 256 KiB (the `paper` preset's widths, 512–2048) go to the `gemm` crate instead
-//! (the one candle uses): at those sizes the rows' inputs no longer stay in cache across the
-//! weight panels, and `gemm`'s packing and cache blocking give 1.6–1.8× the throughput of the
-//! kernel here (docs/latency.md, session 16), with AVX-512 where the CPU has it. It is used for
-//! every call on such a weight whatever the row count (a single row is computed as two, since
-//! `gemm` takes another path for one), so the properties below hold for it too (tested). Results:
+//! Weights over 1 MiB (the `paper` preset's MLPs and `q | k | v`, 512 × 1536–2048) go to the
+//! `gemm` crate instead (the one candle uses): at those sizes a batch's inputs no longer stay in
+//! cache across the weight panels, and `gemm`'s packing and cache blocking give 1.6–1.8× the
+//! throughput of the kernel here at batch 64 (docs/latency.md, session 16), with AVX-512 where
+//! the CPU has it. It is used for every call on such a weight whatever the row count (a single
+//! row is computed as two, since `gemm` takes another path for one), so the properties below
+//! hold for it too (tested). Below 1 MiB (`cpu-256` and smaller) the kernel here stays: `gemm`
+//! packs the whole weight on every call, which cost a single `cpu-256` stream 39 %. Results:
 //! - **do not depend on the batch size or on how a batch is split into chunks**: each output
 //!   element is computed by the same sequence of operations whatever the rows around it, so a
 //!   batch split over threads gives bit-identical results (tested);
@@ -102,8 +104,8 @@ macro_rules! dispatch {
 }
 pub(crate) use dispatch;
 
-/// Weights with more values than this (256 KiB) are multiplied by `gemm` ([`matmul_large`]).
-const LARGE: usize = 65_536;
+/// Weights with more values than this (1 MiB) are multiplied by `gemm` ([`matmul_large`]).
+const LARGE: usize = 262_144;
 
 /// `out (n × m) = bias + x (n × k) · Wᵀ`: for each output element, the bias (or 0) and then
 /// `x[i, p] · W[j, p]` added for `p = 0, 1, …, k−1` in order (weights over [`LARGE`]: the
@@ -210,10 +212,12 @@ mod avx2 {
     /// independent FMAs to cover their latency on both FMA units.
     const ROWS: usize = 6;
 
-    /// See [`super::matmul`] (weights up to 256 KiB, which stay in L2): row blocks outside, each
-    /// block's inputs in L1; panels of 16 columns (blocks of up to [`ROWS`] rows × 16 columns in
-    /// 12 registers), then of 8, then single columns with scalar FMA — the same operations per
-    /// element in every case.
+    /// See [`super::matmul`] (weights up to 1 MiB). Up to 256 KiB, which stay in L2: row blocks
+    /// outside, each block's inputs in L1; larger: column panels outside, so a panel of the
+    /// weights (`k × 16`) is read from memory once and then served from cache to every row
+    /// block. Panels of 16 columns (blocks of up to [`ROWS`] rows × 16 columns in 12 registers),
+    /// then of 8, then single columns with scalar FMA — the same operations per element in
+    /// every case.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn matmul(
         x: &[f32],
@@ -249,13 +253,27 @@ mod avx2 {
                 .chain((m % 16 >= 8).then_some((m / 16 * 16, false)))
         };
         let tail = m / 16 * 16 + if m % 16 >= 8 { 8 } else { 0 };
-        let mut i = 0;
-        while i < n {
-            let r = (n - i).min(ROWS);
-            for (j, wide) in panels() {
-                block(i, r, j, wide, out);
+        if w.k * m <= 65_536 {
+            // the weights fit in L2 (≤ 256 KiB): rows outside, each row block's inputs stay in L1
+            let mut i = 0;
+            while i < n {
+                let r = (n - i).min(ROWS);
+                for (j, wide) in panels() {
+                    block(i, r, j, wide, out);
+                }
+                i += r;
             }
-            i += r;
+        } else {
+            // larger (up to 1 MiB; beyond, `gemm`): panels outside, so each weight is read from
+            // memory once per call and served from cache to every row block
+            for (j, wide) in panels() {
+                let mut i = 0;
+                while i < n {
+                    let r = (n - i).min(ROWS);
+                    block(i, r, j, wide, out);
+                    i += r;
+                }
+            }
         }
         let mut j = tail;
         let k = w.k;
@@ -450,10 +468,12 @@ mod tests {
             (5, 96, 8),
             (3, 1, 5),
             (20, 54, 132),
-            // weights over 256 KiB: through gemm (one row, a few, more than a block)
-            (1, 512, 160),
-            (4, 2048, 40),
-            (33, 300, 300),
+            // over 256 KiB: column panels outside
+            (9, 300, 300),
+            // over 1 MiB: through gemm (one row, a few, more than a block)
+            (1, 512, 640),
+            (4, 2048, 160),
+            (33, 600, 600),
         ] {
             let (x, w, b) = (values(n * k, 1), values(m * k, 2), values(m, 3));
             let mat = Mat::from_rows(&w, m);
@@ -480,9 +500,9 @@ mod tests {
 
     #[test]
     fn a_row_of_matmul_does_not_depend_on_the_rows_beside_it() {
-        // the kernel here (64 × 200), and gemm's weights over 256 KiB (a long sum, split into
-        // blocks of k by gemm; a wide one)
-        for (k, m, rows) in [(64, 200, 9), (2048, 40, 24), (512, 160, 24)] {
+        // the kernel here (64 × 200; 300 × 300: panels outside), and gemm's weights over 1 MiB
+        // (a long sum, split into blocks of k by gemm; a wide one)
+        for (k, m, rows) in [(64, 200, 9), (300, 300, 9), (2048, 160, 24), (512, 640, 24)] {
             rows_alone_equal_rows_in_a_batch(k, m, rows);
         }
     }

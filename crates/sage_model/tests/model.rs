@@ -211,15 +211,19 @@ fn engine_equals_the_candle_modules() {
         ("tiny", Canonicalization::World, [1.0, 1.0]),
         ("cpu-64", Canonicalization::World, [1.0, 1.0]),
         ("tiny", Canonicalization::HeadRelativeYaw, [0.1, 0.3]),
-        // MLP weights of 256 × 1024: over 256 KiB, so the engine multiplies them through gemm
-        ("cpu-256", Canonicalization::World, [1.0, 1.0]),
+        // width 320: MLP weights of 1.6 MiB, over 1 MiB, so the engine multiplies them through gemm
+        ("wide", Canonicalization::World, [1.0, 1.0]),
     ] {
-        let mut cfg = SageConfig::preset(name).unwrap();
+        let mut cfg = match name {
+            "wide" => SageConfig::small("wide", 320, 1, 1, 64, 64, 3),
+            _ => SageConfig::preset(name).unwrap(),
+        };
         cfg.canonicalization = canon;
         cfg.latent_scale = scale;
         let (m, vm) = SageModel::random(&cfg, 3, &Device::Cpu).unwrap();
         let e = engine(&m, &vm);
-        let f = features(24);
+        // the wide model: a few frames (its candle reference is slow in a test build)
+        let f = features(if name == "wide" { 6 } else { 24 });
         let a = estimate_clip_reference(&m, &f, 5, 7, true).unwrap();
         let b = estimate_clip(&e, &f, 5, 7, true).unwrap();
         for (i, (x, y)) in a.iter().zip(&b).enumerate() {
@@ -231,7 +235,8 @@ fn engine_equals_the_candle_modules() {
             );
         }
         // the outputs are not trivially constant
-        assert!(max_diff(&b[0].unrefined, &b[20].unrefined) > 1e-4);
+        assert!(b.len() >= 5, "{name}: {} frames", b.len());
+        assert!(max_diff(&b[0].unrefined, &b[b.len() - 1].unrefined) > 1e-4);
     }
 }
 
