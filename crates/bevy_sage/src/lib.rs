@@ -268,8 +268,8 @@ pub struct SageSettings {
     /// Each frame's batch of model steps (all avatars) is split into this many contiguous
     /// chunks, run in parallel: on Bevy's `ComputeTaskPool` when it has a thread per chunk,
     /// else on the plugin's own worker threads (cores − 1, named `sage-model-N`, parked between
-    /// frames; the calling thread runs the first chunk). 0 (the default) means one chunk per core of the machine, 1 runs
-    /// the batch on one thread. Never more chunks than steps.
+    /// frames; the calling thread runs the first chunk). 0 (the default) means one chunk per
+    /// core of the machine, 1 runs the batch on one thread. Never more chunks than steps.
     /// Poses are bit-identical for any value (the engine's arithmetic per avatar does not
     /// depend on the avatars beside it); only the time changes (docs/latency.md).
     pub model_threads: usize,

@@ -129,37 +129,20 @@ fn strides(windows: &[f32], upper: &[f32], lower: &[f32], n: usize) -> (usize, u
     (windows.len() / n, upper.len() / n, lower.len() / n)
 }
 
-/// The three sampling and decoding stages of `n` steps of one model (all in one pass per
-/// chunk), writing the decoder's outputs `(n, 132)` to `unrefined`: what the async task runs.
-fn infer_chunked(
-    model: &sage_model::Engine,
-    ranges: &[Range<usize>],
-    windows: &[f32],
-    upper: &mut [f32],
-    lower: &mut [f32],
-    unrefined: &mut [f32],
-    wss: &mut Vec<Workspace>,
-) {
-    let n = ranges.last().map_or(0, |r| r.end);
-    if n == 0 {
-        return;
-    }
-    let (sw, su, sl) = strides(windows, upper, lower, n);
+/// The three sampling and decoding stages of one group's steps (all in one pass per chunk, on
+/// the plugin's workers: [`Exec::Threads`]), writing the decoder's outputs `(n, 132)` to
+/// `unrefined`: what the async task runs.
+fn infer_chunked(g: &mut Group, unrefined: &mut [f32], threads: usize, wss: &mut Vec<Workspace>) {
+    let ranges = chunk_ranges(threads, g.jobs.len());
     if wss.len() < ranges.len() {
         wss.resize_with(ranges.len(), Workspace::default);
     }
-    let parts: Vec<_> = split_ref(windows, ranges, sw)
-        .into_iter()
-        .zip(split_mut(upper, ranges, su))
-        .zip(split_mut(lower, ranges, sl))
-        .zip(split_mut(unrefined, ranges, POSE_DIM))
-        .zip(wss.iter_mut())
-        .collect();
-    run_parts(Exec::Threads, parts, |((((w, u), l), out), ws)| {
-        let k = out.len() / POSE_DIM;
-        model.sample_upper(w, k, u, ws);
-        model.sample_lower(w, k, u, l, ws);
-        out.copy_from_slice(&model.decode_last(w, k, u, l, ws));
+    let Group { engine, buf, .. } = g;
+    for_each_part(Exec::Threads, buf, unrefined, wss, &ranges, |p| {
+        engine.sample_upper(p.windows, p.n, p.upper, p.ws);
+        engine.sample_lower(p.windows, p.n, p.upper, p.lower, p.ws);
+        p.unrefined
+            .copy_from_slice(&engine.decode_last(p.windows, p.n, p.upper, p.lower, p.ws));
     });
 }
 
@@ -188,8 +171,9 @@ fn model_stage(
             wss.resize_with(ranges.len(), Workspace::default);
         }
         let rows = &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM];
-        let engine = g.engine.clone();
-        for_each_part(&mut g.buf, rows, wss, &ranges, |p| f(&engine, p));
+        let Group { engine, buf, .. } = g;
+        let exec = exec_for(ranges.len());
+        for_each_part(exec, buf, rows, wss, &ranges, |p| f(engine, p));
     }
     batch.model_time(start);
 }
@@ -205,9 +189,10 @@ struct Part<'a> {
     ws: &'a mut Workspace,
 }
 
-/// Runs `f` on every chunk `r` of a group's buffers and its rows of `unrefined`, in parallel:
-/// the chunks' slices of every buffer, each with its own workspace.
+/// Runs `f` on every chunk `r` of a group's buffers and its rows of `unrefined`, in parallel
+/// (where `exec` says): the chunks' slices of every buffer, each with its own workspace.
 fn for_each_part(
+    exec: Exec,
     buf: &mut GroupBuffers,
     unrefined: &mut [f32],
     wss: &mut [Workspace],
@@ -215,6 +200,9 @@ fn for_each_part(
     f: impl Fn(Part) + Sync,
 ) {
     let n = unrefined.len() / POSE_DIM;
+    if n == 0 {
+        return;
+    }
     let GroupBuffers {
         windows,
         upper,
@@ -237,7 +225,7 @@ fn for_each_part(
             ws,
         })
         .collect();
-    run_parts(exec_for(r.len()), parts, f);
+    run_parts(exec, parts, f);
 }
 
 /// Stage 2: upper-body latent diffusion of every prepared step.
@@ -394,9 +382,8 @@ pub(crate) fn run_async(
     }
     let b = &mut *batch;
     let jobs = std::mem::take(&mut b.jobs);
-    let groups = std::mem::take(&mut b.groups);
+    let mut groups = std::mem::take(&mut b.groups);
     if !jobs.is_empty() {
-        let mut groups = groups;
         let mut states: HashMap<Entity, (u64, StreamState)> = HashMap::default();
         for j in &jobs {
             if let Ok((_, rt)) = avatars.get(j.avatar)
@@ -411,17 +398,8 @@ pub(crate) fn run_async(
             let t = Instant::now();
             let mut unrefined = vec![0.0; jobs.len() * POSE_DIM];
             for g in &mut groups {
-                let ranges = chunk_ranges(threads, g.jobs.len());
-                let b = &mut g.buf;
-                infer_chunked(
-                    &g.engine,
-                    &ranges,
-                    &b.windows,
-                    &mut b.upper,
-                    &mut b.lower,
-                    &mut unrefined[g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM],
-                    &mut wss,
-                );
+                let rows = g.jobs.start * POSE_DIM..g.jobs.end * POSE_DIM;
+                infer_chunked(g, &mut unrefined[rows], threads, &mut wss);
             }
             let refined = {
                 let mut refs: HashMap<Entity, &mut StreamState> =
