@@ -188,8 +188,17 @@ impl ModelSource {
             Self::Bundled => Engine::load_from_bytes(BUNDLED_WEIGHTS, "bundled"),
             #[cfg(feature = "bundled-weights")]
             Self::BundledTiny => Engine::load_from_bytes(BUNDLED_TINY_WEIGHTS, "bundled tiny"),
-            Self::File(p) => Engine::load(p),
-            Self::Bytes(n, b) => Engine::load_from_bytes(b, n),
+            Self::File(p) => {
+                let file = p.display().to_string();
+                let bytes =
+                    std::fs::read(p).map_err(|e| sage_model::io::LoadError::Io(file.clone(), e))?;
+                log_provenance(&bytes, &file);
+                Engine::load_from_bytes(&bytes, &file)
+            }
+            Self::Bytes(n, b) => {
+                log_provenance(b, n);
+                Engine::load_from_bytes(b, n)
+            }
             Self::Loaded(m) => return Ok(Some(m.clone())),
             #[cfg(feature = "asset")]
             Self::Asset(_) => return Ok(None),
@@ -806,5 +815,20 @@ impl Plugin for SagePlaybackPlugin {
     fn build(&self, app: &mut App) {
         let s = sage_schedule(app, "SagePlaybackPlugin");
         app.add_systems(s, playback::drive_players.before(SageSystems::Gather));
+    }
+}
+
+/// Logs a weight file's licence and provenance (`sage weights label`) when it states any: a
+/// warning for a non-commercial licence, so a game does not ship one unnoticed.
+pub(crate) fn log_provenance(bytes: &[u8], file: &str) {
+    let Ok(p) = sage_model::io::provenance(bytes, file) else {
+        return; // the load that follows reports the error
+    };
+    if let Some(line) = p.summary() {
+        if p.non_commercial() {
+            warn!("sage: {file} is for non-commercial use only: {line}");
+        } else {
+            info!("sage: {file}: {line}");
+        }
     }
 }

@@ -55,6 +55,7 @@ impl AssetLoader for SageWeightsLoader {
             .read_to_end(&mut bytes)
             .await
             .map_err(|e| LoadError::Io(name.clone(), e))?;
+        crate::log_provenance(&bytes, &name);
         Engine::load_from_bytes(&bytes, &name).map(|e| SageWeights(Arc::new(e)))
     }
 

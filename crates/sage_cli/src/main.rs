@@ -18,6 +18,7 @@ mod record;
 mod scaling;
 mod train;
 mod train_data;
+mod weights;
 
 /// sage_avatar: full-body avatars from three VR trackers (SAGE).
 #[derive(Parser)]
@@ -56,6 +57,9 @@ enum Command {
     ConvertOfficial(convert::ConvertArgs),
     /// The data-scaling study's table and chart (docs/data-scaling.md) from its evaluation JSON.
     Scaling(scaling::ScalingArgs),
+    /// What a weight file is, and its licence and provenance (`info`, `label`).
+    #[command(subcommand)]
+    Weights(weights::WeightsCommand),
 }
 
 fn main() -> Result<()> {
@@ -70,6 +74,7 @@ fn main() -> Result<()> {
         Command::Compare(a) => compare::run(a),
         Command::Diagnose(a) => diagnose::run(a),
         Command::Scaling(a) => scaling::run(a),
+        Command::Weights(c) => weights::run(c),
         Command::ConvertOfficial(a) => convert::run(a),
     }
 }

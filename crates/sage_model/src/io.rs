@@ -146,6 +146,94 @@ fn save_with(
     std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
 }
 
+/// The metadata keys of a weight file's [`Provenance`], the only ones [`relabel`] writes.
+pub const PROVENANCE_KEYS: [&str; 3] = ["license", "attribution", "training_data"];
+
+/// Where a weight file comes from and on what terms: the metadata keys `license` (an SPDX
+/// identifier, e.g. `CC-BY-NC-4.0`), `attribution` (the notice the licence asks for) and
+/// `training_data`. A file without them is the project's own (MIT OR Apache-2.0, trained on
+/// CMU motion, or whatever its maker says): `sage train` does not write them, `sage weights
+/// label` does, for a model trained on data under other terms.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Provenance {
+    /// The `license` key.
+    pub license: Option<String>,
+    /// The `attribution` key.
+    pub attribution: Option<String>,
+    /// The `training_data` key.
+    pub training_data: Option<String>,
+}
+
+impl Provenance {
+    /// Whether the licence forbids commercial use (a Creative Commons `NC` licence).
+    pub fn non_commercial(&self) -> bool {
+        self.license.as_deref().is_some_and(|l| {
+            l.to_ascii_uppercase()
+                .split(|c: char| !c.is_ascii_alphanumeric())
+                .any(|w| w == "NC")
+        })
+    }
+
+    /// One line for a log, `None` when the file states nothing.
+    pub fn summary(&self) -> Option<String> {
+        let parts: Vec<String> = [
+            self.license.as_ref().map(|l| format!("licence {l}")),
+            self.training_data
+                .as_ref()
+                .map(|t| format!("trained on {t}")),
+            self.attribution.clone(),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        (!parts.is_empty()).then(|| parts.join("; "))
+    }
+}
+
+/// Reads a weight file's [`Provenance`] (the metadata only; the tensors are not checked).
+pub fn provenance(bytes: &[u8], file: &str) -> Result<Provenance, LoadError> {
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let m = meta.metadata().clone().unwrap_or_default();
+    Ok(Provenance {
+        license: m.get("license").cloned(),
+        attribution: m.get("attribution").cloned(),
+        training_data: m.get("training_data").cloned(),
+    })
+}
+
+/// A copy of the weight file `bytes` with provenance metadata set (`(key, value)`, keys from
+/// [`PROVENANCE_KEYS`]; an empty value removes the key). Every tensor is copied byte for byte;
+/// the other metadata (format, config) is kept. The file must be one of ours.
+pub fn relabel(bytes: &[u8], file: &str, set: &[(&str, &str)]) -> Result<Vec<u8>, LoadError> {
+    weight_kind(bytes, file)?;
+    let st = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))?;
+    let mut m = meta.metadata().clone().unwrap_or_default();
+    for (k, v) in set {
+        if !PROVENANCE_KEYS.contains(k) {
+            return Err(LoadError::Config(
+                file.into(),
+                format!(
+                    "`{k}` is not a provenance key (one of {})",
+                    PROVENANCE_KEYS.join(", ")
+                ),
+            ));
+        }
+        if v.is_empty() {
+            m.remove(*k);
+        } else {
+            m.insert(k.to_string(), v.to_string());
+        }
+    }
+    let mut tensors = st.tensors();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    safetensors::serialize(tensors, Some(m))
+        .map_err(|e| LoadError::Format(file.into(), e.to_string()))
+}
+
 /// The metadata key holding a regression baseline's config (instead of `sage_config`).
 pub const REGRESSION_KEY: &str = "regression_config";
 

@@ -205,6 +205,72 @@ fn save_load_round_trip_and_bad_files() {
     ));
 }
 
+/// `sage weights label`: provenance metadata is written and read back, every tensor and the
+/// config are kept byte for byte, and only provenance keys are accepted.
+#[test]
+fn relabel_sets_provenance_and_keeps_the_tensors() {
+    use sage_model::io::{Provenance, provenance, relabel};
+    let (m, vm) = tiny();
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("w.safetensors");
+    save(&p, &m.config, &varmap_tensors(&vm)).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    assert_eq!(provenance(&bytes, "w").unwrap(), Provenance::default());
+    assert_eq!(Provenance::default().summary(), None);
+
+    let nc = relabel(
+        &bytes,
+        "w",
+        &[
+            ("license", "CC-BY-NC-4.0"),
+            ("attribution", "Some Dataset by Someone, CC BY-NC 4.0"),
+            ("training_data", "CMU + Some Dataset"),
+        ],
+    )
+    .unwrap();
+    let pv = provenance(&nc, "nc").unwrap();
+    assert_eq!(pv.license.as_deref(), Some("CC-BY-NC-4.0"));
+    assert!(pv.non_commercial());
+    let line = pv.summary().unwrap();
+    assert!(
+        line.contains("licence CC-BY-NC-4.0") && line.contains("trained on CMU + Some Dataset"),
+        "{line}"
+    );
+    let a = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let b = safetensors::SafeTensors::deserialize(&nc).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (name, t) in a.tensors() {
+        let u = b.tensor(&name).unwrap();
+        assert_eq!(
+            (t.dtype(), t.shape(), t.data()),
+            (u.dtype(), u.shape(), u.data()),
+            "{name}"
+        );
+    }
+    let q = dir.path().join("nc.safetensors");
+    std::fs::write(&q, &nc).unwrap();
+    assert_eq!(load(&q, &Device::Cpu).unwrap().config, m.config);
+
+    // an empty value removes a key; other licences are not non-commercial
+    let mit = relabel(
+        &nc,
+        "nc",
+        &[("license", "MIT OR Apache-2.0"), ("attribution", "")],
+    )
+    .unwrap();
+    let pv = provenance(&mit, "mit").unwrap();
+    assert!(!pv.non_commercial() && pv.attribution.is_none(), "{pv:?}");
+    assert_eq!(pv.training_data.as_deref(), Some("CMU + Some Dataset"));
+    // the config cannot be replaced this way, nor can a file that is not ours be labelled
+    let e = relabel(&bytes, "w", &[("sage_config", "{}")]).unwrap_err();
+    assert!(e.to_string().contains("not a provenance key"), "{e}");
+    let plain = safetensors::serialize(Vec::<(&str, &Tensor)>::new(), None).unwrap();
+    assert!(matches!(
+        relabel(&plain, "plain", &[]),
+        Err(LoadError::Config(..))
+    ));
+}
+
 #[test]
 fn engine_equals_the_candle_modules() {
     for (name, canon, scale) in [

@@ -106,11 +106,47 @@ fn streaming_is_bit_identical_across_runs_and_batch_sizes() {
 
 /// The shipped regression baseline (`assets/models/regression-64-v1.safetensors`, `sage train
 /// baseline` on the same CMU train split as v1) loads as the baseline kind, streams through the
-/// same seam as SAGE, and stays as good as recorded on the held-out walk.
+/// same seam as SAGE, and stays as good as recorded on the held-out walk. It states no licence
+/// of its own (the project's).
 #[test]
 fn shipped_baseline_loads_and_tracks_a_held_out_walk() {
-    let path = asset("models/regression-64-v1.safetensors");
-    let engine = std::sync::Arc::new(sage_model::Engine::load(&path).unwrap());
+    let (m, p) = baseline_walk("models/regression-64-v1.safetensors");
+    assert_eq!(p, sage_model::io::Provenance::default());
+    // `sage eval` of this file on the CMU test split gives 12_01 MPJPE 4.88 cm, Hand PE 2.92 cm
+    // (v1: 6.33 / 3.32); a regression guard with margin
+    assert!(m.mpjpe < 6.0 && m.hand_pe < 4.0, "{m:?}");
+}
+
+/// The non-commercial baseline (`regression-64-bandai2-nc-v1`: CMU + Bandai-Namco-2, the 4×
+/// schedule of docs/data-scaling.md) says so in its metadata, with the attribution CC BY-NC 4.0
+/// asks for, and tracks the held-out walk better than the CMU-only file.
+#[test]
+fn non_commercial_baseline_is_labelled_and_tracks_a_held_out_walk() {
+    let (m, p) = baseline_walk("models/regression-64-bandai2-nc-v1.safetensors");
+    assert_eq!(p.license.as_deref(), Some("CC-BY-NC-4.0"));
+    assert!(p.non_commercial());
+    let a = p.attribution.unwrap_or_default();
+    assert!(
+        a.contains(
+            "Bandai-Namco-Research-Motiondataset-2 by Bandai Namco Research Inc., CC BY-NC 4.0"
+        ) && a.contains("mocap.cs.cmu.edu"),
+        "{a}"
+    );
+    assert!(
+        p.training_data
+            .unwrap_or_default()
+            .contains("Bandai-Namco-2")
+    );
+    // `sage eval` on the CMU test split gives 12_01 MPJPE 3.52 cm, Hand PE 1.98 cm (the
+    // CMU-only file: 4.88 / 2.92); a regression guard with margin that the CMU-only file fails
+    assert!(m.mpjpe < 4.2 && m.hand_pe < 2.5, "{m:?}");
+}
+
+/// Streams the held-out walk through a shipped baseline file: its metrics and provenance.
+fn baseline_walk(file: &str) -> (sage_motion::metrics::Metrics, sage_model::io::Provenance) {
+    let path = asset(file);
+    let bytes = std::fs::read(&path).unwrap();
+    let engine = std::sync::Arc::new(sage_model::Engine::load_from_bytes(&bytes, file).unwrap());
     assert_eq!(engine.kind(), sage_model::io::WeightKind::Regression);
     assert!(!engine.has_refiner());
     let f = features("12_01");
@@ -122,8 +158,8 @@ fn shipped_baseline_loads_and_tracks_a_held_out_walk() {
             p.local_rotations
         })
         .collect();
-    let m = walk_metrics(pred);
-    // `sage eval` of this file on the CMU test split gives 12_01 MPJPE 4.88 cm, Hand PE 2.92 cm
-    // (v1: 6.33 / 3.32); a regression guard with margin
-    assert!(m.mpjpe < 6.0 && m.hand_pe < 4.0, "{m:?}");
+    (
+        walk_metrics(pred),
+        sage_model::io::provenance(&bytes, file).unwrap(),
+    )
 }
