@@ -32,7 +32,11 @@ main() {
       # claim 1 at this size: the stratified run's VQ-VAEs and upper diffusion (which do not
       # depend on stratification), then the lower diffusion unconditioned on the upper latent and
       # the stages after it trained from fresh parameters (its weight file holds the stratified ones)
-      par-*) parallel runs/scale-sage-b${r#*-b} $out "$data --subset bandai2=$f $scale" || return 1 ;;
+      par-*)
+        # the stratified run of the same size and schedule
+        local src=runs/scale-sage-b${r#*-b}
+        [ "${SCALE:-1}" != 1 ] && src=$src-x$SCALE
+        parallel $src $out "$data --subset bandai2=$f $scale" || return 1 ;;
       # a stated mix: half of the windows from CMU, half from Bandai-2 (not in proportion to size)
       mixsage-*) $S train all --preset cpu-64 $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
       mixbase-*) $S train baseline $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
