@@ -120,7 +120,8 @@ pub fn official_to_ours(name: &str) -> Option<String> {
     Some(n)
 }
 
-/// Saves weights (`tensors`: name → tensor) and the config.
+/// Saves weights (`tensors`: name → tensor) and the config. The [`Provenance`] of a file
+/// already at `path` is kept.
 pub fn save(
     path: impl AsRef<Path>,
     cfg: &SageConfig,
@@ -137,6 +138,20 @@ fn save_with(
     tensors: &HashMap<String, Tensor>,
 ) -> candle_core::Result<()> {
     let mut meta = HashMap::new();
+    // weights trained further from a labelled file keep its provenance (a model continued from
+    // one trained on non-commercial data is still under that licence)
+    if let Ok(old) = std::fs::read(path)
+        && let Ok(p) = provenance(&old, "")
+    {
+        for (k, v) in PROVENANCE_KEYS
+            .iter()
+            .zip([p.license, p.attribution, p.training_data])
+        {
+            if let Some(v) = v {
+                meta.insert(k.to_string(), v);
+            }
+        }
+    }
     meta.insert("format".to_string(), FORMAT.to_string());
     meta.insert(key.to_string(), json);
     let tmp = path.with_extension("safetensors.tmp");
@@ -152,8 +167,9 @@ pub const PROVENANCE_KEYS: [&str; 3] = ["license", "attribution", "training_data
 /// Where a weight file comes from and on what terms: the metadata keys `license` (an SPDX
 /// identifier, e.g. `CC-BY-NC-4.0`), `attribution` (the notice the licence asks for) and
 /// `training_data`. A file without them is the project's own (MIT OR Apache-2.0, trained on
-/// CMU motion, or whatever its maker says): `sage train` does not write them, `sage weights
-/// label` does, for a model trained on data under other terms.
+/// CMU motion, or whatever its maker says): `sage weights label` writes them, for a model
+/// trained on data under other terms; `sage train` does not, but keeps those of the file it
+/// overwrites ([`save`]: training a labelled model further keeps its label).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Provenance {
     /// The `license` key.
@@ -264,7 +280,8 @@ pub fn weight_kind(bytes: &[u8], file: &str) -> Result<WeightKind, LoadError> {
     }
 }
 
-/// Saves the regression baseline's weights and config.
+/// Saves the regression baseline's weights and config (keeping the [`Provenance`] of a file
+/// already at `path`, as [`save`] does).
 pub fn save_regression(
     path: impl AsRef<Path>,
     cfg: &crate::baseline::RegressionConfig,

@@ -205,6 +205,10 @@ fn save_load_round_trip_and_bad_files() {
     ));
 }
 
+fn pv_nc(bytes: &[u8]) -> sage_model::io::Provenance {
+    sage_model::io::provenance(bytes, "nc").unwrap()
+}
+
 /// `sage weights label`: provenance metadata is written and read back, every tensor and the
 /// config are kept byte for byte, and only provenance keys are accepted.
 #[test]
@@ -250,6 +254,12 @@ fn relabel_sets_provenance_and_keeps_the_tensors() {
     let q = dir.path().join("nc.safetensors");
     std::fs::write(&q, &nc).unwrap();
     assert_eq!(load(&q, &Device::Cpu).unwrap().config, m.config);
+    // training further into the labelled file (a save over it) keeps the label
+    save(&q, &m.config, &varmap_tensors(&vm)).unwrap();
+    assert_eq!(
+        provenance(&std::fs::read(&q).unwrap(), "nc").unwrap(),
+        pv_nc(&nc)
+    );
 
     // an empty value removes a key; other licences are not non-commercial
     let mit = relabel(
