@@ -150,7 +150,13 @@ fn main() -> anyhow::Result<()> {
     }
     let mut app = App::new();
     if let Some(secs) = args.soak {
-        app.add_plugins((MinimalPlugins, TransformPlugin, SagePlugins.set(plugin)));
+        app.add_plugins((
+            MinimalPlugins,
+            // the plugin's warnings (a weight file that does not load, a non-commercial licence)
+            bevy::log::LogPlugin::default(),
+            TransformPlugin,
+            SagePlugins.set(plugin),
+        ));
         let avatars = if args.avatars == 1 { 4 } else { args.avatars };
         let ok = soak::run(
             app,
@@ -169,6 +175,7 @@ fn main() -> anyhow::Result<()> {
         MinimalPlugins.set(ScheduleRunnerPlugin::run_loop(Duration::from_secs_f64(
             1.0 / 240.0,
         ))),
+        bevy::log::LogPlugin::default(),
         TransformPlugin,
         SagePlugins.set(plugin),
     ))
