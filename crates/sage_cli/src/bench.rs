@@ -229,6 +229,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         return grid(&a);
     }
     if let Some(w) = &a.weights {
+        crate::weights::note_provenance(w);
         let file = w.display().to_string();
         let bytes = std::fs::read(w).with_context(|| format!("reading {file}"))?;
         if sage_model::io::weight_kind(&bytes, &file)? == sage_model::io::WeightKind::Regression {

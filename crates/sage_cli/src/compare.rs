@@ -165,6 +165,7 @@ fn measure(a: &CompareArgs) -> Result<Vec<Row>> {
         } else {
             (path.clone(), path.parent().map(Path::to_path_buf))
         };
+        crate::weights::note_provenance(&weights);
         let model = EvalModel::load(&weights)?;
         eprintln!("{label}: evaluating {}", weights.display());
         let (_, clean) = evaluate(&model, &clips, false, refiner, a.seed, settings.as_ref(), 1)?;

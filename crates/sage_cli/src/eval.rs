@@ -175,6 +175,7 @@ pub fn evaluate(
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
+    crate::weights::note_provenance(&a.weights);
     let model = EvalModel::load(&a.weights)?;
     let d = Dataset::load(&a.data).with_context(|| format!("loading {}", a.data.display()))?;
     let m = SplitManifest::from_path(&a.split_file).map_err(anyhow::Error::msg)?;

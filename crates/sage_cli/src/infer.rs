@@ -117,6 +117,7 @@ pub fn estimate_recording(
 }
 
 pub fn run(a: InferArgs) -> Result<()> {
+    crate::weights::note_provenance(&a.weights);
     if let Some(r) = &a.recording {
         let name = r.display().to_string();
         let rec = sage_motion::recording::Recording::from_path(r)?;

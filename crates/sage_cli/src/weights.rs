@@ -15,7 +15,8 @@ pub enum WeightsCommand {
         weights: PathBuf,
     },
     /// Write provenance metadata into a copy of a weight file (every tensor kept byte for
-    /// byte). The plugin logs it when it loads the file; `sage weights info` prints it.
+    /// byte). The plugin logs it when it loads the file; `sage weights info`, `eval`, `bench`,
+    /// `compare` and `infer` print it.
     Label(LabelArgs),
 }
 
@@ -43,6 +44,27 @@ pub fn run(c: WeightsCommand) -> Result<()> {
     match c {
         WeightsCommand::Info { weights } => info(&weights),
         WeightsCommand::Label(a) => label(a),
+    }
+}
+
+/// Prints a weight file's licence and provenance to stderr when it states any (every `sage`
+/// command that runs weights calls this, so a non-commercial model is never used unnoticed).
+/// A file that cannot be read is left to the load that follows to report.
+pub fn note_provenance(path: &std::path::Path) {
+    let file = path.display().to_string();
+    let Ok(bytes) = std::fs::read(path) else {
+        return;
+    };
+    let Ok(p) = sage_model::io::provenance(&bytes, &file) else {
+        return;
+    };
+    if let Some(line) = p.summary() {
+        let what = if p.non_commercial() {
+            "NON-COMMERCIAL weights"
+        } else {
+            "weights"
+        };
+        eprintln!("{what} {file}: {line}");
     }
 }
 
