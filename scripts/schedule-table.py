@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
-"""docs/data-scaling.md "The 4× schedule": one model's rows at 1× and 4× from the evaluation JSON
-`scripts/data-scaling.sh` writes (means only, as committed).
+"""docs/data-scaling.md "The longer schedules": one model's rows at 1×, 2× and 4× from the
+evaluation JSON `scripts/data-scaling.sh` writes (means only, as committed).
 
     python3 scripts/schedule-table.py base      # the regression baseline
     python3 scripts/schedule-table.py sage      # SAGE cpu-64
     python3 scripts/schedule-table.py par sage  # a run beside the stratified SAGE rows
 
-Rows: the CMU-only model (`<kind>-b0`), + 100 % Bandai-2 at 1× (`<kind>-b100`) and at 4×
-(`<kind>-b100-x4`); a run whose files are missing is left out. Columns as in the doc: CMU MPJPE,
+Rows: the CMU-only model (`<kind>-b0`), + 100 % Bandai-2 at 1× (`<kind>-b100`), at 2×
+(`<kind>-b100-x2`) and at 4× (`<kind>-b100-x4`); a run whose files are missing is left out. Columns as in the doc: CMU MPJPE,
 Lower PE, Hand PE, MPJRE, Jitter, solved; Bandai-2 MPJPE, Lower PE, Hand PE, MPJRE, solved.
 """
 import json, os, sys
@@ -31,6 +31,7 @@ def mean(run, test, var):
 def rows(kind):
     out = []
     for run, label in [(f"{kind}-b0", "CMU only (1×)"), (f"{kind}-b100", "CMU + 100 % Bandai-2, 1×"),
+                       (f"{kind}-b100-x2", "CMU + 100 % Bandai-2, 2×"),
                        (f"{kind}-b100-x4", "CMU + 100 % Bandai-2, 4×")]:
         cells = []
         for test, var, key in COLS:

@@ -2,7 +2,7 @@
 //! `scripts/data-scaling.sh` writes (`<model>-b<percent>-<test set>[-noise|-solve].json`, e.g.
 //! `sage-b25-bandai2-noise.json`; `b0` is the CMU-only model). Two kinds of run beside the plain
 //! ones get rows of their own when their files exist: the stated 1 : 1 mix (`mixsage-b100-…`)
-//! and the 4× schedule (`sage-b100-x4-…`).
+//! and the longer schedules (`sage-b100-x2-…`, `sage-b100-x4-…`: `--max-data-scale 2` or 4).
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -46,9 +46,10 @@ const SETS: [(&str, &str); 2] = [("cmu", "CMU test"), ("bandai2", "Bandai-2 test
 const VARIANTS: [(&str, &str); 3] = [("", "clean"), ("-noise", "headset"), ("-solve", "solved")];
 /// The kinds of run: (key, file-name prefix, file-name suffix after the size, row label).
 /// The plain runs draw windows as if the datasets were one, at the shipped schedule's steps.
-const KINDS: [(&str, &str, &str, &str); 3] = [
+const KINDS: [(&str, &str, &str, &str); 4] = [
     ("", "", "", ""),
     ("mix", "mix", "", ", mix 1 : 1"),
+    ("x2", "", "-x2", ", 2× schedule"),
     ("x4", "", "-x4", ", 4× schedule"),
 ];
 
@@ -155,7 +156,7 @@ const COLUMNS: [(&str, &str, &str); 6] = [
     ("-solve", "mpjpe", "MPJPE solved"),
 ];
 
-/// The markdown table: one row per model × size (and per mixed or 4× run found), MPJPE and
+/// The markdown table: one row per model × size (and per mixed, 2× or 4× run found), MPJPE and
 /// Lower PE on the test splits in `sets` (both when `None`), clean, with the headset model and
 /// solved; Hand PE and Jitter clean. `—` where no file exists.
 pub fn table(found: &Found, sizes: &[(u32, f64)], sets: Option<&str>) -> String {
@@ -182,7 +183,7 @@ pub fn table(found: &Found, sizes: &[(u32, f64)], sets: Option<&str>) -> String 
     for (m, name) in MODELS {
         for (kind, _, _, label) in KINDS {
             for &(p, min) in sizes {
-                // the plain runs always have a row; a mixed or 4× run only where one was evaluated
+                // the plain runs always have a row; a mixed or longer run only where one was evaluated
                 let any = found.keys().any(|x| x.0 == m && x.1 == p && x.2 == kind);
                 if !kind.is_empty() && !any {
                     continue;
@@ -206,7 +207,8 @@ pub fn table(found: &Found, sizes: &[(u32, f64)], sets: Option<&str>) -> String 
 }
 
 /// The chart: MPJPE (solid) and Lower PE (dashed) against minutes of training motion, one
-/// panel per test split, one colour per model (clean inputs, as the paper's protocol).
+/// panel per test split, one colour per model (clean inputs, as the paper's protocol); the runs
+/// of the longer schedules as markers at their size (2×: triangle, 4×: cross).
 pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
     crate::plot::init_font();
     let root = BitMapBackend::new(png, (1200, 520)).into_drawing_area();
@@ -276,18 +278,32 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                     colour.filled()
                 };
                 c.draw_series(pts.iter().map(|&p| Circle::new(p, 5, dot)))?;
-                // the 4× schedule: a cross at its size, labelled once per model and metric
-                let x4: Vec<(f64, f64)> = sizes
-                    .iter()
-                    .filter_map(|&(p, min)| {
-                        let key = (m.to_string(), p, "x4".into(), s.into(), String::new());
-                        Some((min, *found.get(&key)?.get(k)?))
-                    })
-                    .collect();
-                if !x4.is_empty() {
-                    c.draw_series(x4.iter().map(|&p| Cross::new(p, 7, colour.stroke_width(3))))?
-                        .label(format!("{name}: {label}, 4× schedule"))
-                        .legend(move |(x, y)| Cross::new((x + 11, y), 5, colour.stroke_width(2)));
+                // the longer schedules: a marker at their size, labelled once per model and metric
+                for kind in ["x2", "x4"] {
+                    let pts: Vec<(f64, f64)> = sizes
+                        .iter()
+                        .filter_map(|&(p, min)| {
+                            let key = (m.to_string(), p, kind.into(), s.into(), String::new());
+                            Some((min, *found.get(&key)?.get(k)?))
+                        })
+                        .collect();
+                    if pts.is_empty() {
+                        continue;
+                    }
+                    let style = colour.stroke_width(3);
+                    if kind == "x2" {
+                        c.draw_series(pts.iter().map(|&p| TriangleMarker::new(p, 8, style)))?
+                            .label(format!("{name}: {label}, 2× schedule"))
+                            .legend(move |(x, y)| {
+                                TriangleMarker::new((x + 11, y), 6, colour.stroke_width(2))
+                            });
+                    } else {
+                        c.draw_series(pts.iter().map(|&p| Cross::new(p, 7, style)))?
+                            .label(format!("{name}: {label}, 4× schedule"))
+                            .legend(move |(x, y)| {
+                                Cross::new((x + 11, y), 5, colour.stroke_width(2))
+                            });
+                    }
                 }
             }
         }
@@ -384,6 +400,11 @@ mod tests {
             "per_sequence":[["01_01",{"mpjpe":4.0,"jitter":10.0}],["09_10",{"mpjpe":8.0,"jitter":30.0}]]}"#;
         std::fs::write(dir.path().join("sage-b100-x4-cmu.json"), rows).unwrap();
         std::fs::write(dir.path().join("mixbase-b100-cmu.json"), rows).unwrap();
+        std::fs::write(
+            dir.path().join("base-b100-x2-cmu.json"),
+            r#"{"label":"x","mean":{"mpjpe":5.25}}"#,
+        )
+        .unwrap();
         // means only (Bandai-2): used as it is
         std::fs::write(
             dir.path().join("sage-b100-x4-bandai2.json"),
@@ -410,6 +431,15 @@ mod tests {
             .unwrap();
         assert!(x4.contains("| 4.00 | — | — | 10.00 |"), "{x4}");
         assert!(md.contains("| regression baseline | CMU + 100 % Bandai-2, mix 1 : 1 |"));
+        let x2 = md
+            .lines()
+            .find(|l| l.starts_with("| regression baseline | CMU + 100 % Bandai-2, 2× schedule |"))
+            .unwrap();
+        assert!(x2.contains("| 5.25 | — |"), "{x2}");
+        assert!(
+            !md.contains("SAGE cpu-64 | CMU + 100 % Bandai-2, 2×"),
+            "{md}"
+        );
         assert!(!md.contains("Bandai-2 MPJPE"), "{md}");
         let png = dir.path().join("c.png");
         chart(&without, &sizes, &png).unwrap();
