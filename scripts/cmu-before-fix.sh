@@ -11,6 +11,7 @@ main() {
   . "$(dirname "$0")/common.sh"
   local src=${CMU:-../shared/data/cmu} q
   q=$(mktemp --suffix .toml) || return 1
+  trap 'rm -f "$q"' RETURN
   # data/quirks.toml without the [[quirk]] block that names 09_10
   python3 - "$q" <<'PY' || return 1
 import sys
@@ -22,6 +23,5 @@ open(sys.argv[1], "w").write(blocks[0] + "".join("[[quirk]]" + b for b in kept))
 PY
   $S data prepare --input "$src" --out data/cmu.sagedata --tag cmu --quirks "$q" --keep-suspect || return 1
   $S data prepare --input "$src" --out data/cmu-fixed.sagedata --tag cmu || return 1
-  rm -f "$q"
 }
 main "$@"; exit

@@ -7,8 +7,9 @@ evaluation JSON `scripts/data-scaling.sh` writes (means only, as committed).
     python3 scripts/schedule-table.py par sage  # a run beside the stratified SAGE rows
 
 Rows: the CMU-only model (`<kind>-b0`), + 100 % Bandai-2 at 1× (`<kind>-b100`), at 2×
-(`<kind>-b100-x2`) and at 4× (`<kind>-b100-x4`); a run whose files are missing is left out. Columns as in the doc: CMU MPJPE,
-Lower PE, Hand PE, MPJRE, Jitter, solved; Bandai-2 MPJPE, Lower PE, Hand PE, MPJRE, solved.
+(`<kind>-b100-x2`) and at 4× (`<kind>-b100-x4`); a run whose files are missing is left out.
+Columns as in the doc: CMU MPJPE, Lower PE, Hand PE, MPJRE, Jitter, solved; Bandai-2 MPJPE,
+Lower PE, Hand PE, MPJRE, solved.
 """
 import json, os, sys
 

@@ -218,8 +218,6 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
     let colours = [RGBColor(31, 119, 180), RGBColor(214, 96, 39)];
     for (panel, (s, title)) in panels.iter().zip(SETS) {
         let mut ymax: f64 = 1.0;
-        // which longer schedules have markers in this panel: [2×, 4×]
-        let mut longer = [false; 2];
         for ((_, _, _, set, v), means) in found {
             if set == s && v.is_empty() {
                 for k in ["mpjpe", "lower_pe"] {
@@ -280,7 +278,7 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                     colour.filled()
                 };
                 c.draw_series(pts.iter().map(|&p| Circle::new(p, 5, dot)))?;
-                // the longer schedules: a marker at their size, labelled once per model and metric
+                // the longer schedules: a marker at their size (the legend names them below)
                 for kind in ["x2", "x4"] {
                     let pts: Vec<(f64, f64)> = sizes
                         .iter()
@@ -295,22 +293,25 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                     let style = colour.stroke_width(3);
                     if kind == "x2" {
                         c.draw_series(pts.iter().map(|&p| TriangleMarker::new(p, 8, style)))?;
-                        longer[0] = true;
                     } else {
                         c.draw_series(pts.iter().map(|&p| Cross::new(p, 7, style)))?;
-                        longer[1] = true;
                     }
                 }
             }
         }
-        // one legend entry per longer schedule (the marker's colour names the model)
+        // one legend entry per longer schedule drawn in this panel (the colour names the model)
         let none = std::iter::empty::<Circle<(f64, f64), i32>>;
-        if longer[0] {
+        let drawn = |kind: &str| {
+            found
+                .keys()
+                .any(|(_, _, k, set, v)| k == kind && set == s && v.is_empty())
+        };
+        if drawn("x2") {
             c.draw_series(none())?
                 .label("2× schedule (MPJPE, Lower PE; colour: model)")
                 .legend(|(x, y)| TriangleMarker::new((x + 11, y), 6, BLACK.stroke_width(2)));
         }
-        if longer[1] {
+        if drawn("x4") {
             c.draw_series(none())?
                 .label("4× schedule (MPJPE, Lower PE; colour: model)")
                 .legend(|(x, y)| Cross::new((x + 11, y), 5, BLACK.stroke_width(2)));
