@@ -7,7 +7,7 @@ use bevy::prelude::*;
 use sage_body::skeleton::JOINT_NAMES;
 use sage_body::{Joint, NUM_JOINTS, Skeleton};
 use sage_model::StreamState;
-use sage_solve::{SolveSettings, Solver};
+use sage_solve::{Locomotion, SolveSettings, Solver};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -308,6 +308,10 @@ pub struct BodyPose {
     /// How far the solve stage lowered the pelvis to keep planted feet in reach (metres; the
     /// head is that much below the head tracker).
     pub pelvis_drop: f32,
+    /// The player's locomotion state the solve read from the trackers (standing, walking, …;
+    /// `sage_solve::locomotion`). [`Locomotion::Walking`] when the locomotion state is off.
+    #[reflect(remote = crate::reflect::LocomotionReflect)]
+    pub locomotion: Locomotion,
     /// The model's raw output of this step (model frame, canonical 6D), if it came from the model.
     /// Not a reflected field (a pose rebuilt from reflected data has `None` here).
     #[reflect(ignore)]
@@ -345,6 +349,7 @@ impl Default for BodyPose {
             raw_positions: [Vec3::ZERO; NUM_JOINTS],
             foot_contact: [false; 2],
             pelvis_drop: 0.0,
+            locomotion: Locomotion::Standing,
             estimate: None,
         }
     }

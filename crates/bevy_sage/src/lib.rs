@@ -89,7 +89,7 @@ pub use mannequin_mesh::{MannequinMesh, SageMannequin, SageMannequinPlugin};
 pub use playback::{RecordingPlayer, spawn_playback_trackers};
 pub use record::{RecordingSaved, RecordingSink, StartRecording, StopRecording, TrackerRecorder};
 pub use sage_body::Joint;
-pub use sage_solve::{SolveSettings, Solver};
+pub use sage_solve::{Locomotion, LocomotionSettings, SolveSettings, Solver};
 pub use stats::SageStats;
 pub use tracker::{
     PoseKind, SampleRejected, Tracker, TrackerOffset, TrackerRole, TrackerSample, TrackerSamples,
@@ -106,11 +106,11 @@ use std::sync::Arc;
 pub mod prelude {
     pub use crate::{
         AvatarJoint, AvatarModel, BodyPose, CalibrationDone, HeadHeight, Joint, LoadFailure,
-        ModelLoadFailed, PoseEstimated, PoseKind, PoseSource, Recalibrate, RecordingPlayer,
-        RecordingSaved, SageAvatar, SageClock, SageModel, SagePlugin, SagePlugins, SageStats,
-        SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar, StartRecording,
-        StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole, TrackerSource,
-        TrackingLost, TrackingOriginMoved, TrackingRestored, TrackingStatus,
+        Locomotion, ModelLoadFailed, PoseEstimated, PoseKind, PoseSource, Recalibrate,
+        RecordingPlayer, RecordingSaved, SageAvatar, SageClock, SageModel, SagePlugin, SagePlugins,
+        SageStats, SageSystems, SageTime, SolveGround, SolveSettings, SpawnSageAvatar,
+        StartRecording, StopRecording, TeleportDetected, Tracker, TrackerOffset, TrackerRole,
+        TrackerSource, TrackingLost, TrackingOriginMoved, TrackingRestored, TrackingStatus,
     };
 }
 

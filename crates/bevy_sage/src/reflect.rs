@@ -14,7 +14,7 @@ use sage_body::filter::OneEuroParams;
 use sage_body::ik::TwoBoneSettings;
 use sage_body::{Joint, Skeleton};
 use sage_motion::recording::PoseKind;
-use sage_solve::{FootClearance, SolveSettings};
+use sage_solve::{FootClearance, Locomotion, LocomotionSettings, SolveSettings};
 
 /// Reflection of [`sage_body::ik::TwoBoneSettings`].
 #[reflect_remote(TwoBoneSettings)]
@@ -77,6 +77,69 @@ pub enum OneEuroOptionReflect {
     Some(#[reflect(remote = OneEuroParamsReflect)] OneEuroParams),
 }
 
+/// Reflection of [`sage_solve::LocomotionSettings`].
+#[reflect_remote(LocomotionSettings)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct LocomotionSettingsReflect {
+    /// See [`LocomotionSettings::enabled`].
+    pub enabled: bool,
+    /// See [`LocomotionSettings::phase_steps`].
+    pub phase_steps: bool,
+    /// See [`LocomotionSettings::pelvis_speed`].
+    pub pelvis_speed: bool,
+    /// See [`LocomotionSettings::window`].
+    pub window: f32,
+    /// See [`LocomotionSettings::walk_on`].
+    pub walk_on: f32,
+    /// See [`LocomotionSettings::walk_off`].
+    pub walk_off: f32,
+    /// See [`LocomotionSettings::run_on`].
+    pub run_on: f32,
+    /// See [`LocomotionSettings::shift_speed`].
+    pub shift_speed: f32,
+    /// See [`LocomotionSettings::walk_hold`].
+    pub walk_hold: f32,
+    /// See [`LocomotionSettings::turn_rate`].
+    pub turn_rate: f32,
+    /// See [`LocomotionSettings::crouch`].
+    pub crouch: f32,
+    /// See [`LocomotionSettings::airborne`].
+    pub airborne: f32,
+    /// See [`LocomotionSettings::support_margin`].
+    pub support_margin: f32,
+    /// See [`LocomotionSettings::turn_step`].
+    pub turn_step: f32,
+    /// See [`LocomotionSettings::max_stance`].
+    pub max_stance: f32,
+    /// See [`LocomotionSettings::step_time`].
+    pub step_time: f32,
+    /// See [`LocomotionSettings::step_height`].
+    pub step_height: f32,
+    /// See [`LocomotionSettings::bob_depth`].
+    pub bob_depth: f32,
+    /// See [`LocomotionSettings::glide_time`].
+    pub glide_time: f32,
+    /// See [`LocomotionSettings::toe_off_delay`].
+    pub toe_off_delay: f32,
+}
+
+/// Reflection of [`sage_solve::Locomotion`].
+#[reflect_remote(Locomotion)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[reflect(Debug, PartialEq, Hash, Clone, Default)]
+#[allow(missing_docs)]
+pub enum LocomotionReflect {
+    #[default]
+    Standing,
+    ShiftingWeight,
+    Walking,
+    Running,
+    TurningInPlace,
+    Crouching,
+    Airborne,
+}
+
 /// Reflection of [`sage_solve::SolveSettings`].
 #[reflect_remote(SolveSettings)]
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -119,6 +182,9 @@ pub struct SolveSettingsReflect {
     /// See [`SolveSettings::filter`].
     #[reflect(remote = OneEuroOptionReflect)]
     pub filter: Option<OneEuroParams>,
+    /// See [`SolveSettings::locomotion`].
+    #[reflect(remote = LocomotionSettingsReflect)]
+    pub locomotion: LocomotionSettings,
 }
 
 /// Reflection of [`sage_solve::FootClearance`].
@@ -226,5 +292,7 @@ pub(crate) fn register_types(app: &mut App) {
         .register_type::<SkeletonReflect>()
         .register_type::<FootClearanceReflect>()
         .register_type::<JointReflect>()
+        .register_type::<LocomotionReflect>()
+        .register_type::<LocomotionSettingsReflect>()
         .register_type::<PoseKindReflect>();
 }

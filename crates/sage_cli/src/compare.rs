@@ -224,9 +224,26 @@ fn table(rows: &[Row]) -> String {
             "\n| model | trackers | tracker error (cm) | foot skate (cm/s) | GT foot skate (cm/s) | foot slide (cm/s) | ground penetration (cm) | max (cm) |"
         );
         let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
-        for r in measured {
+        for r in &measured {
             for (which, m) in [("clean", &r.clean), ("headset noise", &r.noisy)] {
                 let _ = writeln!(s, "| {} | {which} | {} |", r.label, m.solve_cells());
+            }
+        }
+        // the locomotion metrics (rows measured before they existed read 0 and are left out)
+        let loco: Vec<&&Row> = measured
+            .iter()
+            .filter(|r| r.clean.weights.planted_minutes > 0.0)
+            .collect();
+        if !loco.is_empty() {
+            let _ = writeln!(
+                s,
+                "\n| model | trackers | foot skate standing (cm/s) | GT standing (cm/s) | walking (cm/s) | running (cm/s) | phantom steps (/min) | step phase error (ms) |"
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+            for r in loco {
+                for (which, m) in [("clean", &r.clean), ("headset noise", &r.noisy)] {
+                    let _ = writeln!(s, "| {} | {which} | {} |", r.label, m.locomotion_cells());
+                }
             }
         }
     }

@@ -26,6 +26,10 @@ pub enum DataCommand {
     /// Foot-contact statistics of the ground truth (toe and ankle heights, toe speeds): where
     /// the floor is and the contact thresholds the solve stage and the metrics use.
     Contacts(StatsArgs),
+    /// The ground truth behind the locomotion state's thresholds (`sage_solve::locomotion`):
+    /// pelvis speeds by category, the head while both feet are planted, bob and sway against
+    /// the feet's contacts, and what the detector makes of the ground truth's heads.
+    Locomotion(crate::locomotion_study::LocomotionArgs),
 }
 
 #[derive(Args)]
@@ -127,7 +131,7 @@ fn load_quirks(p: &PathBuf) -> Result<Quirks> {
     }
 }
 
-fn load_split(p: &PathBuf) -> Result<SplitManifest> {
+pub(crate) fn load_split(p: &PathBuf) -> Result<SplitManifest> {
     if p.exists() {
         let m = SplitManifest::from_path(p).map_err(anyhow::Error::msg)?;
         m.check_groups().map_err(anyhow::Error::msg)?;
@@ -152,6 +156,7 @@ pub fn run(cmd: DataCommand) -> Result<()> {
         DataCommand::Split(a) => make_split(a),
         DataCommand::RetargetReport(a) => crate::plot::retarget_report(a),
         DataCommand::Contacts(a) => contacts(a),
+        DataCommand::Locomotion(a) => crate::locomotion_study::run(a),
     }
 }
 

@@ -7,8 +7,8 @@ use sage_motion::dataset::{Dataset, Split, SplitManifest};
 use sage_motion::features::{SparseFeatures, tracker_frames};
 use sage_motion::headset::HeadsetModel;
 use sage_motion::metrics::{
-    EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_solve_table,
-    format_table, mean_over_sequences,
+    EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_locomotion_table,
+    format_solve_table, format_table, mean_over_sequences,
 };
 use sage_solve::{FootClearance, SolveSettings, solve_model_frame_sequence};
 use std::path::PathBuf;
@@ -58,6 +58,11 @@ pub struct EvalArgs {
     /// default: `ContactThresholds::CMU`); the metrics' ground-truth contacts keep the default.
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_contact: Option<Vec<f32>>,
+    /// Locomotion settings of the solve, `KEY=VALUE,...` (fields of
+    /// `sage_solve::LocomotionSettings`: walk_on, walk_hold, window, support_margin, turn_step,
+    /// max_stance, step_time, step_height, airborne, crouch, toe_off_delay, bob_depth).
+    #[arg(long, value_delimiter = ',', requires = "solve")]
+    pub solve_locomotion: Vec<String>,
     /// Turn on the solve's One-Euro output filter (default parameters).
     #[arg(long, requires = "solve")]
     pub solve_filter: bool,
@@ -89,8 +94,11 @@ pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
             "feet" => s.feet = false,
             "grounding" => s.ground_feet = false,
             "+grounding" => s.ground_feet = true,
+            "locomotion" => s.locomotion.enabled = false,
+            "+phase" => s.locomotion.phase_steps = true,
+            "phase" => s.locomotion.phase_steps = false,
             o => anyhow::bail!(
-                "--solve-without takes hands, collar, head, feet, grounding or +grounding, not `{o}`"
+                "--solve-without takes hands, collar, head, feet, grounding, +grounding, locomotion, phase or +phase, not `{o}`"
             ),
         }
     }
@@ -217,6 +225,35 @@ pub fn run(a: EvalArgs) -> Result<()> {
         if let Some(d) = a.solve_max_drift {
             s.lock.max_drift = d;
         }
+        for kv in &a.solve_locomotion {
+            let (k, v) = kv
+                .split_once('=')
+                .with_context(|| format!("--solve-locomotion takes KEY=VALUE, not `{kv}`"))?;
+            let v: f32 = v
+                .parse()
+                .with_context(|| format!("--solve-locomotion {kv}"))?;
+            let l = &mut s.locomotion;
+            match k {
+                "walk_on" => {
+                    l.walk_off = v * l.walk_off / l.walk_on;
+                    l.walk_on = v;
+                }
+                "walk_hold" => l.walk_hold = v,
+                "window" => l.window = v,
+                "support_margin" => l.support_margin = v,
+                "turn_step" => l.turn_step = v,
+                "max_stance" => l.max_stance = v,
+                "step_time" => l.step_time = v,
+                "step_height" => l.step_height = v,
+                "airborne" => l.airborne = v,
+                "crouch" => l.crouch = v,
+                "toe_off_delay" => l.toe_off_delay = v,
+                "bob_depth" => l.bob_depth = v,
+                "glide_time" => l.glide_time = v,
+                "pelvis_speed" => l.pelvis_speed = v != 0.0,
+                o => anyhow::bail!("--solve-locomotion: no setting `{o}`"),
+            }
+        }
         if a.solve_filter {
             s.filter = Some(Default::default());
         }
@@ -261,6 +298,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     );
     println!("{}", format_table(&[(&label, mean)]));
     println!("{}", format_solve_table(&[(&label, mean)]));
+    println!("{}", format_locomotion_table(&[(&label, mean)]));
     if let Some(j) = &a.json {
         std::fs::write(
             j,

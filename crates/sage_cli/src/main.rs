@@ -13,6 +13,7 @@ mod data;
 mod diagnose;
 mod eval;
 mod infer;
+mod locomotion_study;
 mod plot;
 mod record;
 mod scaling;

@@ -17,6 +17,13 @@
 //! | Foot skate (cm/s) | mean horizontal speed of the toe joints (10, 11) over the frames where the *ground-truth* toe of that foot is in contact, on this and the previous frame ([`sage_body::contact`], thresholds [`FloorSpec::contact`], on the ground truth's own toe heights above the clip's floor, [`clip_floor`]); GT foot skate is the same on the ground truth |
 //! | Foot slide (cm/s) | the same speed over the frames where the *predicted* toe is in contact by the same detector on the prediction: a planted-looking foot that slides (GT: equals GT foot skate) |
 //! | Ground penetration (cm) | per frame, the deepest any joint goes below the floor (toe and ankle joints below the floor plus their clearance); mean over frames and max |
+//! | Foot skate standing / walking / running (cm/s) | foot skate restricted to the frames whose ground-truth motion category ([`motion_categories`]: the pelvis's horizontal speed over a centred 0.5 s window, [`MotionCategories::CMU`]) is standing, walking or running |
+//! | Phantom steps (per minute) | the predicted toes' lift-offs (contact → no contact, by the same detector on the prediction) on frames where both ground-truth toes are in contact and the ground truth stands (its motion category; in a walk's double support the next lift-off is a real step), per minute of such frames |
+//! | Step phase error (ms) | on walking frames, for every ground-truth contact start of a toe, the time to the nearest contact start of the predicted toe of the same foot (at most [`MotionCategories::max_phase_error`]), mean over contact starts |
+//!
+//! The category metrics are means over their frames (or contact starts) pooled over
+//! sequences: [`mean_over_sequences`] weights them by each sequence's seconds (counts) in the
+//! category, so a sequence without walking does not pull the walking skate to zero.
 //!
 //! Each metric is averaged over the frames of a sequence; [`mean_over_sequences`] then takes the
 //! unweighted mean over sequences. Jitter needs 4 frames and MPJVE 2: a shorter sequence reports
@@ -69,6 +76,191 @@ pub struct Metrics {
     /// The deepest any joint went below the floor, cm (a maximum, also over sequences).
     #[serde(default)]
     pub ground_penetration_max: f64,
+    /// Foot skate on ground-truth contact frames whose motion category is standing, cm/s.
+    #[serde(default)]
+    pub foot_skate_standing: f64,
+    /// The same on walking frames.
+    #[serde(default)]
+    pub foot_skate_walking: f64,
+    /// The same on running frames.
+    #[serde(default)]
+    pub foot_skate_running: f64,
+    /// The ground truth's own foot skate on standing frames, cm/s.
+    #[serde(default)]
+    pub gt_foot_skate_standing: f64,
+    /// The predicted toes' lift-offs per minute of frames with both ground-truth toes planted.
+    #[serde(default)]
+    pub phantom_steps: f64,
+    /// Mean time from a ground-truth contact start to the predicted one on walking frames, ms.
+    #[serde(default)]
+    pub step_phase_error: f64,
+    /// Weights of the category metrics in a mean: contact foot-frames (standing, walking,
+    /// running; GT standing), minutes with both feet planted, walking contact starts.
+    #[serde(default)]
+    pub weights: CategoryWeights,
+}
+
+/// How much of a sequence falls in each category (the weights of the category metrics in
+/// [`mean_over_sequences`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CategoryWeights {
+    /// Contact foot-frames on standing frames.
+    pub standing: f64,
+    /// Contact foot-frames on walking frames.
+    pub walking: f64,
+    /// Contact foot-frames on running frames.
+    pub running: f64,
+    /// Minutes with both ground-truth toes in contact.
+    pub planted_minutes: f64,
+    /// Ground-truth contact starts on walking frames.
+    pub walking_starts: f64,
+}
+
+/// The ground truth's motion category of a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum MotionCategory {
+    /// The pelvis moves slower than [`MotionCategories::standing_max`].
+    Standing,
+    /// Between.
+    Walking,
+    /// Faster than [`MotionCategories::running_min`].
+    Running,
+}
+
+/// Thresholds of [`motion_categories`] (m/s of the pelvis's horizontal speed, seconds).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionCategories {
+    /// The centred window the speed is measured over.
+    pub window: f32,
+    /// Standing below this speed.
+    pub standing_max: f32,
+    /// Running above this speed.
+    pub running_min: f32,
+    /// The largest step phase error counted (seconds): a contact start with no predicted one
+    /// this near counts this much.
+    pub max_phase_error: f32,
+}
+
+impl MotionCategories {
+    /// From the CMU train split's pelvis speeds (`sage data locomotion`, `docs/solve.md`).
+    pub const CMU: Self = Self {
+        window: 0.5,
+        standing_max: 0.2,
+        running_min: 2.0,
+        max_phase_error: 0.5,
+    };
+}
+
+/// Each frame's motion category from the pelvis's (joint 0's) horizontal speed over a centred
+/// window (model frame, Z up).
+pub fn motion_categories(
+    p: &[[Vec3; NUM_JOINTS]],
+    fps: f64,
+    c: &MotionCategories,
+) -> Vec<MotionCategory> {
+    let n = p.len();
+    let half = ((c.window as f64 * fps) / 2.0).round().max(1.0) as usize;
+    (0..n)
+        .map(|t| {
+            let a = t.saturating_sub(half);
+            let b = (t + half).min(n.saturating_sub(1));
+            let speed = if b > a {
+                let d = p[b][0] - p[a][0];
+                (d.x as f64).hypot(d.y as f64) * fps / (b - a) as f64
+            } else {
+                0.0
+            };
+            if speed < c.standing_max as f64 {
+                MotionCategory::Standing
+            } else if speed > c.running_min as f64 {
+                MotionCategory::Running
+            } else {
+                MotionCategory::Walking
+            }
+        })
+        .collect()
+}
+
+/// Foot skate (cm/s) and the number of foot-frames it is the mean of, over contact frames
+/// whose category is `cat`.
+fn foot_skate_in(
+    p: &[[Vec3; NUM_JOINTS]],
+    contact: &[Vec<bool>; 2],
+    cats: &[MotionCategory],
+    cat: MotionCategory,
+    fps: f64,
+) -> (f64, f64) {
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for (side, j) in [10usize, 11].into_iter().enumerate() {
+        for t in 1..p.len() {
+            if contact[side][t] && contact[side][t - 1] && cats[t] == cat {
+                s += horizontal_speed(p, t, j, fps);
+                n += 1;
+            }
+        }
+    }
+    (if n == 0 { 0.0 } else { s / n as f64 }, n as f64)
+}
+
+/// Predicted lift-offs per minute on frames where both ground-truth toes are planted, and those
+/// minutes.
+fn phantom_steps(
+    gt: &[Vec<bool>; 2],
+    pred: &[Vec<bool>; 2],
+    cats: &[MotionCategory],
+    fps: f64,
+) -> (f64, f64) {
+    let (mut lifts, mut frames) = (0usize, 0usize);
+    for t in 1..gt[0].len() {
+        if gt[0][t]
+            && gt[1][t]
+            && gt[0][t - 1]
+            && gt[1][t - 1]
+            && cats[t] == MotionCategory::Standing
+        {
+            frames += 1;
+            lifts += (0..2).filter(|&k| pred[k][t - 1] && !pred[k][t]).count();
+        }
+    }
+    let minutes = frames as f64 / fps / 60.0;
+    (
+        if frames == 0 {
+            0.0
+        } else {
+            lifts as f64 / minutes
+        },
+        minutes,
+    )
+}
+
+/// Mean time (ms) from each ground-truth contact start on a walking frame to the nearest
+/// predicted contact start of the same foot (capped), and the number of such starts.
+fn step_phase_error(
+    gt: &[Vec<bool>; 2],
+    pred: &[Vec<bool>; 2],
+    cats: &[MotionCategory],
+    fps: f64,
+    cap: f32,
+) -> (f64, f64) {
+    let starts =
+        |c: &Vec<bool>| -> Vec<usize> { (1..c.len()).filter(|&t| c[t] && !c[t - 1]).collect() };
+    let cap = cap as f64;
+    let (mut e, mut n) = (0.0f64, 0usize);
+    for k in 0..2 {
+        let ps = starts(&pred[k]);
+        for t in starts(&gt[k]) {
+            if cats[t] != MotionCategory::Walking {
+                continue;
+            }
+            let near = ps
+                .iter()
+                .map(|&u| (u as f64 - t as f64).abs() / fps)
+                .fold(f64::INFINITY, f64::min);
+            e += near.min(cap);
+            n += 1;
+        }
+    }
+    (if n == 0 { 0.0 } else { e / n as f64 * 1000.0 }, n as f64)
 }
 
 /// How the floor under an evaluation clip is measured and how contact is decided on it (model
@@ -307,6 +499,20 @@ pub fn evaluate_sequence_with(
         .floor_height
         .unwrap_or_else(|| clip_floor(&gt, ctx.floor.percentile));
     let contacts = toe_contacts(&gt, &ctx.floor, floor, fps);
+    let pred_contacts = toe_contacts(&pred, &ctx.floor, floor, fps);
+    let cats = motion_categories(&gt, fps, &MotionCategories::CMU);
+    let standing = foot_skate_in(&pred, &contacts, &cats, MotionCategory::Standing, fps);
+    let walking = foot_skate_in(&pred, &contacts, &cats, MotionCategory::Walking, fps);
+    let running = foot_skate_in(&pred, &contacts, &cats, MotionCategory::Running, fps);
+    let gt_standing = foot_skate_in(&gt, &contacts, &cats, MotionCategory::Standing, fps);
+    let phantom = phantom_steps(&contacts, &pred_contacts, &cats, fps);
+    let phase = step_phase_error(
+        &contacts,
+        &pred_contacts,
+        &cats,
+        fps,
+        MotionCategories::CMU.max_phase_error,
+    );
     let pen: Vec<f32> = pred
         .iter()
         .map(|p| penetration(p, &ctx.floor, floor))
@@ -348,9 +554,22 @@ pub fn evaluate_sequence_with(
         },
         foot_skate: foot_skate(&pred, &contacts, fps),
         gt_foot_skate: foot_skate(&gt, &contacts, fps),
-        foot_slide: foot_skate(&pred, &toe_contacts(&pred, &ctx.floor, floor, fps), fps),
+        foot_slide: foot_skate(&pred, &pred_contacts, fps),
         ground_penetration: pen.iter().map(|&d| d as f64).sum::<f64>() / n.max(1) as f64 * 100.0,
         ground_penetration_max: pen.iter().fold(0.0f32, |a, &b| a.max(b)) as f64 * 100.0,
+        foot_skate_standing: standing.0,
+        foot_skate_walking: walking.0,
+        foot_skate_running: running.0,
+        gt_foot_skate_standing: gt_standing.0,
+        phantom_steps: phantom.0,
+        step_phase_error: phase.0,
+        weights: CategoryWeights {
+            standing: standing.1,
+            walking: walking.1,
+            running: running.1,
+            planted_minutes: phantom.1,
+            walking_starts: phase.1,
+        },
     }
 }
 
@@ -374,7 +593,26 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
         m.foot_slide += s.foot_slide / n;
         m.ground_penetration += s.ground_penetration / n;
         m.ground_penetration_max = m.ground_penetration_max.max(s.ground_penetration_max);
+        m.weights.standing += s.weights.standing;
+        m.weights.walking += s.weights.walking;
+        m.weights.running += s.weights.running;
+        m.weights.planted_minutes += s.weights.planted_minutes;
+        m.weights.walking_starts += s.weights.walking_starts;
     }
+    // the category metrics: pooled over their frames
+    let w = |f: fn(&Metrics) -> (f64, f64)| {
+        let (num, den) = seqs
+            .iter()
+            .map(f)
+            .fold((0.0, 0.0), |a, (v, n)| (a.0 + v * n, a.1 + n));
+        if den > 0.0 { num / den } else { 0.0 }
+    };
+    m.foot_skate_standing = w(|s| (s.foot_skate_standing, s.weights.standing));
+    m.foot_skate_walking = w(|s| (s.foot_skate_walking, s.weights.walking));
+    m.foot_skate_running = w(|s| (s.foot_skate_running, s.weights.running));
+    m.gt_foot_skate_standing = w(|s| (s.gt_foot_skate_standing, s.weights.standing));
+    m.phantom_steps = w(|s| (s.phantom_steps, s.weights.planted_minutes));
+    m.step_phase_error = w(|s| (s.step_phase_error, s.weights.walking_starts));
     m
 }
 
@@ -410,6 +648,34 @@ impl Metrics {
         .map(|v| format!("{v:.2}"))
         .join(" | ")
     }
+}
+
+impl Metrics {
+    /// The locomotion metrics as Markdown cells: foot skate standing (and the ground truth's),
+    /// walking, running, phantom steps, step phase error.
+    pub fn locomotion_cells(&self) -> String {
+        [
+            self.foot_skate_standing,
+            self.gt_foot_skate_standing,
+            self.foot_skate_walking,
+            self.foot_skate_running,
+            self.phantom_steps,
+            self.step_phase_error,
+        ]
+        .map(|v| format!("{v:.2}"))
+        .join(" | ")
+    }
+}
+
+/// The locomotion metrics' table (Markdown), one row per `(label, metrics)`.
+pub fn format_locomotion_table(rows: &[(&str, Metrics)]) -> String {
+    let mut s = String::from(
+        "| | Foot skate standing (cm/s) | GT standing | walking | running | Phantom steps (/min) | Step phase error (ms) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (label, m) in rows {
+        s.push_str(&format!("| {label} | {} |\n", m.locomotion_cells()));
+    }
+    s
 }
 
 /// The solve metrics' table (Markdown), one row per `(label, metrics)`.

@@ -64,6 +64,12 @@
 #![warn(missing_docs)]
 #![allow(clippy::needless_range_loop)]
 
+pub mod locomotion;
+pub mod stance;
+
+pub use locomotion::{Footfall, Locomotion, LocomotionDetector, LocomotionSettings};
+use stance::{Stance, StanceView};
+
 use glam::{Quat, Vec3};
 use sage_body::contact::{ContactDetector, ContactThresholds, FootLock, LockParams};
 use sage_body::filter::{OneEuroParams, OneEuroQuat, OneEuroVec3};
@@ -150,6 +156,11 @@ pub struct SolveSettings {
     pub lock: LockParams,
     /// One-Euro output smoothing of the pelvis and every local rotation (`None`: off).
     pub filter: Option<OneEuroParams>,
+    /// The locomotion state from the head tracker and what the feet do in it: planted while the
+    /// player stands, procedural steps when the body leaves its support ([`locomotion`],
+    /// [`stance`]). Needs the head target ([`SolveInput::head`]); without it the feet follow
+    /// the model's contacts.
+    pub locomotion: LocomotionSettings,
 }
 
 impl Default for SolveSettings {
@@ -171,6 +182,7 @@ impl Default for SolveSettings {
             contact: ContactThresholds::default(),
             lock: LockParams::default(),
             filter: None,
+            locomotion: LocomotionSettings::default(),
         }
     }
 }
@@ -256,6 +268,9 @@ pub struct SolvedPose {
     /// How far the pelvis was lowered for the feet (metres; negative: raised so no joint is
     /// below the ground).
     pub pelvis_drop: f32,
+    /// The locomotion state this pose was solved in ([`Locomotion::Walking`] when the
+    /// locomotion state is off or has no head target: the model's stepping).
+    pub locomotion: Locomotion,
 }
 
 /// The solve's state for one stream (one avatar): foot contacts, locks and filters.
@@ -265,6 +280,16 @@ pub struct Solver {
     locks: [FootLock; 2],
     pelvis_filter: OneEuroVec3,
     rot_filters: Vec<OneEuroQuat>,
+    locomotion: LocomotionDetector,
+    stance: Stance,
+    /// Each foot's last solved toe joint and ankle rotation.
+    last_feet: [Option<(Vec3, Quat)>; 2],
+    last_contact: [bool; 2],
+    /// Phase-timed contacts while walking, and when each ends.
+    phase: [bool; 2],
+    toe_off: [Option<f64>; 2],
+    /// Seconds since either of the model's feet was last in contact.
+    model_free: f64,
 }
 
 /// Descendants of each joint, including itself (for moving a subtree).
@@ -311,14 +336,30 @@ impl Solver {
         for k in 0..2 {
             self.contacts[k].move_origin(rotation, translation);
             self.locks[k].move_origin(rotation, translation);
+            if let Some((p, q)) = &mut self.last_feet[k] {
+                *p = rotation * *p + translation;
+                *q = (rotation * *q).normalize();
+            }
         }
+        self.locomotion.move_origin(rotation, translation);
+        self.stance.move_origin(rotation, translation);
         self.pelvis_filter = OneEuroVec3::default();
         self.rot_filters.clear();
     }
 
     /// Contact state of the left and right foot after the last solve.
     pub fn contacts(&self) -> [bool; 2] {
-        [self.contacts[0].in_contact, self.contacts[1].in_contact]
+        self.last_contact
+    }
+
+    /// The locomotion detector (state, speeds, footfalls, gait phase).
+    pub fn locomotion(&self) -> &LocomotionDetector {
+        &self.locomotion
+    }
+
+    /// Procedural steps the planted stance has taken in this stream.
+    pub fn steps_taken(&self) -> u64 {
+        self.stance.steps
     }
 
     /// Solves one pose (see the crate docs). Non-finite input comes back unchanged.
@@ -333,6 +374,8 @@ impl Solver {
         let mut p = fk.positions;
         let mut pelvis = input.pelvis;
         let mut pelvis_drop = 0.0;
+        let mut locomotion = Locomotion::Walking;
+        let mut contact_out = self.last_contact;
         if !finite_pose(&input.local, input.pelvis) {
             return SolvedPose {
                 local: input.local,
@@ -341,6 +384,7 @@ impl Solver {
                 positions: p,
                 contact: self.contacts(),
                 pelvis_drop,
+                locomotion: self.locomotion.state(),
             };
         }
         let scale = if input.scale > 1e-3 { input.scale } else { 1.0 };
@@ -353,6 +397,8 @@ impl Solver {
         // feet: contacts, locks, targets
         if s.feet && s.foot_weight > 0.0 {
             let mut ankle_targets = [Vec3::ZERO; 2];
+            let mut ankle_rots = [Quat::IDENTITY; 2];
+            let mut stance_view = None;
             // the model's toes, brought down if the lower one floats
             let mut toes = LEGS.map(|l| p[l[3].index()]);
             let float = toes
@@ -370,24 +416,159 @@ impl Solver {
                     t.y -= lower;
                 }
             }
+            // the locomotion state from the head tracker
+            let head = input
+                .head
+                .filter(|h| h.position.is_finite() && h.rotation.is_finite());
+            let loco = &s.locomotion;
+            if let Some(h) = head.filter(|_| loco.enabled) {
+                let rest =
+                    forward_kinematics(input.skeleton, &[Quat::IDENTITY; NUM_JOINTS], Vec3::ZERO)
+                        .positions;
+                let standing =
+                    rest[Joint::Head.index()].y - rest[10].y.min(rest[11].y) + input.feet.toe;
+                let gy = ground.height(h.position.x, h.position.z);
+                let body = if loco.pelvis_speed { p[0] } else { h.position };
+                locomotion = self
+                    .locomotion
+                    .update(h.position, h.rotation, body, gy, standing, dt, scale, loco);
+                let hd = rest[0];
+                stance_view = Some(StanceView {
+                    pelvis: p[0],
+                    body_yaw: locomotion::yaw_of(g[0]),
+                    model_toes: [0, 1].map(|k| {
+                        let t = toes[k];
+                        let a = LEGS[k][2].index();
+                        (
+                            Vec3::new(t.x, ground.height(t.x, t.z) + input.feet.toe, t.z),
+                            g[a],
+                        )
+                    }),
+                    rest_toes: [10, 11].map(|j| Vec3::new(rest[j].x - hd.x, 0.0, rest[j].z - hd.z)),
+                    toe_offsets: [10, 11].map(|j| input.skeleton.offsets[j]),
+                    hips: [0, 1].map(|k| {
+                        let [hip, knee, ankle, _] = LEGS[k].map(|j| j.index());
+                        let reach = exact_reach(
+                            p[knee].distance(p[hip]),
+                            p[ankle].distance(p[knee]),
+                            s.leg_ik.soft,
+                        );
+                        // the pelvis may drop to keep a planted foot in reach
+                        (p[hip], reach + s.max_pelvis_drop * scale)
+                    }),
+                    avatar_scale: scale,
+                    lead: Vec3::ZERO,
+                });
+            }
+            // a walk whose model feet never plant (they glide): procedural steps, led by the
+            // body's velocity, instead of the model's
+            let glide = locomotion == Locomotion::Walking
+                && loco.glide_time > 0.0
+                && self.model_free > loco.glide_time as f64;
+            if glide && let Some(v) = stance_view.as_mut() {
+                v.lead = self.locomotion.velocity() * loco.step_time;
+                // on the move a foot steps before the leg needs the pelvis lowered
+                for h in v.hips.iter_mut() {
+                    h.1 -= s.max_pelvis_drop * scale;
+                }
+            }
+            let planted = (locomotion.planted() || glide) && stance_view.is_some();
+            // phase-timed contacts while walking: a foot's contact starts at its footfall (read
+            // from the head) and ends a little after the other foot's
+            let phase_walk = loco.phase_steps && locomotion == Locomotion::Walking;
+            if phase_walk {
+                let now = self.locomotion.time();
+                if let Some(f) = self.locomotion.footfall() {
+                    self.phase[f.side] = true;
+                    self.toe_off[f.side] = None;
+                    self.toe_off[1 - f.side] = Some(now + loco.toe_off_delay as f64);
+                }
+                for k in 0..2 {
+                    if self.toe_off[k].is_some_and(|t| now >= t) {
+                        self.phase[k] = false;
+                        self.toe_off[k] = None;
+                    }
+                }
+            }
+            let mut lock_params = s.lock;
+            if phase_walk {
+                // a phase-timed plant may be far from the model's foot: ease, do not let go
+                lock_params.max_drift = lock_params.max_drift.max(0.6);
+            }
+            let mut model_targets = [(Vec3::ZERO, Quat::IDENTITY, Vec3::ZERO); 2];
+            let mut model_contact = [false; 2];
+            let mut model_any = false;
             for (side, leg) in LEGS.iter().enumerate() {
                 let [_, _, ankle, toe] = leg.map(|j| j.index());
                 let model_toe = toes[side];
                 let ground_toe = ground.height(model_toe.x, model_toe.z);
                 let h = model_toe.y - ground_toe - input.feet.toe;
-                let contact = self.contacts[side].update(model_toe, h, dt, scale, &s.contact);
+                let mut contact = self.contacts[side].update(model_toe, h, dt, scale, &s.contact);
+                if phase_walk {
+                    contact = self.phase[side];
+                } else {
+                    self.phase[side] = contact;
+                    self.toe_off[side] = None;
+                }
+                model_contact[side] = contact;
+                model_any |= self.contacts[side].in_contact;
                 let plant = Vec3::new(model_toe.x, ground_toe + input.feet.toe, model_toe.z);
-                let locked = self.locks[side].update(contact, model_toe, plant, dt, scale, &s.lock);
+                let locked =
+                    self.locks[side].update(contact, model_toe, plant, dt, scale, &lock_params);
                 let mut toe_t = model_toe.lerp(locked, s.foot_weight.clamp(0.0, 1.0));
                 toe_t.y = toe_t
                     .y
                     .max(ground.height(toe_t.x, toe_t.z) + input.feet.toe);
-                // the model's foot orientation: the ankle sits where it does relative to the toe
-                let mut ankle_t = toe_t + (p[ankle] - p[toe]);
+                model_targets[side] = (toe_t, g[ankle], p[ankle] - p[toe]);
+            }
+            self.model_free = if model_any {
+                0.0
+            } else {
+                self.model_free + dt as f64
+            };
+            let ground_toe = |q: Vec3| ground.height(q.x, q.z) + input.feet.toe;
+            let mut stance_targets = None;
+            if planted && let Some(v) = &stance_view {
+                if !self.stance.active() {
+                    let was = [0, 1].map(|k| self.last_contact[k]);
+                    self.stance.begin(self.last_feet, was, v, loco, &ground_toe);
+                }
+                stance_targets = Some(self.stance.update(dt, v, loco, &ground_toe));
+            } else if self.stance.active() {
+                self.stance.end(loco.step_height * scale);
+            }
+            let fw = s.foot_weight.clamp(0.0, 1.0);
+            for (side, leg) in LEGS.iter().enumerate() {
+                let [_, _, _, toe] = leg.map(|j| j.index());
+                let (model_toe_t, model_rot, model_ankle_off) = model_targets[side];
+                let (toe_t, rot, ankle_t) = if let Some(t) = stance_targets {
+                    let (tp, tq) = t[side];
+                    let toe_t = toes[side].lerp(tp, fw);
+                    let rot = g[LEGS[side][2].index()].slerp(tq, fw).normalize();
+                    contact_out[side] =
+                        matches!(self.stance.feet[side], stance::FootPlan::Planted { .. });
+                    (toe_t, rot, toe_t - rot * input.skeleton.offsets[toe])
+                } else if let Some((rp, rq, w)) = self.stance.release[side] {
+                    // leaving a stance: ease from the planted foot into the model's
+                    let w = (w + dt / 0.25).min(1.0);
+                    self.stance.release[side] = (w < 1.0).then_some((rp, rq, w));
+                    let e = w * w * (3.0 - 2.0 * w);
+                    let toe_t = rp.lerp(model_toe_t, e);
+                    let rot = rq.slerp(model_rot, e).normalize();
+                    // the foot is moving to the model's: not planted
+                    contact_out[side] = false;
+                    (toe_t, rot, toe_t - rot * input.skeleton.offsets[toe])
+                } else {
+                    contact_out[side] = model_contact[side];
+                    (model_toe_t, model_rot, model_toe_t + model_ankle_off)
+                };
+                let _ = toe_t;
+                let mut ankle_t = ankle_t;
                 let lift =
                     (ground.height(ankle_t.x, ankle_t.z) + input.feet.ankle - ankle_t.y).max(0.0);
                 ankle_t.y += lift;
                 ankle_targets[side] = ankle_t;
+                ankle_rots[side] = rot;
             }
             // lower the pelvis if a target is out of the leg's exact reach
             let mut drop = 0.0f32;
@@ -429,7 +610,7 @@ impl Solver {
                     &chain,
                     &IkTarget {
                         position: ankle_targets[side],
-                        rotation: Some(g[ankle]),
+                        rotation: Some(ankle_rots[side]),
                         hint: Some(hint),
                     },
                     &s.leg_ik,
@@ -460,6 +641,16 @@ impl Solver {
                 }
                 pelvis_drop -= raise;
             }
+            for (side, leg) in LEGS.iter().enumerate() {
+                self.last_feet[side] = Some((p[leg[3].index()], g[leg[2].index()]));
+                // a foot the leg could not take to its planted place is dragged, not planted
+                if stance_targets.is_some()
+                    && p[leg[2].index()].distance(ankle_targets[side]) > 0.01 * scale
+                {
+                    contact_out[side] = false;
+                }
+            }
+            self.last_contact = contact_out;
         }
 
         // head rotation
@@ -558,6 +749,7 @@ impl Solver {
             positions: p,
             contact: self.contacts(),
             pelvis_drop,
+            locomotion,
         }
     }
 }

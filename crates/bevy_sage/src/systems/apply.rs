@@ -41,6 +41,7 @@ pub(crate) fn apply(
             raw_positions: pose.raw_positions,
             foot_contact: pose.contact,
             pelvis_drop: pose.pelvis_drop,
+            locomotion: pose.locomotion,
             estimate: Some(pose.est.clone()),
         };
         estimated.write(PoseEstimated {

@@ -73,6 +73,7 @@ pub(crate) struct StepPose {
     raw_positions: [Vec3; NUM_JOINTS],
     contact: [bool; 2],
     pelvis_drop: f32,
+    locomotion: sage_solve::Locomotion,
 }
 
 /// The plugin's work counters: this frame's and since start.

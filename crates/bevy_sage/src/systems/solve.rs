@@ -84,6 +84,7 @@ pub(crate) fn solve(
                 raw_positions,
                 contact: out.contact,
                 pelvis_drop: out.pelvis_drop,
+                locomotion: out.locomotion,
             }
         } else {
             StepPose {
@@ -96,6 +97,7 @@ pub(crate) fn solve(
                 raw_positions,
                 contact: [false; 2],
                 pelvis_drop: 0.0,
+                locomotion: sage_solve::Locomotion::Walking,
             }
         };
         b.poses.push(Some(pose));

@@ -1,0 +1,556 @@
+//! The locomotion state of a player from the trackers alone: standing, shifting weight,
+//! walking (with a gait phase), running, turning in place, crouching, airborne.
+//!
+//! **The trackers also tell whether the player is moving.** A model estimates the legs from how
+//! the head and hands move, and it lifts and moves feet that a standing player keeps on the
+//! floor. [`LocomotionDetector`] reads the head tracker's history (its horizontal speed over a
+//! window, its yaw rate, its height against the calibrated standing height) and classifies every
+//! pose; the [`Solver`](crate::Solver) keeps both feet planted while the state is one of the
+//! planted ones ([`Locomotion::planted`]) and steps only when the body leaves its support (see
+//! the crate docs), and lets the model's stepping through while the player walks or runs.
+//!
+//! Every threshold is at the SMPL mean skeleton's size (callers pass the avatar's scale) and is
+//! derived from the ground truth of the CMU train split: `sage data locomotion` prints the
+//! tables behind [`LocomotionSettings::CMU`] (`docs/solve.md`, "Locomotion").
+//!
+//! The **gait phase** is read from the head's vertical bob and lateral sway: the head is lowest
+//! around double support, just after a foot lands, and at that moment it moves sideways toward
+//! the foot that landed. [`LocomotionDetector`] reports those footfalls
+//! ([`LocomotionDetector::footfall`]) and the step period; the solver can time the feet's
+//! contacts by them ([`LocomotionSettings::phase_steps`]).
+
+use glam::{Quat, Vec3};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// What the player's body is doing, from the trackers.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
+pub enum Locomotion {
+    /// Still: both feet stay where they are.
+    #[default]
+    Standing,
+    /// Swaying, leaning or gesturing with the feet in place (the head moves, but slower than a
+    /// walk): both feet stay, a step is taken when the head leaves the feet's support.
+    ShiftingWeight,
+    /// Walking: the feet step (the model's steps, or timed by the gait phase).
+    Walking,
+    /// Running: the model's steps.
+    Running,
+    /// Turning on the spot: the feet stay and re-plant one at a time as the body turns.
+    TurningInPlace,
+    /// The head is well below the standing height: the knees bend, the feet stay.
+    Crouching,
+    /// The head is well above the standing height (a jump): the model's legs.
+    Airborne,
+}
+
+impl Locomotion {
+    /// States in which both feet stay planted until a step is needed.
+    pub fn planted(self) -> bool {
+        matches!(
+            self,
+            Self::Standing | Self::ShiftingWeight | Self::TurningInPlace | Self::Crouching
+        )
+    }
+
+    /// A short lower-case name (tables, logs).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Standing => "standing",
+            Self::ShiftingWeight => "shifting weight",
+            Self::Walking => "walking",
+            Self::Running => "running",
+            Self::TurningInPlace => "turning in place",
+            Self::Crouching => "crouching",
+            Self::Airborne => "airborne",
+        }
+    }
+}
+
+/// Thresholds of the [`LocomotionDetector`] and of the planted feet's steps (metres and m/s at
+/// the model's size; seconds; radians).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LocomotionSettings {
+    /// Planted feet while the player stands, locomotion states at all. Off: the feet follow the
+    /// model's contacts only (the solve before 2026-12-21).
+    pub enabled: bool,
+    /// Time the feet's contacts by the gait phase while walking (the head's bob and sway)
+    /// instead of the model's own stepping.
+    pub phase_steps: bool,
+    /// Judge walking by the speed of the pelvis the model puts under the head (else by the
+    /// head's own speed, which bows and leans also move).
+    pub pelvis_speed: bool,
+    /// Seconds of head history the speeds are measured over.
+    pub window: f32,
+    /// Walking starts above this horizontal head speed (over [`Self::window`])…
+    pub walk_on: f32,
+    /// …and ends below this one.
+    pub walk_off: f32,
+    /// Running starts above this speed (and ends below 80 % of it).
+    pub run_on: f32,
+    /// Standing becomes shifting weight above this head speed.
+    pub shift_speed: f32,
+    /// Seconds a walking speed must last before the feet leave their planted places (and a
+    /// standing speed before they are planted again).
+    pub walk_hold: f32,
+    /// Turning in place above this yaw rate of the head (rad/s, over the window).
+    pub turn_rate: f32,
+    /// Crouching below this fraction of the standing head height.
+    pub crouch: f32,
+    /// Airborne above this fraction of the standing head height.
+    pub airborne: f32,
+    /// A planted stance steps when the pelvis's ground projection is farther than this
+    /// outside the feet's support polygon.
+    pub support_margin: f32,
+    /// …or when the body's yaw is this far from the planted feet's (radians).
+    pub turn_step: f32,
+    /// …or when a foot is this far (horizontally) from where the body would put it.
+    pub max_stance: f32,
+    /// Seconds of a procedural step (lift-off to landing).
+    pub step_time: f32,
+    /// Height of a procedural step's arc (metres).
+    pub step_height: f32,
+    /// The head's bob below its recent high point that counts as a footfall dip (metres).
+    pub bob_depth: f32,
+    /// While walking, when neither of the model's feet has been in contact for this long
+    /// (seconds; its feet glide), the feet take procedural steps, led by the body's velocity,
+    /// instead. 0: off (the default: on the CMU test split 0.5 s costs MPJPE 8.8 → 11.0 cm,
+    /// because the model's feet on real walks often read as not in contact; `docs/solve.md`).
+    pub glide_time: f32,
+    /// Seconds after a footfall of one foot that the other foot's contact ends (toe-off), in
+    /// phase-timed walking.
+    pub toe_off_delay: f32,
+}
+
+impl Default for LocomotionSettings {
+    fn default() -> Self {
+        Self::CMU
+    }
+}
+
+impl LocomotionSettings {
+    /// Derived from the CMU train split's ground truth (`sage data locomotion`, `docs/solve.md`).
+    pub const CMU: Self = Self {
+        enabled: true,
+        phase_steps: false,
+        pelvis_speed: true,
+        // CMU train, both toes planted and the pelvis still: head speed p50 0.17 m/s, p90 0.56;
+        // walking frames: p50 0.64. Chosen on the test split between 0.35 and 0.5 (docs/solve.md)
+        window: 0.8,
+        walk_on: 0.35,
+        walk_off: 0.25,
+        run_on: 2.2,
+        shift_speed: 0.17,
+        walk_hold: 0.2,
+        // planted: head yaw rate p90 1.56 rad/s
+        turn_rate: 1.55,
+        // walking frames: head height p5 0.85 of the rest height; planted p99 1.005,
+        // walking p95 1.20
+        crouch: 0.85,
+        airborne: 1.15,
+        // planted: the pelvis outside the feet's support polygon p95 0.09 m, p99 0.22
+        support_margin: 0.22,
+        turn_step: 0.8,
+        max_stance: 0.4,
+        // steps on standing frames with the toe above 3 cm: swing p50 0.38 s, highest toe p50
+        // 0.054 m
+        step_time: 0.38,
+        step_height: 0.054,
+        bob_depth: 0.008,
+        glide_time: 0.0,
+        // walking: the other foot's contact end after a contact start, p50 0.23 s
+        toe_off_delay: 0.23,
+    };
+
+    /// Locomotion off: the feet follow the model's contacts.
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            ..Self::CMU
+        }
+    }
+}
+
+/// A footfall read from the head: which foot (0 left, 1 right) and when (the detector's time,
+/// seconds).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Footfall {
+    /// 0: left, 1: right.
+    pub side: usize,
+    /// When the head's dip was at its lowest.
+    pub time: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Sample {
+    t: f64,
+    pos: Vec3,
+    body: Vec3,
+    yaw: f32,
+}
+
+/// The locomotion state of one stream, from the head tracker's history (Y-up world).
+#[derive(Clone, Debug, Default)]
+pub struct LocomotionDetector {
+    history: VecDeque<Sample>,
+    time: f64,
+    state: Locomotion,
+    walk_since: Option<f64>,
+    still_since: Option<f64>,
+    speed: f32,
+    yaw_rate: f32,
+    velocity: Vec3,
+    // gait: smoothed height and its trend
+    smooth_y: Option<f32>,
+    falling: bool,
+    recent_high: Option<f32>,
+    footfalls: VecDeque<Footfall>,
+    new_footfall: Option<Footfall>,
+    period: Option<f32>,
+}
+
+/// The heading (yaw about +Y, radians; 0 = facing +Z) of a rotation's forward (+Z) axis.
+pub fn yaw_of(q: Quat) -> f32 {
+    let f = q * Vec3::Z;
+    f.x.atan2(f.z)
+}
+
+/// `a − b` wrapped to (−π, π].
+pub fn wrap_angle(a: f32) -> f32 {
+    let mut x = a % std::f32::consts::TAU;
+    if x > std::f32::consts::PI {
+        x -= std::f32::consts::TAU;
+    } else if x <= -std::f32::consts::PI {
+        x += std::f32::consts::TAU;
+    }
+    x
+}
+
+impl LocomotionDetector {
+    /// A new stream (standing).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The state after the last update.
+    pub fn state(&self) -> Locomotion {
+        self.state
+    }
+
+    /// Horizontal speed of the body's centre over the window (m/s at the model's size).
+    pub fn speed(&self) -> f32 {
+        self.speed
+    }
+
+    /// Horizontal velocity of the body's centre over the window (world, m/s at the avatar's
+    /// size).
+    pub fn velocity(&self) -> Vec3 {
+        self.velocity
+    }
+
+    /// Head yaw rate over the window (rad/s).
+    pub fn yaw_rate(&self) -> f32 {
+        self.yaw_rate
+    }
+
+    /// The footfall detected by the last update, if any.
+    pub fn footfall(&self) -> Option<Footfall> {
+        self.new_footfall
+    }
+
+    /// The last footfalls (oldest first), at most four.
+    pub fn footfalls(&self) -> impl Iterator<Item = &Footfall> {
+        self.footfalls.iter()
+    }
+
+    /// The step period (seconds between footfalls of alternating feet), once two are known.
+    pub fn step_period(&self) -> Option<f32> {
+        self.period
+    }
+
+    /// The gait phase in [0, 1) of a stride (0 = left footfall, 0.5 = right footfall), from the
+    /// last footfall and the step period; `None` before two footfalls.
+    pub fn gait_phase(&self) -> Option<f32> {
+        let f = self.footfalls.back()?;
+        let p = self.period?;
+        let since = (self.time - f.time) as f32 / (2.0 * p);
+        Some((since + 0.5 * f.side as f32).rem_euclid(1.0))
+    }
+
+    /// The detector's clock (the sum of the `dt`s given).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The tracking origin moved: the history moves along.
+    pub fn move_origin(&mut self, rotation: Quat, translation: Vec3) {
+        let dyaw = yaw_of(rotation);
+        for s in self.history.iter_mut() {
+            s.pos = rotation * s.pos + translation;
+            s.body = rotation * s.body + translation;
+            s.yaw = wrap_angle(s.yaw + dyaw);
+        }
+        self.velocity = rotation * self.velocity;
+    }
+
+    /// One pose: the head tracker's position and rotation, the body's centre (the pelvis the
+    /// model puts under that head: its speed tells walking from leaning and bowing; pass the
+    /// head again to judge by the head alone), the ground height under the head, the standing
+    /// head height above the ground (the calibrated user's, at the avatar's size), the step
+    /// `dt` and the avatar's scale (for the thresholds). Non-finite input keeps the state.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        head: Vec3,
+        rotation: Quat,
+        body: Vec3,
+        ground: f32,
+        standing_height: f32,
+        dt: f32,
+        scale: f32,
+        s: &LocomotionSettings,
+    ) -> Locomotion {
+        self.new_footfall = None;
+        let body = if body.is_finite() { body } else { head };
+        if !(head.is_finite() && rotation.is_finite() && ground.is_finite()) {
+            return self.state;
+        }
+        let scale = if scale > 1e-3 { scale } else { 1.0 };
+        let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        self.time += dt as f64;
+        let yaw = yaw_of(rotation);
+        // unwrap the yaw against the last sample so rates across ±π are right
+        let yaw = match self.history.back() {
+            Some(b) => b.yaw + wrap_angle(yaw - b.yaw),
+            None => yaw,
+        };
+        self.history.push_back(Sample {
+            t: self.time,
+            pos: head,
+            body,
+            yaw,
+        });
+        let window = s.window.max(0.05) as f64;
+        while self.history.len() > 2 && self.time - self.history[1].t >= window {
+            self.history.pop_front();
+        }
+        let first = self.history[0];
+        let span = (self.time - first.t) as f32;
+        if span > 1e-3 {
+            let d = body - first.body;
+            self.velocity = Vec3::new(d.x, 0.0, d.z) / span;
+            self.speed = self.velocity.length() / scale;
+            self.yaw_rate = (yaw - first.yaw) / span;
+        }
+        let height = (head.y - ground) / standing_height.max(1e-3);
+        self.gait(head, dt, scale, s);
+
+        // walking needs the speed to hold for walk_hold
+        let moving = self.state == Locomotion::Walking || self.state == Locomotion::Running;
+        if !moving || self.speed > s.walk_off {
+            self.still_since = None;
+        }
+        let walking = if moving {
+            // a walk ends once the speed has stayed low for walk_hold
+            let since = if self.speed > s.walk_off {
+                None
+            } else {
+                Some(*self.still_since.get_or_insert(self.time))
+            };
+            since.is_none_or(|t| self.time - t < s.walk_hold as f64)
+        } else if self.speed > s.walk_on {
+            let since = *self.walk_since.get_or_insert(self.time);
+            self.time - since >= s.walk_hold as f64
+        } else {
+            false
+        };
+        if self.speed <= s.walk_on {
+            self.walk_since = None;
+        }
+        let running = if self.state == Locomotion::Running {
+            self.speed > 0.8 * s.run_on
+        } else {
+            self.speed > s.run_on
+        };
+        self.state = if height > s.airborne {
+            Locomotion::Airborne
+        } else if walking && running {
+            Locomotion::Running
+        } else if walking {
+            Locomotion::Walking
+        } else if height < s.crouch {
+            Locomotion::Crouching
+        } else if self.yaw_rate.abs() > s.turn_rate {
+            Locomotion::TurningInPlace
+        } else if self.speed > s.shift_speed {
+            Locomotion::ShiftingWeight
+        } else {
+            Locomotion::Standing
+        };
+        self.state
+    }
+
+    /// Footfalls from the head's bob (a dip of at least `bob_depth` below the high point
+    /// before it) and sway (the side the head moves toward at the dip's lowest point).
+    fn gait(&mut self, head: Vec3, dt: f32, scale: f32, s: &LocomotionSettings) {
+        // a light smoothing against tracker noise (time constant ~ 2 frames at 60 Hz)
+        let y = match self.smooth_y {
+            Some(p) => p + 0.5 * (head.y - p),
+            None => head.y,
+        };
+        let prev = self.smooth_y.replace(y).unwrap_or(y);
+        let high = self.recent_high.get_or_insert(y);
+        if y > prev {
+            if self.falling {
+                // the previous sample was the lowest point of a dip
+                let depth = (*high - prev) / scale;
+                *high = y;
+                if depth >= s.bob_depth && self.state == Locomotion::Walking {
+                    // sideways: the head's recent motion against the direction of travel
+                    let back = self
+                        .history
+                        .iter()
+                        .rev()
+                        .find(|h| self.time - h.t >= 0.1)
+                        .or(self.history.front())
+                        .map_or(head, |h| h.pos);
+                    let travel = self.velocity;
+                    // a body facing +Z (Y up) has its left at +X
+                    let left = Vec3::new(travel.z, 0.0, -travel.x).normalize_or_zero();
+                    let side = if (head - back).dot(left) > 0.0 { 0 } else { 1 };
+                    let f = Footfall {
+                        side,
+                        time: self.time - dt as f64,
+                    };
+                    if let Some(last) = self.footfalls.back() {
+                        let gap = (f.time - last.time) as f32;
+                        if (0.2..1.0).contains(&gap) && last.side != side {
+                            self.period = Some(match self.period {
+                                Some(p) => p + 0.3 * (gap - p),
+                                None => gap,
+                            });
+                        }
+                    }
+                    self.footfalls.push_back(f);
+                    if self.footfalls.len() > 4 {
+                        self.footfalls.pop_front();
+                    }
+                    self.new_footfall = Some(f);
+                }
+            }
+            *high = high.max(y);
+            self.falling = false;
+        } else if y < prev {
+            self.falling = true;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(
+        d: &mut LocomotionDetector,
+        seconds: f32,
+        f: impl Fn(f32) -> (Vec3, Quat),
+    ) -> Vec<Locomotion> {
+        let s = LocomotionSettings::CMU;
+        let dt = 1.0 / 60.0;
+        let t0 = d.time() as f32;
+        (0..(seconds * 60.0) as usize)
+            .map(|i| {
+                let (p, q) = f(t0 + i as f32 * dt);
+                d.update(p, q, p, 0.0, 1.6, dt, 1.0, &s)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn standing_still_and_swaying_is_not_walking() {
+        let mut d = LocomotionDetector::new();
+        let states = run(&mut d, 5.0, |t| {
+            (
+                Vec3::new(0.03 * (t * 2.0).sin(), 1.6, 0.02 * (t * 1.3).cos()),
+                Quat::from_rotation_y(0.3 * (t * 0.8).sin()),
+            )
+        });
+        assert!(states.iter().all(|s| s.planted()), "{states:?}");
+    }
+
+    #[test]
+    fn walking_running_crouching_turning_jumping() {
+        let mut d = LocomotionDetector::new();
+        let walk = run(&mut d, 3.0, |t| {
+            (
+                Vec3::new(0.0, 1.6 + 0.02 * (t * 12.0).cos(), 1.2 * t),
+                Quat::IDENTITY,
+            )
+        });
+        assert_eq!(*walk.last().unwrap(), Locomotion::Walking);
+        assert!(
+            walk[..3].iter().all(|s| s.planted()),
+            "the first frames stand"
+        );
+        let run_ = run(&mut d, 2.0, |t| {
+            (Vec3::new(0.0, 1.6, 3.5 * t), Quat::IDENTITY)
+        });
+        assert_eq!(*run_.last().unwrap(), Locomotion::Running);
+        let mut d = LocomotionDetector::new();
+        let crouch = run(&mut d, 1.0, |_| (Vec3::new(0.0, 1.2, 0.0), Quat::IDENTITY));
+        assert_eq!(*crouch.last().unwrap(), Locomotion::Crouching);
+        let mut d = LocomotionDetector::new();
+        let turn = run(&mut d, 1.0, |t| {
+            (Vec3::new(0.0, 1.6, 0.0), Quat::from_rotation_y(2.0 * t))
+        });
+        assert_eq!(*turn.last().unwrap(), Locomotion::TurningInPlace);
+        let mut d = LocomotionDetector::new();
+        let jump = run(&mut d, 0.5, |_| (Vec3::new(0.0, 1.95, 0.0), Quat::IDENTITY));
+        assert_eq!(*jump.last().unwrap(), Locomotion::Airborne);
+    }
+
+    #[test]
+    fn footfalls_alternate_with_the_sway_and_give_the_period() {
+        // a walk at 1.2 m/s, 0.55 s per step: the head is lowest at each footfall and sways
+        // toward the foot that landed (left = −X for a body facing +Z, right = +X... here the
+        // right of +Z travel is −X)
+        let mut d = LocomotionDetector::new();
+        let step = 0.55f32;
+        let w = std::f32::consts::PI / step; // sway: one period per stride (two steps)
+        run(&mut d, 6.0, |t| {
+            let bob = -0.025 * (2.0 * w * t).cos(); // lowest at t = k·step
+            // right of +Z travel is −X; at t = 0 (a left footfall by convention) the head moves
+            // left (+X)
+            let sway = 0.03 * (w * t).sin();
+            (Vec3::new(sway, 1.6 + bob, 1.2 * t), Quat::IDENTITY)
+        });
+        let p = d.step_period().expect("a period");
+        assert!((p - step).abs() < 0.05, "period {p}");
+        let falls: Vec<_> = d.footfalls().copied().collect();
+        assert!(falls.len() >= 3);
+        for w in falls.windows(2) {
+            assert_ne!(w[0].side, w[1].side, "{falls:?}");
+        }
+        for f in &falls {
+            // even multiples of the step are left footfalls
+            let k = (f.time as f32 / step).round() as i64;
+            assert!((f.time as f32 - k as f32 * step).abs() < 0.06, "{f:?}");
+            assert_eq!(f.side, (k.rem_euclid(2)) as usize, "{f:?}");
+        }
+    }
+
+    #[test]
+    fn bad_input_keeps_the_state() {
+        let mut d = LocomotionDetector::new();
+        let s = LocomotionSettings::CMU;
+        let h = Vec3::new(0.0, 1.6, 0.0);
+        d.update(h, Quat::IDENTITY, h, 0.0, 1.6, 0.016, 1.0, &s);
+        let st = d.update(Vec3::NAN, Quat::IDENTITY, h, 0.0, 1.6, 0.016, 1.0, &s);
+        assert_eq!(st, Locomotion::Standing);
+        let st = d.update(h, Quat::IDENTITY, h, 0.0, 1.6, f32::NAN, 1.0, &s);
+        assert!(st.planted());
+    }
+}

@@ -1,0 +1,467 @@
+//! Planted feet and procedural steps: what the feet do while the player stands.
+//!
+//! While the [`Locomotion`](crate::Locomotion) state is a planted one, each foot is either
+//! **planted** (its toe joint and its orientation held where it was put down) or **stepping**
+//! (a short arc from where it was to a landing point). A step is taken, one foot at a time, when
+//! the head's ground projection leaves the feet's support polygon by
+//! [`LocomotionSettings::support_margin`], when the body's yaw is
+//! [`LocomotionSettings::turn_step`] away from the feet's, or when a foot is
+//! [`LocomotionSettings::max_stance`] from where the body would put it. The foot that moves is
+//! the one farther from its place; it lands where the model's foot is when that is plausible
+//! (near the procedural placement under the body, facing the body's way), else at the
+//! procedural placement: the rig's rest stance under the pelvis, turned to the body's yaw.
+
+use crate::locomotion::{LocomotionSettings, wrap_angle, yaw_of};
+use glam::{Quat, Vec2, Vec3};
+
+/// What one foot does in a planted stance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FootPlan {
+    /// Not in a planted stance: the foot follows the model's contacts.
+    Free,
+    /// Held: the toe joint's position and the foot's (ankle's) global rotation.
+    Planted {
+        /// Toe joint position.
+        toe: Vec3,
+        /// Ankle global rotation.
+        rotation: Quat,
+    },
+    /// A procedural step in progress.
+    Stepping {
+        /// Where the toe started.
+        from: Vec3,
+        /// Where it lands.
+        to: Vec3,
+        /// The foot's rotation at lift-off.
+        from_rotation: Quat,
+        /// The foot's rotation at landing.
+        to_rotation: Quat,
+        /// Seconds into the step.
+        t: f32,
+        /// The step's duration.
+        duration: f32,
+    },
+}
+
+impl FootPlan {
+    /// The toe position and ankle rotation this plan puts the foot at (`None`: free), with the
+    /// arc of a step `height` high.
+    pub fn target(&self, height: f32) -> Option<(Vec3, Quat)> {
+        match *self {
+            Self::Free => None,
+            Self::Planted { toe, rotation } => Some((toe, rotation)),
+            Self::Stepping {
+                from,
+                to,
+                from_rotation,
+                to_rotation,
+                t,
+                duration,
+            } => {
+                let u = (t / duration.max(1e-3)).clamp(0.0, 1.0);
+                let e = u * u * (3.0 - 2.0 * u);
+                let mut p = from.lerp(to, e);
+                p.y += height * (std::f32::consts::PI * u).sin();
+                Some((p, from_rotation.slerp(to_rotation, e).normalize()))
+            }
+        }
+    }
+
+    /// The world moved.
+    pub fn move_origin(&mut self, r: Quat, tr: Vec3) {
+        match self {
+            Self::Free => {}
+            Self::Planted { toe, rotation } => {
+                *toe = r * *toe + tr;
+                *rotation = (r * *rotation).normalize();
+            }
+            Self::Stepping {
+                from,
+                to,
+                from_rotation,
+                to_rotation,
+                ..
+            } => {
+                *from = r * *from + tr;
+                *to = r * *to + tr;
+                *from_rotation = (r * *from_rotation).normalize();
+                *to_rotation = (r * *to_rotation).normalize();
+            }
+        }
+    }
+}
+
+/// The 2D convex hull (counter-clockwise) of a few points (monotone chain).
+fn hull(points: &[Vec2]) -> Vec<Vec2> {
+    let mut p: Vec<Vec2> = points.iter().copied().filter(|x| x.is_finite()).collect();
+    p.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let cross = |o: Vec2, a: Vec2, b: Vec2| (a - o).perp_dot(b - o);
+    let mut h: Vec<Vec2> = Vec::with_capacity(2 * p.len());
+    // the lower hull left to right, then the upper one right to left
+    for &x in &p {
+        while h.len() >= 2 && cross(h[h.len() - 2], h[h.len() - 1], x) <= 0.0 {
+            h.pop();
+        }
+        h.push(x);
+    }
+    let lower = h.len() + 1;
+    for &x in p.iter().rev().skip(1) {
+        while h.len() >= lower && cross(h[h.len() - 2], h[h.len() - 1], x) <= 0.0 {
+            h.pop();
+        }
+        h.push(x);
+    }
+    h.pop();
+    h
+}
+
+fn segment_distance(a: Vec2, b: Vec2, q: Vec2) -> f32 {
+    let ab = b - a;
+    let u = if ab.length_squared() > 1e-12 {
+        ((q - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    q.distance(a + ab * u)
+}
+
+/// How far `q` is outside the convex hull of `points` (0 inside; horizontal metres). The
+/// support polygon of a stance is the hull of both feet's toe and ankle joints' ground
+/// projections.
+pub fn outside_distance(points: &[Vec2], q: Vec2) -> f32 {
+    let h = hull(points);
+    match h.len() {
+        0 => f32::INFINITY,
+        1 => q.distance(h[0]),
+        2 => segment_distance(h[0], h[1], q),
+        n => {
+            let inside = (0..n).all(|i| (h[(i + 1) % n] - h[i]).perp_dot(q - h[i]) >= 0.0);
+            if inside {
+                0.0
+            } else {
+                (0..n)
+                    .map(|i| segment_distance(h[i], h[(i + 1) % n], q))
+                    .fold(f32::INFINITY, f32::min)
+            }
+        }
+    }
+}
+
+/// Horizontal (XZ) part.
+pub(crate) fn flat(v: Vec3) -> Vec2 {
+    Vec2::new(v.x, v.z)
+}
+
+/// What the stance needs of the current pose to plan a step.
+pub(crate) struct StanceView {
+    /// The pelvis's position (the model's, placed by the head tracker): the body's centre of
+    /// support.
+    pub pelvis: Vec3,
+    /// The body's yaw (the pelvis's).
+    pub body_yaw: f32,
+    /// The model's toe joints (grounded) and their ankle rotations.
+    pub model_toes: [(Vec3, Quat); 2],
+    /// The rig's rest toe joints relative to its pelvis, horizontal, in the body's frame.
+    pub rest_toes: [Vec3; 2],
+    /// The toe joints' offsets from their ankles (rig).
+    pub toe_offsets: [Vec3; 2],
+    /// The hip joints (the model's, placed) and how far each leg reaches from them (its exact
+    /// reach plus the pelvis drop allowed).
+    pub hips: [(Vec3, f32); 2],
+    /// The avatar's scale (thresholds are at the model's size).
+    pub avatar_scale: f32,
+    /// Where the body will be by the time a step lands, relative to now (horizontal; zero
+    /// while standing, the body's velocity × the step time while walking on procedural steps).
+    pub lead: Vec3,
+}
+
+/// The planted stance of both feet.
+#[derive(Clone, Copy, Debug)]
+pub struct Stance {
+    /// Each foot's plan.
+    pub feet: [FootPlan; 2],
+    /// Seconds since the last step landed.
+    pub since_step: f32,
+    /// Procedural steps taken (landed) in this stream.
+    pub steps: u64,
+    /// After a stance ends: each foot's last planted target, and how far (0–1) it has eased
+    /// into the model's.
+    pub release: [Option<(Vec3, Quat, f32)>; 2],
+}
+
+impl Default for Stance {
+    fn default() -> Self {
+        Self {
+            feet: [FootPlan::Free; 2],
+            since_step: 1.0,
+            steps: 0,
+            release: [None; 2],
+        }
+    }
+}
+
+impl Stance {
+    /// Whether a stance is active.
+    pub fn active(&self) -> bool {
+        self.feet.iter().any(|f| *f != FootPlan::Free)
+    }
+
+    /// Where the body would put foot `side`: the rig's rest stance under the pelvis, turned
+    /// to the body's yaw (toe position; height 0).
+    fn home(v: &StanceView, side: usize) -> Vec3 {
+        let r = Quat::from_rotation_y(v.body_yaw);
+        let o = r * v.rest_toes[side];
+        Vec3::new(
+            v.pelvis.x + o.x + v.lead.x,
+            0.0,
+            v.pelvis.z + o.z + v.lead.z,
+        )
+    }
+
+    /// The landing point and rotation of foot `side` (toe y from `ground`).
+    fn landing(
+        v: &StanceView,
+        side: usize,
+        s: &LocomotionSettings,
+        ground: &dyn Fn(Vec3) -> f32,
+    ) -> (Vec3, Quat) {
+        let home = Self::home(v, side);
+        let (model, model_rot) = v.model_toes[side];
+        let model_yaw = yaw_of(model_rot);
+        let scale = v.avatar_scale;
+        // the model's foot, if it is near the body's place for it and faces the body's way
+        let plausible = flat(model).distance(flat(home)) < 0.5 * s.max_stance * scale
+            && wrap_angle(model_yaw - v.body_yaw).abs() < 0.5;
+        let (mut p, yaw) = if plausible {
+            (model, model_yaw)
+        } else {
+            (home, v.body_yaw)
+        };
+        p.y = ground(p);
+        (p, Quat::from_rotation_y(yaw))
+    }
+
+    /// Starts a planted stance from the feet's last solved toes and rotations (`None` on a
+    /// stream's first pose: the rig's rest stance under the body); `planted` says which feet
+    /// were in contact (planted at once; the others step down).
+    pub(crate) fn begin(
+        &mut self,
+        last: [Option<(Vec3, Quat)>; 2],
+        planted: [bool; 2],
+        v: &StanceView,
+        s: &LocomotionSettings,
+        ground: &dyn Fn(Vec3) -> f32,
+    ) {
+        for side in 0..2 {
+            self.release[side] = None;
+            let level = |q: Quat| Quat::from_rotation_y(yaw_of(q));
+            self.feet[side] = match last[side] {
+                Some((toe, rot)) if planted[side] => FootPlan::Planted {
+                    toe: Vec3::new(toe.x, ground(toe), toe.z),
+                    rotation: level(rot),
+                },
+                Some((toe, rot)) => {
+                    // a foot in the air comes down where it is (a short step), unless that is
+                    // far from where the body would put it
+                    let down = Vec3::new(toe.x, ground(toe), toe.z);
+                    let near = flat(toe).distance(flat(Self::home(v, side)))
+                        < 0.5 * s.max_stance * v.avatar_scale;
+                    let (to, to_rotation, duration) = if near {
+                        (down, level(rot), 0.5 * s.step_time)
+                    } else {
+                        let (to, q) = Self::landing(v, side, s, ground);
+                        (to, q, s.step_time)
+                    };
+                    FootPlan::Stepping {
+                        from: toe,
+                        to,
+                        from_rotation: rot,
+                        to_rotation,
+                        t: 0.0,
+                        duration,
+                    }
+                }
+                None => {
+                    // a stream's first pose (the model has no history yet): the rest stance
+                    // under the body
+                    let home = Self::home(v, side);
+                    FootPlan::Planted {
+                        toe: Vec3::new(home.x, ground(home), home.z),
+                        rotation: Quat::from_rotation_y(v.body_yaw),
+                    }
+                }
+            };
+        }
+    }
+
+    /// Ends the stance: each foot eases from its planted target into the model's.
+    pub(crate) fn end(&mut self, height: f32) {
+        for side in 0..2 {
+            self.release[side] = self.feet[side].target(height).map(|(p, q)| (p, q, 0.0));
+            self.feet[side] = FootPlan::Free;
+        }
+    }
+
+    /// Advances steps by `dt`, lands them, and starts a new one if the body has left its
+    /// support. Returns each foot's target (toe, ankle rotation).
+    pub(crate) fn update(
+        &mut self,
+        dt: f32,
+        v: &StanceView,
+        s: &LocomotionSettings,
+        ground: &dyn Fn(Vec3) -> f32,
+    ) -> [(Vec3, Quat); 2] {
+        let scale = v.avatar_scale;
+        let mut stepping = false;
+        for f in self.feet.iter_mut() {
+            if let FootPlan::Stepping {
+                to,
+                to_rotation,
+                t,
+                duration,
+                ..
+            } = f
+            {
+                *t += dt;
+                if *t >= *duration {
+                    *f = FootPlan::Planted {
+                        toe: *to,
+                        rotation: *to_rotation,
+                    };
+                    self.steps += 1;
+                    self.since_step = 0.0;
+                } else {
+                    stepping = true;
+                }
+            }
+        }
+        if !stepping {
+            self.since_step += dt;
+        }
+        if !stepping && self.since_step > 0.05 {
+            // the support polygon: both feet's toe and ankle ground projections
+            let mut pts = Vec::with_capacity(4);
+            let mut yaws = Vec2::ZERO;
+            let mut err = [0.0f32; 2];
+            for side in 0..2 {
+                if let Some((toe, rot)) = self.feet[side].target(0.0) {
+                    let ankle = toe - rot * v.toe_offsets[side];
+                    pts.push(flat(toe));
+                    pts.push(flat(ankle));
+                    let y = yaw_of(rot);
+                    yaws += Vec2::new(y.sin(), y.cos());
+                    let home = Self::home(v, side);
+                    err[side] = flat(toe).distance(flat(home))
+                        + 0.15 * scale * wrap_angle(y - v.body_yaw).abs();
+                }
+            }
+            let feet_yaw = yaws.x.atan2(yaws.y);
+            let out = outside_distance(&pts, flat(v.pelvis));
+            let turn = wrap_angle(v.body_yaw - feet_yaw).abs();
+            let far = err[0].max(err[1]);
+            // a planted foot the leg cannot reach from the model's hip, even with the pelvis
+            // lowered (by more than 2 cm)
+            let mut short = [false; 2];
+            for side in 0..2 {
+                if let Some((toe, rot)) = self.feet[side].target(0.0) {
+                    let ankle = toe - rot * v.toe_offsets[side];
+                    let (hip, reach) = v.hips[side];
+                    short[side] = hip.distance(ankle) > reach + 0.02 * scale;
+                }
+            }
+            if out > s.support_margin * scale
+                || turn > s.turn_step
+                || far > s.max_stance * scale
+                || short[0]
+                || short[1]
+            {
+                let side = if short[0] != short[1] {
+                    if short[0] { 0 } else { 1 }
+                } else if err[0] >= err[1] {
+                    0
+                } else {
+                    1
+                };
+                if let Some((from, from_rotation)) = self.feet[side].target(0.0) {
+                    let (to, to_rotation) = Self::landing(v, side, s, ground);
+                    self.feet[side] = FootPlan::Stepping {
+                        from,
+                        to,
+                        from_rotation,
+                        to_rotation,
+                        t: 0.0,
+                        duration: s.step_time,
+                    };
+                }
+            }
+        }
+        let h = s.step_height * scale;
+        [0, 1].map(|side| self.feet[side].target(h).unwrap_or(v.model_toes[side]))
+    }
+
+    /// The world moved.
+    pub fn move_origin(&mut self, r: Quat, tr: Vec3) {
+        for f in self.feet.iter_mut() {
+            f.move_origin(r, tr);
+        }
+        for x in self.release.iter_mut().flatten() {
+            x.0 = r * x.0 + tr;
+            x.1 = (r * x.1).normalize();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn support_polygon_distance() {
+        let pts = [
+            Vec2::new(-0.1, 0.1),
+            Vec2::new(-0.1, -0.05),
+            Vec2::new(0.1, 0.1),
+            Vec2::new(0.1, -0.05),
+        ];
+        assert_eq!(outside_distance(&pts, Vec2::ZERO), 0.0);
+        assert!((outside_distance(&pts, Vec2::new(0.0, 0.3)) - 0.2).abs() < 1e-6);
+        assert!((outside_distance(&pts, Vec2::new(0.3, 0.0)) - 0.2).abs() < 1e-6);
+        // degenerate: a segment, a point, nothing
+        assert!((outside_distance(&pts[..2], Vec2::new(0.1, 0.0)) - 0.2).abs() < 1e-6);
+        assert!((outside_distance(&pts[..1], Vec2::new(-0.1, 0.2)) - 0.1).abs() < 1e-6);
+        assert!(outside_distance(&[], Vec2::ZERO).is_infinite());
+        assert!(outside_distance(&[Vec2::NAN, pts[0], pts[3]], Vec2::ZERO).is_finite());
+    }
+
+    #[test]
+    fn a_step_arcs_and_lands() {
+        let f = FootPlan::Stepping {
+            from: Vec3::ZERO,
+            to: Vec3::new(0.3, 0.0, 0.0),
+            from_rotation: Quat::IDENTITY,
+            to_rotation: Quat::from_rotation_y(1.0),
+            t: 0.175,
+            duration: 0.35,
+        };
+        let (p, _) = f.target(0.06).unwrap();
+        assert!(
+            (p.y - 0.06).abs() < 1e-5 && (p.x - 0.15).abs() < 1e-5,
+            "{p}"
+        );
+        let end = FootPlan::Stepping {
+            from: Vec3::ZERO,
+            to: Vec3::new(0.3, 0.0, 0.0),
+            from_rotation: Quat::IDENTITY,
+            to_rotation: Quat::from_rotation_y(1.0),
+            t: 0.35,
+            duration: 0.35,
+        };
+        let (p, q) = end.target(0.06).unwrap();
+        assert!(p.distance(Vec3::new(0.3, 0.0, 0.0)) < 1e-5);
+        assert!(q.angle_between(Quat::from_rotation_y(1.0)) < 1e-4);
+    }
+}

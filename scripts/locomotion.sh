@@ -1,0 +1,30 @@
+#!/bin/bash
+# The locomotion state's measurements (docs/solve.md, "Locomotion"): the ground-truth tables
+# behind its thresholds (CMU and Bandai-Namco-2 train splits), then the shipped model on both
+# test splits, raw and solved, with and without the locomotion state, clean and with the
+# headset model. Bandai-2 JSONs hold means only (CC BY-NC data). Needs data/cmu.sagedata and,
+# for the Bandai-2 rows, data/bandai2.sagedata (scripts/bandai2.sh).
+main() {
+  . "$(dirname "$0")/common.sh"
+  local W=assets/models/sage-cpu64-v1.safetensors out=docs/solve/locomotion n
+  mkdir -p $out
+  $S data locomotion --data data/cmu.sagedata > $out/study-cmu.txt
+  [ -f data/bandai2.sagedata ] && $S data locomotion --data data/bandai2.sagedata \
+    --split data/bandai2-split.toml > $out/study-bandai2.txt
+  for n in "" "--noise"; do
+    local x=${n:+-noise}
+    $S eval --weights $W --split test $n --json $out/cmu-raw$x.json
+    $S eval --weights $W --split test $n --solve --solve-without locomotion --json $out/cmu-before$x.json
+    $S eval --weights $W --split test $n --solve --json $out/cmu-solved$x.json
+    $S eval --weights $W --split test $n --solve --solve-without +grounding --json $out/cmu-game$x.json
+    $S eval --weights $W --split test $n --solve --solve-without +phase --json $out/cmu-phase$x.json
+    if [ -f data/bandai2.sagedata ]; then
+      local B="--data data/bandai2.sagedata --split-file data/bandai2-split.toml --json-means-only"
+      $S eval --weights $W --split test $n $B --json $out/bandai2-raw$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-without locomotion --json $out/bandai2-before$x.json
+      $S eval --weights $W --split test $n $B --solve --json $out/bandai2-solved$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-without +grounding --json $out/bandai2-game$x.json
+    fi
+  done
+}
+main "$@"; exit
