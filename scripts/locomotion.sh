@@ -11,12 +11,14 @@ main() {
   $S data locomotion --data data/cmu.sagedata > $out/study-cmu.txt
   [ -f data/bandai2.sagedata ] && $S data locomotion --data data/bandai2.sagedata \
     --split data/bandai2-split.toml > $out/study-bandai2.txt
+  $S eval --weights $W --split test --solve --sheet 02_04 --sheet-out $out/sheet-02_04.png
   for n in "" "--noise"; do
     local x=${n:+-noise}
     $S eval --weights $W --split test $n --json $out/cmu-raw$x.json
     $S eval --weights $W --split test $n --solve --solve-without locomotion --json $out/cmu-before$x.json
     $S eval --weights $W --split test $n --solve --json $out/cmu-solved$x.json
     $S eval --weights $W --split test $n --solve --solve-without +grounding --json $out/cmu-game$x.json
+    $S eval --weights $W --split test $n --solve --solve-without locomotion,+grounding --json $out/cmu-before-game$x.json
     $S eval --weights $W --split test $n --solve --solve-without +phase --json $out/cmu-phase$x.json
     if [ -f data/bandai2.sagedata ]; then
       local B="--data data/bandai2.sagedata --split-file data/bandai2-split.toml --json-means-only"
@@ -24,6 +26,7 @@ main() {
       $S eval --weights $W --split test $n $B --solve --solve-without locomotion --json $out/bandai2-before$x.json
       $S eval --weights $W --split test $n $B --solve --json $out/bandai2-solved$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without +grounding --json $out/bandai2-game$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-without locomotion,+grounding --json $out/bandai2-before-game$x.json
     fi
   done
 }

@@ -124,15 +124,15 @@ fn run(
     let mut calibrated = false;
     for _ in 0..(seconds * 60.0) as usize {
         app.update();
-        let world = app.world_mut();
         if !calibrated {
-            let done = world.resource::<Messages<CalibrationDone>>();
+            let done = app.world().resource::<Messages<CalibrationDone>>();
             calibrated = !done.is_empty();
         }
-        if calibrated && let Some(b) = app.world().get::<BodyPose>(avatar) {
-            if poses.last().is_none_or(|p| p.tick != b.tick) {
-                poses.push(b.clone());
-            }
+        if calibrated
+            && let Some(b) = app.world().get::<BodyPose>(avatar)
+            && poses.last().is_none_or(|p| p.tick != b.tick)
+        {
+            poses.push(b.clone());
         }
     }
     assert!(calibrated, "no calibration");

@@ -63,6 +63,14 @@ pub struct EvalArgs {
     /// max_stance, step_time, step_height, airborne, crouch, toe_off_delay, bob_depth).
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_locomotion: Vec<String>,
+    /// Draw a contact sheet of this clip (by name) instead of scoring: the solve without the
+    /// locomotion state and with the solve settings given, a row of frames each and the toes'
+    /// tracks from above (`--sheet-out`).
+    #[arg(long, requires = "solve")]
+    pub sheet: Option<String>,
+    /// The contact sheet's PNG.
+    #[arg(long, default_value = "sheet.png")]
+    pub sheet_out: PathBuf,
     /// Turn on the solve's One-Euro output filter (default parameters).
     #[arg(long, requires = "solve")]
     pub solve_filter: bool,
@@ -108,6 +116,80 @@ pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
 /// A model `sage eval` can score: either kind of weight file ([`sage_model::Engine`]).
 pub type EvalModel = sage_model::Engine;
 
+/// One clip through the model (and the solve stage, with `solve`): the predicted local
+/// rotations of clip frames 1.., their pelvis positions when solved (`None`: to be placed by
+/// the ground-truth head), the wrist targets, the ground truth's joint positions and its floor.
+pub struct ClipRun {
+    /// Predicted local rotations (model frame).
+    pub pred: Vec<[glam::Quat; sage_body::NUM_JOINTS]>,
+    /// Solved pelvis positions.
+    pub root: Option<Vec<glam::Vec3>>,
+    /// The wrist trackers' targets.
+    pub wrists: Vec<[glam::Vec3; 2]>,
+    /// The ground truth's joint positions.
+    pub gt: Vec<[glam::Vec3; sage_body::NUM_JOINTS]>,
+    /// The clip's floor height.
+    pub floor: f32,
+}
+
+/// Runs one clip (see [`ClipRun`]).
+#[allow(clippy::too_many_arguments)]
+pub fn run_clip(
+    model: &EvalModel,
+    c: &sage_motion::Clip,
+    noise: bool,
+    refiner: bool,
+    seed: u64,
+    solve: Option<&SolveSettings>,
+    every: usize,
+) -> Result<ClipRun> {
+    let s = Skeleton::smpl_mean();
+    let spec = FloorSpec::CMU;
+    let mut tf = tracker_frames(c, &s);
+    if noise {
+        tf = HeadsetModel::default().apply(&tf).0;
+    }
+    let f = SparseFeatures::from_trackers(&tf);
+    let poses = model.estimate_clip_every(&f, seed, 256, refiner, every)?;
+    let mut pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
+    // pose i is of clip frame i + 1
+    let trackers: Vec<_> = tf[1..]
+        .iter()
+        .map(|f| [0, 1, 2].map(|k| (f.positions[k], f.rotations[k])))
+        .collect();
+    let wrists: Vec<[glam::Vec3; 2]> = trackers.iter().map(|t| [t[1].0, t[2].0]).collect();
+    let gt: Vec<_> = c.local_rotations[1..]
+        .iter()
+        .zip(&c.root_translation[1..])
+        .map(|(l, r)| sage_body::forward_kinematics(&s, l, *r).positions)
+        .collect();
+    let floor = clip_floor(&gt, spec.percentile);
+    let mut root = None;
+    if let Some(settings) = solve {
+        let solved = solve_model_frame_sequence(
+            &s,
+            &pred,
+            &trackers,
+            floor,
+            FootClearance {
+                toe: spec.toe_clearance,
+                ankle: spec.ankle_clearance,
+            },
+            c.fps,
+            settings,
+        );
+        pred = solved.iter().map(|p| p.0).collect();
+        root = Some(solved.iter().map(|p| p.1).collect::<Vec<_>>());
+    }
+    Ok(ClipRun {
+        pred,
+        root,
+        wrists,
+        gt,
+        floor,
+    })
+}
+
 /// Metrics of every clip of a split, and their mean. With `solve`, the model's poses go through
 /// the solve stage first (placed by the tracked head, as in the plugin); without, they are
 /// placed by the ground-truth head (the paper's protocol).
@@ -127,53 +209,18 @@ pub fn evaluate(
         if c.num_frames() < 2 {
             continue;
         }
-        let mut tf = tracker_frames(c, &s);
-        if noise {
-            tf = HeadsetModel::default().apply(&tf).0;
-        }
-        let f = SparseFeatures::from_trackers(&tf);
-        let poses = model.estimate_clip_every(&f, seed, 256, refiner, every)?;
-        let mut pred: Vec<_> = poses.iter().map(|p| p.local_rotations).collect();
-        // pose i is of clip frame i + 1
-        let trackers: Vec<_> = tf[1..]
-            .iter()
-            .map(|f| [0, 1, 2].map(|k| (f.positions[k], f.rotations[k])))
-            .collect();
-        let wrists: Vec<[glam::Vec3; 2]> = trackers.iter().map(|t| [t[1].0, t[2].0]).collect();
-        let gt_pos: Vec<_> = c.local_rotations[1..]
-            .iter()
-            .zip(&c.root_translation[1..])
-            .map(|(l, r)| sage_body::forward_kinematics(&s, l, *r).positions)
-            .collect();
-        let floor = clip_floor(&gt_pos, spec.percentile);
-        let mut root = None;
-        if let Some(settings) = solve {
-            let solved = solve_model_frame_sequence(
-                &s,
-                &pred,
-                &trackers,
-                floor,
-                FootClearance {
-                    toe: spec.toe_clearance,
-                    ankle: spec.ankle_clearance,
-                },
-                c.fps,
-                settings,
-            );
-            pred = solved.iter().map(|p| p.0).collect();
-            root = Some(solved.iter().map(|p| p.1).collect::<Vec<_>>());
-        }
+        let r = run_clip(model, c, noise, refiner, seed, solve, every)?;
         let m = evaluate_sequence_with(
             &s,
-            &pred,
+            &r.pred,
             &c.local_rotations[1..],
             &c.root_translation[1..],
             c.fps as f64,
             &EvalContext {
-                pred_root: root.as_deref(),
-                wrist_targets: Some(&wrists),
+                pred_root: r.root.as_deref(),
+                wrist_targets: Some(&r.wrists),
                 floor: spec,
-                floor_height: Some(floor),
+                floor_height: Some(r.floor),
             },
         );
         per.push((c.name.clone(), m));
@@ -239,6 +286,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
                     l.walk_on = v;
                 }
                 "walk_hold" => l.walk_hold = v,
+                "stand_hold" => l.stand_hold = v,
                 "window" => l.window = v,
                 "support_margin" => l.support_margin = v,
                 "turn_step" => l.turn_step = v,
@@ -257,6 +305,16 @@ pub fn run(a: EvalArgs) -> Result<()> {
         if a.solve_filter {
             s.filter = Some(Default::default());
         }
+    }
+    if let Some(name) = &a.sheet {
+        let c = clips
+            .iter()
+            .find(|c| &c.name == name)
+            .with_context(|| format!("no clip `{name}` in the {} split", a.split))?;
+        let s = settings.as_ref().expect("--sheet requires --solve");
+        crate::sheet::draw(&model, c, s, a.seed, &a.sheet_out)?;
+        println!("wrote {}", a.sheet_out.display());
+        return Ok(());
     }
     let (per, mean) = evaluate(
         &model,

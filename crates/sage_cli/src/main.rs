@@ -17,6 +17,7 @@ mod locomotion_study;
 mod plot;
 mod record;
 mod scaling;
+mod sheet;
 mod train;
 mod train_data;
 mod weights;

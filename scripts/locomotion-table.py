@@ -1,0 +1,28 @@
+#!/usr/bin/env python3
+"""Prints docs/solve.md's locomotion tables from the JSONs scripts/locomotion.sh writes."""
+import json, os, sys
+
+d = sys.argv[1] if len(sys.argv) > 1 else "docs/solve/locomotion"
+rows = [
+    ("raw (placed by the ground-truth head)", "raw"),
+    ("solved, before (no locomotion state)", "before"),
+    ("**solved** (`SolveSettings::default()`)", "solved"),
+    ("solved before, plugin default (`game()`, no locomotion state)", "before-game"),
+    ("**solved, plugin default** (`game()`: + grounding)", "game"),
+    ("solved, phase-timed walking steps", "phase"),
+]
+cols = [("MPJPE", "mpjpe"), ("Lower PE", "lower_pe"), ("Jitter", "jitter"),
+        ("skate standing", "foot_skate_standing"), ("GT standing", "gt_foot_skate_standing"),
+        ("skate walking", "foot_skate_walking"), ("skate running", "foot_skate_running"),
+        ("phantom steps /min", "phantom_steps"), ("step phase error ms", "step_phase_error")]
+for ds in ["cmu", "bandai2"]:
+    print(f"\n{ds}:\n")
+    print("| solve | trackers | " + " | ".join(c[0] for c in cols) + " |")
+    print("|---|---|" + "---|" * len(cols))
+    for label, key in rows:
+        for noise, x in [("clean", ""), ("headset noise", "-noise")]:
+            p = os.path.join(d, f"{ds}-{key}{x}.json")
+            if not os.path.exists(p):
+                continue
+            m = json.load(open(p))["mean"]
+            print(f"| {label} | {noise} | " + " | ".join(f"{m[c[1]]:.2f}" for c in cols) + " |")
