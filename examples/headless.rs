@@ -52,6 +52,9 @@ struct Args {
     /// Turn the solve stage off (the model's poses as they are).
     #[arg(long)]
     no_solve: bool,
+    /// Turn the solve's locomotion state off (the feet follow the model's contacts only).
+    #[arg(long)]
+    no_locomotion: bool,
     /// Step the clock by 1/60 s per update as fast as the machine goes, instead of real time.
     #[arg(long)]
     fast: bool,
@@ -218,7 +221,9 @@ fn main() -> anyhow::Result<()> {
                         .with_solve(if args.no_solve {
                             sage_avatar::solve::SolveSettings::off()
                         } else {
-                            sage_avatar::solve::SolveSettings::default()
+                            let mut s = sage_avatar::solve::SolveSettings::default();
+                            s.locomotion.enabled = !args.no_locomotion;
+                            s
                         }),
                 )
                 .root;
