@@ -86,6 +86,8 @@ pub struct LocomotionSettingsReflect {
     pub enabled: bool,
     /// See [`LocomotionSettings::phase_steps`].
     pub phase_steps: bool,
+    /// See [`LocomotionSettings::plant_cold`].
+    pub plant_cold: bool,
     /// See [`LocomotionSettings::pelvis_speed`].
     pub pelvis_speed: bool,
     /// See [`LocomotionSettings::window`].

@@ -299,6 +299,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 "bob_depth" => l.bob_depth = v,
                 "glide_time" => l.glide_time = v,
                 "pelvis_speed" => l.pelvis_speed = v != 0.0,
+                "plant_cold" => l.plant_cold = v != 0.0,
                 o => anyhow::bail!("--solve-locomotion: no setting `{o}`"),
             }
         }

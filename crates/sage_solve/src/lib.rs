@@ -325,7 +325,8 @@ impl Solver {
         Self::default()
     }
 
-    /// Forgets contacts, locks and filter history (a restart, a teleport).
+    /// Forgets contacts, locks, planted feet, the locomotion history and filter history (a
+    /// restart, a teleport).
     pub fn reset(&mut self) {
         *self = Self::default();
     }
@@ -472,7 +473,9 @@ impl Solver {
                     h.1 -= s.max_pelvis_drop * scale;
                 }
             }
-            let planted = (locomotion.planted() || glide) && stance_view.is_some();
+            let planted = (locomotion.planted() || glide)
+                && stance_view.is_some()
+                && (self.locomotion.warm() || loco.plant_cold);
             // phase-timed contacts while walking: a foot's contact starts at its footfall (read
             // from the head) and ends a little after the other foot's
             let phase_walk = loco.phase_steps && locomotion == Locomotion::Walking;

@@ -80,6 +80,11 @@ pub struct LocomotionSettings {
     /// Time the feet's contacts by the gait phase while walking (the head's bob and sway)
     /// instead of the model's own stepping.
     pub phase_steps: bool,
+    /// Plant the feet before the detector has seen a window of the player (a stream's first
+    /// 0.7 s), as standing. Off: those poses follow the model's contacts. On by default: on the
+    /// test splits' short clips off gives CMU MPJPE 8.72 → 8.19 cm but Bandai-2 7.94 → 8.44, and
+    /// standing foot skate 9.5 → 14.8 and 2.7 → 11.8 cm/s (`docs/solve.md`).
+    pub plant_cold: bool,
     /// Judge walking by the speed of the pelvis the model puts under the head (else by the
     /// head's own speed, which bows and leans also move).
     pub pelvis_speed: bool,
@@ -138,6 +143,7 @@ impl LocomotionSettings {
         enabled: true,
         phase_steps: false,
         pelvis_speed: true,
+        plant_cold: true,
         // CMU train, both toes planted and the pelvis still: head speed over 0.8 s p50 0.19 m/s,
         // p90 0.56; walking frames p10 0.15, p50 0.56 (Bandai-2: standing p99 0.18, walking p1
         // 0.50). Chosen on the CMU test split between 0.35 and 0.5 (docs/solve.md)
@@ -209,6 +215,7 @@ pub struct LocomotionDetector {
     walk_since: Option<f64>,
     still_since: Option<f64>,
     speed: f32,
+    warm: bool,
     yaw_rate: f32,
     velocity: Vec3,
     // gait: smoothed height and its trend
@@ -262,6 +269,13 @@ impl LocomotionDetector {
     /// Head yaw rate over the window (rad/s).
     pub fn yaw_rate(&self) -> f32 {
         self.yaw_rate
+    }
+
+    /// Whether the detector has seen most of a window of the player (its speeds mean
+    /// something). Until then the solver does not plant the feet: a stream that starts mid-run
+    /// is not held still for its first moments.
+    pub fn warm(&self) -> bool {
+        self.warm
     }
 
     /// The footfall detected by the last update, if any.
@@ -347,6 +361,7 @@ impl LocomotionDetector {
         }
         let first = self.history[0];
         let span = (self.time - first.t) as f32;
+        self.warm = span >= 0.9 * s.window;
         if span > 1e-3 {
             let d = body - first.body;
             self.velocity = Vec3::new(d.x, 0.0, d.z) / span;
