@@ -820,4 +820,101 @@ mod tests {
         let t = format_table(&[("x", a)]);
         assert!(t.contains("| x | 0.00 | 1.00 |"));
     }
+
+    #[test]
+    fn motion_categories_from_the_pelvis_speed() {
+        // still for 1 s, then 1 m/s for 1 s, then 3 m/s for 1 s (model frame: X forward)
+        let fps = 60.0;
+        let mut x = 0.0f32;
+        let p: Vec<[Vec3; NUM_JOINTS]> = (0..180)
+            .map(|t| {
+                x += match t / 60 {
+                    0 => 0.0,
+                    1 => 1.0,
+                    _ => 3.0,
+                } / fps as f32;
+                [Vec3::new(x, 0.0, 0.9); NUM_JOINTS]
+            })
+            .collect();
+        let c = motion_categories(&p, fps, &MotionCategories::CMU);
+        assert_eq!(c[20], MotionCategory::Standing);
+        assert_eq!(c[90], MotionCategory::Walking);
+        assert_eq!(c[160], MotionCategory::Running);
+    }
+
+    #[test]
+    fn phantom_steps_and_step_phase_error_by_hand() {
+        let fps = 60.0;
+        let n = 600; // 10 s
+        // the ground truth stands on both feet for all of it
+        let gt = [vec![true; n], vec![true; n]];
+        let cats = vec![MotionCategory::Standing; n];
+        // the prediction lifts the left foot twice (at 2 s and 6 s) and the right once
+        let mut pred = [vec![true; n], vec![true; n]];
+        for t in 120..140 {
+            pred[0][t] = false;
+        }
+        for t in 360..380 {
+            pred[0][t] = false;
+            pred[1][t] = false;
+        }
+        let (rate, minutes) = phantom_steps(&gt, &pred, &cats, fps);
+        // 3 lift-offs over the 599 planted frame pairs (9.98 s)
+        assert!((minutes - 599.0 / 60.0 / 60.0).abs() < 1e-9);
+        assert!((rate - 3.0 / minutes).abs() < 1e-9, "{rate}");
+        // not counted while the ground truth walks
+        let walking = vec![MotionCategory::Walking; n];
+        assert_eq!(phantom_steps(&gt, &pred, &walking, fps).1, 0.0);
+        // step phase: ground-truth contact starts at 1 s and 3 s (left), the prediction's 6 and
+        // 30 frames later; the right foot's one start has no predicted one near it (capped)
+        let mut g = [vec![false; n], vec![false; n]];
+        let mut q = [vec![false; n], vec![false; n]];
+        for (t, d) in [(60usize, 6usize), (180, 30)] {
+            g[0][t..t + 20].iter_mut().for_each(|x| *x = true);
+            q[0][t + d..t + d + 20].iter_mut().for_each(|x| *x = true);
+        }
+        g[1][300..320].iter_mut().for_each(|x| *x = true);
+        let (ms, starts) = step_phase_error(&g, &q, &walking, fps, 0.5);
+        assert_eq!(starts, 3.0);
+        let want = (0.1 + 0.5 + 0.5) / 3.0 * 1000.0;
+        assert!((ms - want).abs() < 1e-6, "{ms} vs {want}");
+    }
+
+    #[test]
+    fn category_metrics_are_pooled_by_their_weights() {
+        let a = Metrics {
+            foot_skate_standing: 10.0,
+            phantom_steps: 6.0,
+            weights: CategoryWeights {
+                standing: 300.0,
+                planted_minutes: 1.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        // a sequence without standing frames does not pull the standing metrics down
+        let b = Metrics {
+            foot_skate_walking: 50.0,
+            weights: CategoryWeights {
+                walking: 100.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let c = Metrics {
+            foot_skate_standing: 20.0,
+            phantom_steps: 0.0,
+            weights: CategoryWeights {
+                standing: 100.0,
+                planted_minutes: 3.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let m = mean_over_sequences(&[a, b, c]);
+        assert!((m.foot_skate_standing - 12.5).abs() < 1e-9);
+        assert!((m.foot_skate_walking - 50.0).abs() < 1e-9);
+        assert!((m.phantom_steps - 1.5).abs() < 1e-9);
+        assert_eq!(m.weights.standing, 400.0);
+    }
 }
