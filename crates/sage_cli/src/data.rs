@@ -160,13 +160,21 @@ pub fn run(cmd: DataCommand) -> Result<()> {
     }
 }
 
-fn percentiles(v: &mut [f32], ps: &[f32]) -> String {
+/// The percentiles `ps` (0–100, nearest rank) of `v` (sorted in place); NaN when `v` is empty.
+pub(crate) fn percentile_values(v: &mut [f32], ps: &[f32]) -> Vec<f32> {
     v.sort_by(f32::total_cmp);
     ps.iter()
         .map(|p| {
             let i = ((v.len().max(1) - 1) as f32 * p / 100.0).round() as usize;
-            format!("p{p:.0} {:.3}", v.get(i).copied().unwrap_or(f32::NAN))
+            v.get(i).copied().unwrap_or(f32::NAN)
         })
+        .collect()
+}
+
+fn percentiles(v: &mut [f32], ps: &[f32]) -> String {
+    ps.iter()
+        .zip(percentile_values(v, ps))
+        .map(|(p, x)| format!("p{p:.0} {x:.3}"))
         .collect::<Vec<_>>()
         .join(", ")
 }

@@ -281,10 +281,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 .with_context(|| format!("--solve-locomotion {kv}"))?;
             let l = &mut s.locomotion;
             match k {
-                "walk_on" => {
-                    l.walk_off = v * l.walk_off / l.walk_on;
-                    l.walk_on = v;
-                }
+                "walk_on" => *l = l.with_walk_on(v),
                 "walk_hold" => l.walk_hold = v,
                 "stand_hold" => l.stand_hold = v,
                 "window" => l.window = v,

@@ -6,7 +6,7 @@
 use crate::data::StatsArgs;
 use anyhow::Result;
 use glam::{Quat, Vec2, Vec3};
-use sage_body::{Joint, NUM_JOINTS, Skeleton, forward_kinematics};
+use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics};
 use sage_motion::dataset::{Dataset, Split};
 use sage_motion::metrics::{
     FloorSpec, MotionCategories, MotionCategory, clip_floor, motion_categories, toe_contacts,
@@ -15,13 +15,11 @@ use sage_solve::locomotion::{Locomotion, LocomotionDetector, LocomotionSettings}
 use sage_solve::stance::outside_distance;
 use std::collections::BTreeMap;
 
+/// Percentiles of `v` as Markdown cells (`a | b | …`).
 fn pct(v: &mut [f32], ps: &[f32]) -> String {
-    v.sort_by(f32::total_cmp);
-    ps.iter()
-        .map(|p| {
-            let i = ((v.len().max(1) - 1) as f32 * p / 100.0).round() as usize;
-            format!("{:.3}", v.get(i).copied().unwrap_or(f32::NAN))
-        })
+    crate::data::percentile_values(v, ps)
+        .iter()
+        .map(|x| format!("{x:.3}"))
         .collect::<Vec<_>>()
         .join(" | ")
 }
@@ -47,8 +45,7 @@ pub fn run(args: LocomotionArgs) -> Result<()> {
     let a = &args.stats;
     let mut loco = LocomotionSettings::CMU;
     if let Some(v) = args.walk_on {
-        loco.walk_on = v;
-        loco.walk_off = v * LocomotionSettings::CMU.walk_off / LocomotionSettings::CMU.walk_on;
+        loco = loco.with_walk_on(v);
     }
     if let Some(v) = args.walk_hold {
         loco.walk_hold = v;
@@ -384,7 +381,6 @@ pub fn run(args: LocomotionArgs) -> Result<()> {
     for (k, v) in heights.iter_mut() {
         println!("| {k} | {} |", pct(v, &[1.0, 5.0, 50.0, 95.0, 99.0]));
     }
-    let _ = Joint::Head;
     Ok(())
 }
 

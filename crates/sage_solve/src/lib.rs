@@ -533,8 +533,8 @@ impl Solver {
             let mut stance_targets = None;
             if planted && let Some(v) = &stance_view {
                 if !self.stance.active() {
-                    let was = [0, 1].map(|k| self.last_contact[k]);
-                    self.stance.begin(self.last_feet, was, v, loco, &ground_toe);
+                    self.stance
+                        .begin(self.last_feet, self.last_contact, v, loco, &ground_toe);
                 }
                 stance_targets = Some(self.stance.update(dt, v, loco, &ground_toe));
             } else if self.stance.active() {
@@ -544,13 +544,13 @@ impl Solver {
             for (side, leg) in LEGS.iter().enumerate() {
                 let [_, _, _, toe] = leg.map(|j| j.index());
                 let (model_toe_t, model_rot, model_ankle_off) = model_targets[side];
-                let (toe_t, rot, ankle_t) = if let Some(t) = stance_targets {
+                let (rot, mut ankle_t) = if let Some(t) = stance_targets {
                     let (tp, tq) = t[side];
                     let toe_t = toes[side].lerp(tp, fw);
                     let rot = g[LEGS[side][2].index()].slerp(tq, fw).normalize();
                     contact_out[side] =
                         matches!(self.stance.feet[side], stance::FootPlan::Planted { .. });
-                    (toe_t, rot, toe_t - rot * input.skeleton.offsets[toe])
+                    (rot, toe_t - rot * input.skeleton.offsets[toe])
                 } else if let Some((rp, rq, w)) = self.stance.release[side] {
                     // leaving a stance: ease from the planted foot into the model's
                     let w = (w + dt / 0.25).min(1.0);
@@ -560,13 +560,11 @@ impl Solver {
                     let rot = rq.slerp(model_rot, e).normalize();
                     // the foot is moving to the model's: not planted
                     contact_out[side] = false;
-                    (toe_t, rot, toe_t - rot * input.skeleton.offsets[toe])
+                    (rot, toe_t - rot * input.skeleton.offsets[toe])
                 } else {
                     contact_out[side] = model_contact[side];
-                    (model_toe_t, model_rot, model_toe_t + model_ankle_off)
+                    (model_rot, model_toe_t + model_ankle_off)
                 };
-                let _ = toe_t;
-                let mut ankle_t = ankle_t;
                 let lift =
                     (ground.height(ankle_t.x, ankle_t.z) + input.feet.ankle - ankle_t.y).max(0.0);
                 ankle_t.y += lift;

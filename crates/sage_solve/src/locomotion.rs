@@ -179,6 +179,16 @@ impl LocomotionSettings {
         toe_off_delay: 0.23,
     };
 
+    /// These settings with walking starting at `walk_on` m/s, and ending at the same fraction
+    /// of it as before (the hysteresis band scales with it).
+    pub fn with_walk_on(self, walk_on: f32) -> Self {
+        Self {
+            walk_off: walk_on * self.walk_off / self.walk_on,
+            walk_on,
+            ..self
+        }
+    }
+
     /// Locomotion off: the feet follow the model's contacts.
     pub fn off() -> Self {
         Self {

@@ -91,32 +91,58 @@ impl FootPlan {
     }
 }
 
-/// The 2D convex hull (counter-clockwise) of a few points (monotone chain).
-fn hull(points: &[Vec2]) -> Vec<Vec2> {
-    let mut p: Vec<Vec2> = points.iter().copied().filter(|x| x.is_finite()).collect();
+/// Most points [`outside_distance`] looks at (the first finite ones; a stance has four).
+pub const MAX_SUPPORT_POINTS: usize = 8;
+
+/// The 2D convex hull (counter-clockwise) of at most [`MAX_SUPPORT_POINTS`] points (monotone
+/// chain), on the stack: the solve calls it on every pose of a planted stance. Returns the
+/// buffer and the hull's length.
+fn hull(points: &[Vec2]) -> ([Vec2; 2 * MAX_SUPPORT_POINTS], usize) {
+    let mut p = [Vec2::ZERO; MAX_SUPPORT_POINTS];
+    let mut n = 0;
+    for x in points
+        .iter()
+        .filter(|x| x.is_finite())
+        .take(MAX_SUPPORT_POINTS)
+    {
+        p[n] = *x;
+        n += 1;
+    }
+    let p = &mut p[..n];
     p.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    p.dedup();
+    // drop repeated points (sorted, so repeats are neighbours)
+    let mut m = 0;
+    for i in 0..p.len() {
+        if m == 0 || p[i] != p[m - 1] {
+            p[m] = p[i];
+            m += 1;
+        }
+    }
+    let p = &p[..m];
+    let mut h = [Vec2::ZERO; 2 * MAX_SUPPORT_POINTS];
     if p.len() < 3 {
-        return p;
+        h[..p.len()].copy_from_slice(p);
+        return (h, p.len());
     }
     let cross = |o: Vec2, a: Vec2, b: Vec2| (a - o).perp_dot(b - o);
-    let mut h: Vec<Vec2> = Vec::with_capacity(2 * p.len());
+    let mut k = 0;
     // the lower hull left to right, then the upper one right to left
-    for &x in &p {
-        while h.len() >= 2 && cross(h[h.len() - 2], h[h.len() - 1], x) <= 0.0 {
-            h.pop();
+    for &x in p {
+        while k >= 2 && cross(h[k - 2], h[k - 1], x) <= 0.0 {
+            k -= 1;
         }
-        h.push(x);
+        h[k] = x;
+        k += 1;
     }
-    let lower = h.len() + 1;
+    let lower = k + 1;
     for &x in p.iter().rev().skip(1) {
-        while h.len() >= lower && cross(h[h.len() - 2], h[h.len() - 1], x) <= 0.0 {
-            h.pop();
+        while k >= lower && cross(h[k - 2], h[k - 1], x) <= 0.0 {
+            k -= 1;
         }
-        h.push(x);
+        h[k] = x;
+        k += 1;
     }
-    h.pop();
-    h
+    (h, k - 1)
 }
 
 fn segment_distance(a: Vec2, b: Vec2, q: Vec2) -> f32 {
@@ -129,12 +155,13 @@ fn segment_distance(a: Vec2, b: Vec2, q: Vec2) -> f32 {
     q.distance(a + ab * u)
 }
 
-/// How far `q` is outside the convex hull of `points` (0 inside; horizontal metres). The
-/// support polygon of a stance is the hull of both feet's toe and ankle joints' ground
-/// projections.
+/// How far `q` is outside the convex hull of `points` (0 inside; horizontal metres; at most
+/// [`MAX_SUPPORT_POINTS`] finite points are used). The support polygon of a stance is the hull
+/// of both feet's toe and ankle joints' ground projections.
 pub fn outside_distance(points: &[Vec2], q: Vec2) -> f32 {
-    let h = hull(points);
-    match h.len() {
+    let (h, n) = hull(points);
+    let h = &h[..n];
+    match n {
         0 => f32::INFINITY,
         1 => q.distance(h[0]),
         2 => segment_distance(h[0], h[1], q),
@@ -344,14 +371,14 @@ impl Stance {
         }
         if !stepping && self.since_step > 0.05 {
             // the support polygon: both feet's toe and ankle ground projections
-            let mut pts = Vec::with_capacity(4);
+            let mut pts = [Vec2::NAN; 4];
             let mut yaws = Vec2::ZERO;
             let mut err = [0.0f32; 2];
             for side in 0..2 {
                 if let Some((toe, rot)) = self.feet[side].target(0.0) {
                     let ankle = toe - rot * v.toe_offsets[side];
-                    pts.push(flat(toe));
-                    pts.push(flat(ankle));
+                    pts[2 * side] = flat(toe);
+                    pts[2 * side + 1] = flat(ankle);
                     let y = yaw_of(rot);
                     yaws += Vec2::new(y.sin(), y.cos());
                     let home = Self::home(v, side);
