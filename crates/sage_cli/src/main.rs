@@ -4,6 +4,13 @@
 #![allow(clippy::needless_range_loop)]
 
 use anyhow::Result;
+
+/// mimalloc instead of the C library's allocator: training allocates and frees many
+/// medium-sized tensors per step, which glibc serves with `mmap`/`munmap` and fresh zeroed pages
+/// — kernel time that grows when two shard threads do it at once (`docs/training.md`,
+/// "Training faster").
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use clap::{Parser, Subcommand};
 
 mod bench;
@@ -14,6 +21,7 @@ mod diagnose;
 mod eval;
 mod infer;
 mod locomotion_study;
+mod losses;
 mod plot;
 mod record;
 mod scaling;
@@ -59,6 +67,8 @@ enum Command {
     ConvertOfficial(convert::ConvertArgs),
     /// The data-scaling study's table and chart (docs/data-scaling.md) from its evaluation JSON.
     Scaling(scaling::ScalingArgs),
+    /// Several training runs' loss curves of one stage in one chart (`--run LABEL=CSV`).
+    Losses(losses::LossesArgs),
     /// What a weight file is, and its licence and provenance (`info`, `label`).
     #[command(subcommand)]
     Weights(weights::WeightsCommand),
@@ -77,6 +87,7 @@ fn main() -> Result<()> {
         Command::Diagnose(a) => diagnose::run(a),
         Command::Scaling(a) => scaling::run(a),
         Command::Weights(c) => weights::run(c),
+        Command::Losses(a) => losses::run(a),
         Command::ConvertOfficial(a) => convert::run(a),
     }
 }

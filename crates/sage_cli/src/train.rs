@@ -101,6 +101,82 @@ pub struct TrainArgs {
     /// wins over the default, `--threads` over both.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Sample the frozen diffusion models of the lower-diffusion and decoder stages through
+    /// candle, as before 2026-12-21, instead of with the fast inference engine (same values to
+    /// float rounding, several times slower): to compare speed and loss curves.
+    #[arg(long)]
+    pub frozen_candle: bool,
+    /// Shards per batch: each step's batch is computed as this many parts, each with its own
+    /// windows, random choices and backward pass, their gradients added (`Shards` in
+    /// `sage_model::train`), on up to `--threads` threads at once while the tensor maths of each
+    /// runs on one. Results depend on the shard count, never on the threads or the machine.
+    /// 1 computes the whole batch at once with `--threads` threads inside candle's maths (how
+    /// v1 was trained). The refiner stage is never sharded.
+    #[arg(long, default_value_t = 2)]
+    pub shards: usize,
+    /// The no-latent control (issue 34's E3): the decoder receives both sampled latents times
+    /// 0 (`SageConfig::latent_scale = [0, 0]`, recorded in the weights), so it learns the pose
+    /// from the trackers alone. Allowed while the decoder is untrained and the diffusion stages
+    /// are trained already (their targets are divided by the scale).
+    #[arg(long)]
+    pub zero_latents: bool,
+    /// Learning-rate schedule of the stages with drops (VQ-VAEs, diffusion, refiner):
+    /// `official` (the official drops at the same fractions of the run), `constant` (none), or
+    /// `final-decay` (constant, then ×0.1 for the last tenth of the epochs). Issue 34's E4.
+    #[arg(long, value_enum, default_value_t = LrSchedule::Official)]
+    pub lr_schedule: LrSchedule,
+    /// Initialisation of the transformer stacks' linear layers (attention, MLPs, adaLN, time
+    /// embedding) of the stages started from scratch: `pytorch` (uniform ±1/√fan_in, biases
+    /// too: what v1 was trained with) or `official` (weights N(0, 0.02), biases 0). Issue
+    /// 34's E5.
+    #[arg(long, value_enum, default_value_t = InitArg::Pytorch)]
+    pub init: InitArg,
+}
+
+/// `--init` (see [`sage_model::train::StackInit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum InitArg {
+    /// Uniform ±1/√fan_in, biases too (v1).
+    Pytorch,
+    /// Weights N(0, 0.02), biases 0 (the official code).
+    Official,
+}
+
+impl From<InitArg> for sage_model::train::StackInit {
+    fn from(a: InitArg) -> Self {
+        match a {
+            InitArg::Pytorch => Self::Pytorch,
+            InitArg::Official => Self::Official,
+        }
+    }
+}
+
+/// `--lr-schedule`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LrSchedule {
+    /// The official drops at the same fractions of the run.
+    Official,
+    /// No drops.
+    Constant,
+    /// No drops until the last tenth of the epochs, then ×0.1.
+    FinalDecay,
+}
+
+impl LrSchedule {
+    /// Applies the choice to a stage's official schedule.
+    fn apply(self, s: &mut StageSchedule) {
+        match self {
+            LrSchedule::Official => {}
+            LrSchedule::Constant => s.milestones.clear(),
+            LrSchedule::FinalDecay => {
+                if !s.milestones.is_empty() {
+                    let e = s.epochs;
+                    s.milestones = vec![(e - e.div_ceil(10)).max(1)];
+                    s.gamma = 0.1;
+                }
+            }
+        }
+    }
 }
 
 /// Usable 20-frame windows of the CMU train split (`data/cmu.sagedata`, `data/split.toml`): the
@@ -124,17 +200,30 @@ fn schedule_scale(a: &TrainArgs, windows: usize) -> f64 {
     a.budget * data
 }
 
-/// Applies `--threads` before any tensor work: candle and rayon read `RAYON_NUM_THREADS`.
-fn set_threads(n: Option<usize>) -> Result<()> {
-    if let Some(n) = n {
-        if n == 0 {
-            bail!("--threads must be at least 1");
-        }
+/// Applies `--threads` and `--shards` before any tensor work (candle and rayon read
+/// `RAYON_NUM_THREADS`): with one shard, the threads go to candle's maths; with several,
+/// candle gets one thread and the shards are computed on up to `--threads` threads (the
+/// default: `RAYON_NUM_THREADS` if set, else every core). Returns the shard threads.
+fn set_threads(n: Option<usize>, shards: usize) -> Result<usize> {
+    if n == Some(0) {
+        bail!("--threads must be at least 1");
+    }
+    if shards == 0 {
+        bail!("--shards must be at least 1");
+    }
+    let from_env = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|s| s.parse::<usize>().ok())
+        .filter(|&t| t > 0);
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    let threads = n.or(from_env).unwrap_or(cores);
+    let candle = if shards > 1 { Some(1) } else { n };
+    if let Some(c) = candle {
         // SAFETY: called once at the start of `run`, before this process starts any thread
         // (candle's and rayon's pools are created on first use, after this).
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", n.to_string()) };
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", c.to_string()) };
     }
-    Ok(())
+    Ok(if shards > 1 { threads.min(shards) } else { 1 })
 }
 
 /// The training device. `cuda` needs a build with the `cuda` feature (candle's CUDA backend);
@@ -213,7 +302,11 @@ fn any_done(out: &Path, stages: &[Stage]) -> bool {
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
-    set_threads(a.threads)?;
+    let shard_threads = set_threads(a.threads, a.shards)?;
+    let shards = sage_model::train::Shards {
+        count: a.shards,
+        threads: shard_threads,
+    };
     if a.stage == "plot" {
         // redraw every stage's loss curve from its CSV
         let names = Stage::ALL.iter().map(|s| s.name());
@@ -228,7 +321,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let dev = device(&a.device)?;
     std::fs::create_dir_all(&a.out)?;
     if a.stage == "baseline" {
-        return run_baseline(&a);
+        return run_baseline(&a, shards);
     }
     let stages = parse_stage(&a.stage)?;
     if a.fresh && stages.contains(&Stage::Finetune) {
@@ -274,6 +367,25 @@ pub fn run(a: TrainArgs) -> Result<()> {
             );
         }
         cfg.stratified = false;
+    }
+    if a.zero_latents && cfg.latent_scale != [0.0, 0.0] {
+        if any_done(&a.out, &[Stage::Decoder, Stage::Finetune, Stage::Refiner]) {
+            bail!(
+                "{}: the decoder is trained already; use a new --out for --zero-latents",
+                a.out.display()
+            );
+        }
+        let untrained_diffusion = stages.iter().any(|s| {
+            matches!(s, Stage::DiffusionUpper | Stage::DiffusionLower) && !any_done(&a.out, &[*s])
+        });
+        if untrained_diffusion {
+            bail!(
+                "--zero-latents needs the diffusion stages trained already (their targets are \
+                 divided by the latent scale); train them first, then the decoder with it"
+            );
+        }
+        cfg.latent_scale = [0.0, 0.0];
+        cfg.name = format!("{}-nolatent", cfg.name);
     }
     if let Some(v) = &a.decoder_size {
         let [w, l] = v[..] else {
@@ -365,12 +477,18 @@ pub fn run(a: TrainArgs) -> Result<()> {
         }
         let (e, s, b) = default_schedule(stage);
         let scale = |x: usize| ((x as f64 * factor).round() as usize).max(1);
-        let schedule = StageSchedule::official(
+        let mut schedule = StageSchedule::official(
             stage,
             a.epochs.unwrap_or(e),
             a.steps_per_epoch.unwrap_or(scale(s)),
             a.batch.unwrap_or(b),
         );
+        a.lr_schedule.apply(&mut schedule);
+        // whether this stage's parameters start from scratch (not in the weights so far)
+        let from_scratch = current.as_ref().is_none_or(|(_, w)| {
+            !w.keys()
+                .any(|k| stage.trains().iter().any(|p| k.starts_with(p)))
+        });
         let mut t = Trainer::new_on(
             &cfg,
             current.as_ref().map(|c| &c.1),
@@ -379,6 +497,18 @@ pub fn run(a: TrainArgs) -> Result<()> {
             a.seed,
             &dev,
         )?;
+        if a.frozen_candle {
+            t.set_frozen_engine(false)?;
+        }
+        t.set_shards(shards);
+        if from_scratch && a.init != InitArg::Pytorch {
+            let n = t.init_stacks(a.init.into(), a.seed)?;
+            println!(
+                "{}: {n} tensors of the transformer stacks initialised {:?}",
+                stage.name(),
+                a.init
+            );
+        }
         if a.scale_latents
             && stage == Stage::DiffusionUpper
             && cfg.latent_scale == [1.0, 1.0]
@@ -404,7 +534,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         std::fs::write(
             &done,
             serde_json::to_string_pretty(&serde_json::json!({
-                "stage": stage.name(), "steps": schedule.total_steps(), "schedule": schedule, "seconds_this_run": secs, "seed": a.seed,
+                "stage": stage.name(), "steps": schedule.total_steps(), "schedule": schedule, "seconds_this_run": secs, "seed": a.seed, "shards": shards.count, "init": format!("{:?}", a.init), "lr_schedule": format!("{:?}", a.lr_schedule),
                 "augment": augment, "canonicalization": cfg.canonicalization,
             }))?,
         )?;
@@ -553,7 +683,7 @@ fn run_loop(
 
 /// `sage train baseline`: the AvatarPoser-style regression baseline (`--preset regression-64`
 /// by default), one stage with the SAGE decoder's loss and optimiser settings.
-fn run_baseline(a: &TrainArgs) -> Result<()> {
+fn run_baseline(a: &TrainArgs, shards: sage_model::train::Shards) -> Result<()> {
     let preset = if a.preset.starts_with("regression") {
         a.preset.as_str()
     } else {
@@ -587,6 +717,7 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
         a.batch.unwrap_or(b),
     );
     let mut t = RegressionTrainer::new(&cfg, schedule.clone(), a.seed)?;
+    t.set_shards(shards);
     println!(
         "training `{}` ({:?}, {} parameters) on {} clips, augment {}, out {}",
         cfg.name,
@@ -604,6 +735,7 @@ fn run_baseline(a: &TrainArgs) -> Result<()> {
         serde_json::to_string_pretty(&serde_json::json!({
             "stage": name, "steps": schedule.total_steps(), "schedule": schedule,
             "seconds_this_run": secs, "seed": a.seed, "augment": augment,
+            "shards": shards.count,
             "canonicalization": cfg.canonicalization,
         }))?,
     )?;
@@ -624,6 +756,34 @@ fn default_baseline_schedule() -> (usize, usize, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lr_schedules_move_only_the_drops() {
+        let base = StageSchedule::official(Stage::DiffusionUpper, 8, 10, 4);
+        assert!(!base.milestones.is_empty());
+        let mut o = base.clone();
+        LrSchedule::Official.apply(&mut o);
+        assert_eq!(o, base);
+        let mut c = base.clone();
+        LrSchedule::Constant.apply(&mut c);
+        assert!(c.milestones.is_empty());
+        assert_eq!(c.lr_at(7), base.lr);
+        let mut f = base.clone();
+        LrSchedule::FinalDecay.apply(&mut f);
+        assert_eq!(f.milestones, vec![7]);
+        assert_eq!(f.lr_at(6), base.lr);
+        assert!((f.lr_at(7) - base.lr * 0.1).abs() < 1e-15);
+        // a stage without drops (the decoder) gets none
+        let mut d = StageSchedule::official(Stage::Decoder, 8, 10, 4);
+        LrSchedule::FinalDecay.apply(&mut d);
+        assert!(d.milestones.is_empty());
+    }
+
+    #[test]
+    fn threads_go_to_shards_or_to_candle() {
+        assert!(set_threads(Some(0), 2).is_err());
+        assert!(set_threads(Some(1), 0).is_err());
+    }
 
     #[test]
     fn fresh_drops_only_the_stage_s_own_parameters() {

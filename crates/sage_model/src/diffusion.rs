@@ -70,8 +70,9 @@ impl DitBlock {
     pub fn forward(&self, x: &Tensor, m: &Tensor, train: bool) -> Result<Tensor> {
         let get = |i: usize| m.narrow(1, i, 1); // (B, 1, W)
         let (sh1, sc1, g1, sh2, sc2, g2) = (get(0)?, get(1)?, get(2)?, get(3)?, get(4)?, get(5)?);
-        let modulate =
-            |h: &Tensor, sh: &Tensor, sc: &Tensor| h.broadcast_mul(&(sc + 1.0)?)?.broadcast_add(sh);
+        let modulate = |h: &Tensor, sh: &Tensor, sc: &Tensor| {
+            crate::ops::add_rows(&crate::ops::mul_rows(h, &(sc + 1.0)?)?, sh)
+        };
         let h = modulate(&self.norm.forward(x, train)?, &sh1, &sc1)?;
         let qkv = self.qkv.forward(&h)?;
         let w = x.dim(D::Minus1)?;
@@ -82,10 +83,12 @@ impl DitBlock {
             self.heads,
             train,
         )?;
-        let x = (x + self.proj.forward(&a)?.broadcast_mul(&g1)?)?;
+        let x = (x + crate::ops::mul_rows(&self.proj.forward(&a)?, &g1)?)?;
         let h = modulate(&self.norm.forward(&x, train)?, &sh2, &sc2)?;
-        let h = self.fc2.forward(&self.fc1.forward(&h)?.gelu()?)?;
-        x + h.broadcast_mul(&g2)?
+        let h = self
+            .fc2
+            .forward(&crate::ops::gelu_tanh(&self.fc1.forward(&h)?)?)?;
+        x + crate::ops::mul_rows(&h, &g2)?
     }
 }
 
@@ -221,9 +224,8 @@ impl LatentDiffusion {
         };
         let c = self.cond_encoder2.forward(&c.reshape((b, t, ()))?)?; // (B, T, W)
         let c = self.sparse_up_conv.forward(&c)?; // (B, T/2, W)
-        let projected = c
-            .broadcast_matmul(&self.down_c)?
-            .broadcast_add(&self.down_b)?;
+        let projected =
+            crate::ops::add_bias(&crate::ops::matmul_rows(&c, &self.down_c)?, &self.down_b)?;
         Ok(Condition { projected })
     }
 
@@ -244,9 +246,7 @@ impl LatentDiffusion {
             (Some(_), None) => candle_core::bail!("the lower model needs the upper latent"),
         };
         let x = self.align_net.forward(&x)?;
-        let mut h = x
-            .broadcast_matmul(&self.down_x)?
-            .broadcast_add(&cond.projected)?;
+        let mut h = crate::ops::matmul_rows(&x, &self.down_x)?.broadcast_add(&cond.projected)?;
         for (b, mb) in self.blocks.iter().zip(m) {
             h = b.forward(&h, mb, train)?;
         }

@@ -371,7 +371,7 @@ pub(crate) fn tanh(x: f32) -> f32 {
 /// GELU, tanh approximation: `½x(1 + tanh u)` with `u = √(2/π)(x + 0.044715x³)`, computed as
 /// `x · sigmoid(2u)` (the same function, without the cancellation of `1 + tanh u`).
 #[inline(always)]
-fn gelu_tanh(v: f32) -> f32 {
+pub(crate) fn gelu_tanh(v: f32) -> f32 {
     const K: f32 = 0.797_884_6; // √(2/π)
     let u = K * (v + 0.044_715 * v * v * v);
     v / (1.0 + exp(-2.0 * u))
@@ -391,7 +391,7 @@ pub(crate) fn gelu_tanh_inplace(xs: &mut [f32]) {
 /// with `t = 1/(1 + z/2)`, `z = |x|/√2`), through [`exp`], so the loop vectorises
 /// (`libm::erff`, one call per input, does not).
 #[inline(always)]
-fn gelu_erf(x: f32) -> f32 {
+pub(crate) fn gelu_erf(x: f32) -> f32 {
     let z = x.abs() * std::f32::consts::FRAC_1_SQRT_2;
     let t = 1.0 / (1.0 + 0.5 * z);
     let mut p = 0.170_872_77_f32;

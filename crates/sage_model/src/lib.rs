@@ -53,6 +53,7 @@ pub mod lod;
 pub mod model;
 pub mod nn;
 pub mod official;
+pub mod ops;
 pub mod quantizer;
 pub mod refiner;
 pub mod schedule;

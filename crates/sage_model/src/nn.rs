@@ -35,7 +35,7 @@ impl Module for Linear {
         let n: usize = dims[..dims.len() - 1].iter().product();
         let y = x.reshape((n, in_dim))?.matmul(&self.weight.t()?)?;
         let y = match &self.bias {
-            Some(b) => y.broadcast_add(b)?,
+            Some(b) => crate::ops::add_bias(&y, b)?,
             None => y,
         };
         let mut out = dims;
@@ -92,7 +92,7 @@ impl LayerNorm {
     /// Normalises `x` over its last dimension.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         if train || !x.is_contiguous() {
-            candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, self.eps as f32)
+            crate::ops::layer_norm(x, &self.weight, &self.bias, self.eps as f32)
         } else {
             candle_nn::ops::layer_norm(x, &self.weight, &self.bias, self.eps as f32)
         }
@@ -178,10 +178,8 @@ impl Block {
     /// `(B, T, C) → (B, T, C)`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let x = (x + self.attn.forward(&self.ln1.forward(x, train)?, train)?)?;
-        let h = self
-            .mlp0
-            .forward(&self.ln2.forward(&x, train)?)?
-            .gelu_erf()?;
+        let h = self.mlp0.forward(&self.ln2.forward(&x, train)?)?;
+        let h = crate::ops::gelu_erf(&h)?;
         x + self.mlp2.forward(&h)?
     }
 }
@@ -231,13 +229,16 @@ impl Conv1x1 {
         )?;
         Ok(Self {
             weight: w.squeeze(2)?,
-            bias: b.unsqueeze(1)?,
+            bias: b,
         })
     }
 
-    /// `(N, in, L) → (N, out, L)`.
+    /// `(N, in, L) → (N, out, L)`: one `(N·L, in) · (in, out)` product on the channels-last
+    /// view (so the weight's and bias's gradients are one product and one column sum, not
+    /// candle's reduction of a per-sample broadcast).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.weight.broadcast_matmul(x)?.broadcast_add(&self.bias)
+        let y = crate::ops::matmul_rows(&x.transpose(1, 2)?, &self.weight.t()?)?;
+        crate::ops::add_bias(&y, &self.bias)?.transpose(1, 2)
     }
 }
 
@@ -268,7 +269,7 @@ impl UpConv {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, l, c) = x.dims3()?;
         let tap = |k: usize| -> Result<Tensor> {
-            x.broadcast_matmul(&self.weight.narrow(2, k, 1)?.squeeze(2)?)
+            crate::ops::matmul_rows(x, &self.weight.narrow(2, k, 1)?.squeeze(2)?)
         };
         let (y0, y1, y2) = (tap(0)?, tap(1)?, tap(2)?);
         let y0_next = Tensor::cat(
@@ -279,9 +280,8 @@ impl UpConv {
             1,
         )?;
         let odd = (y2 + y0_next)?;
-        Tensor::stack(&[y1, odd], 2)?
-            .reshape((b, 2 * l, c))?
-            .broadcast_add(&self.bias)
+        let y = Tensor::stack(&[y1, odd], 2)?.reshape((b, 2 * l, c))?;
+        crate::ops::add_bias(&y, &self.bias)
     }
 }
 

@@ -429,3 +429,150 @@ fn mixing_weights_are_honoured() {
             .is_err()
     );
 }
+
+fn all_values(t: &HashMap<String, Tensor>) -> Vec<(String, Vec<f32>)> {
+    let mut v: Vec<(String, Vec<f32>)> = t
+        .iter()
+        .map(|(k, x)| (k.clone(), x.flatten_all().unwrap().to_vec1().unwrap()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Trains `stage` `steps` steps with `shards` from `weights`; returns every tensor.
+fn train_sharded(
+    cfg: &SageConfig,
+    stage: Stage,
+    weights: Option<&HashMap<String, Tensor>>,
+    shards: sage_model::train::Shards,
+    steps: usize,
+) -> HashMap<String, Tensor> {
+    let smp = sampler(cfg);
+    let mut t = trainer_for(cfg, stage, weights, steps);
+    t.set_shards(shards);
+    for _ in 0..steps {
+        let (terms, missing) = t.step(&smp).unwrap();
+        assert_eq!(missing, 0, "{stage:?}");
+        assert!(terms.iter().all(|(_, v)| v.is_finite()));
+    }
+    t.tensors()
+}
+
+#[test]
+fn shards_depend_on_their_count_not_on_the_threads() {
+    use sage_model::train::Shards;
+    let cfg = SageConfig::preset("tiny").unwrap();
+    for stage in [Stage::VqVaeUpper, Stage::DiffusionUpper] {
+        let one = |threads| Shards { count: 1, threads };
+        let two = |threads| Shards { count: 2, threads };
+        // one shard on any number of threads is the unsharded step, bit for bit
+        let plain = {
+            let smp = sampler(&cfg);
+            let mut t = trainer_for(&cfg, stage, None, 3);
+            for _ in 0..3 {
+                t.step(&smp).unwrap();
+            }
+            all_values(&t.tensors())
+        };
+        assert!(plain == all_values(&train_sharded(&cfg, stage, None, one(1), 3)));
+        assert!(plain == all_values(&train_sharded(&cfg, stage, None, one(2), 3)));
+        // two shards: the same on one thread and on two, and a different run than one shard
+        let a = all_values(&train_sharded(&cfg, stage, None, two(1), 3));
+        let b = all_values(&train_sharded(&cfg, stage, None, two(2), 3));
+        assert!(
+            a == b,
+            "{stage:?}: two shards differ between one and two threads"
+        );
+        assert!(a != plain, "{stage:?}: two shards changed nothing");
+    }
+}
+
+#[test]
+fn the_frozen_engine_gives_the_candle_samples_losses() {
+    // the decoder and lower-diffusion stages on trained-looking (a few steps) earlier stages:
+    // their losses with the frozen samples from the fast engine and from candle agree
+    let cfg = SageConfig::preset("tiny").unwrap();
+    let smp = sampler(&cfg);
+    let mut weights: Option<HashMap<String, Tensor>> = None;
+    let mut differ = 0;
+    for stage in Stage::ALL {
+        if matches!(stage, Stage::DiffusionLower | Stage::Decoder) {
+            let mut a = trainer_for(&cfg, stage, weights.as_ref(), 2);
+            let mut b = trainer_for(&cfg, stage, weights.as_ref(), 2);
+            b.set_frozen_engine(false).unwrap();
+            for _ in 0..2 {
+                let (ta, _) = a.step(&smp).unwrap();
+                let (tb, _) = b.step(&smp).unwrap();
+                let (la, lb) = (ta[0].1, tb[0].1);
+                assert!(
+                    (la - lb).abs() <= 1e-4 * lb.abs().max(1e-3),
+                    "{stage:?}: engine {la} vs candle {lb}"
+                );
+                differ += usize::from(la != lb);
+            }
+        }
+        if stage == Stage::Refiner {
+            break;
+        }
+        let mut t = trainer_for(&cfg, stage, weights.as_ref(), 2);
+        for _ in 0..2 {
+            t.step(&smp).unwrap();
+        }
+        weights = Some(t.tensors());
+    }
+    // the two paths are different arithmetic (rounding shows in the last bits): both ran
+    assert!(
+        differ > 0,
+        "the engine and candle gave bit-identical losses: one path twice?"
+    );
+}
+
+#[test]
+fn official_init_sets_only_the_stacks_linear_layers() {
+    use sage_model::train::{StackInit, is_stack_linear};
+    assert!(is_stack_linear(
+        "diffusion_upper.denoiser.blocks.3.attn.qkv.weight"
+    ));
+    assert!(is_stack_linear(
+        "diffusion_upper.denoiser.blocks.3.adaLN_modulation.1.bias"
+    ));
+    assert!(is_stack_linear(
+        "decoder.decoder_stacks.0.blocks.1.mlp.2.weight"
+    ));
+    assert!(is_stack_linear(
+        "diffusion_lower.denoiser.embed_timestep.mlp.0.weight"
+    ));
+    assert!(!is_stack_linear(
+        "decoder.decoder_stacks.0.blocks.1.ln1.weight"
+    ));
+    assert!(!is_stack_linear("decoder.cond_encoder2.weight"));
+    assert!(!is_stack_linear(
+        "vqvae_upper.quantizer.embeddings.0.weight"
+    ));
+    let cfg = SageConfig::preset("cpu-64").unwrap();
+    let mut t = trainer_for(&cfg, Stage::DiffusionUpper, None, 1);
+    let before = t.tensors();
+    assert_eq!(t.init_stacks(StackInit::Pytorch, 3).unwrap(), 0);
+    let n = t.init_stacks(StackInit::Official, 3).unwrap();
+    let after = t.tensors();
+    assert!(n > 20, "{n} tensors");
+    let mut weights = Vec::new();
+    for (k, v) in &after {
+        let x: Vec<f32> = v.flatten_all().unwrap().to_vec1().unwrap();
+        let y: Vec<f32> = before[k].flatten_all().unwrap().to_vec1().unwrap();
+        let stack = k.starts_with("diffusion_upper.") && is_stack_linear(k);
+        if !stack {
+            assert!(x == y, "{k} changed");
+        } else if k.ends_with(".bias") {
+            assert!(x.iter().all(|&b| b == 0.0), "{k} not zero");
+        } else {
+            weights.extend(x);
+        }
+    }
+    let m = weights.iter().sum::<f32>() / weights.len() as f32;
+    let sd = (weights.iter().map(|w| (w - m) * (w - m)).sum::<f32>() / weights.len() as f32).sqrt();
+    assert!(
+        m.abs() < 1e-3 && (sd - 0.02).abs() < 1e-3,
+        "mean {m}, sd {sd}"
+    );
+}

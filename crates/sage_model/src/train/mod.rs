@@ -107,7 +107,131 @@ pub struct Trainer {
     pub seed: u64,
     /// Steps done.
     pub step: usize,
+    /// The frozen networks as the fast engine (the refiner stage's inputs; the conditioning
+    /// samples of the lower-diffusion and decoder stages, see [`stages::Frozen`]).
     engine: Option<crate::fast::FastModel>,
+    /// Shards of a batch and the threads computing them ([`Trainer::set_shards`]).
+    shards: Shards,
+}
+
+/// How a step's batch is computed: as `count` shards of about `batch / count` windows, each
+/// with its own windows and random choices (seeded by the step and the shard) and its own
+/// backward pass, their gradients added in proportion to their sizes; on up to `threads`
+/// threads at once. Results depend on `count`, never on `threads`. The refiner stage (one
+/// sequence per step) is never sharded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shards {
+    /// Shards per batch (1: the whole batch at once, as before 2026-12-21).
+    pub count: usize,
+    /// Threads computing shards at the same time.
+    pub threads: usize,
+}
+
+impl Shards {
+    /// `self`; panics on zero shards or threads.
+    fn checked(self) -> Self {
+        assert!(
+            self.count >= 1 && self.threads >= 1,
+            "shards and threads ≥ 1"
+        );
+        self
+    }
+}
+
+impl Default for Shards {
+    fn default() -> Self {
+        Self {
+            count: 1,
+            threads: 1,
+        }
+    }
+}
+
+/// How the linear layers of the transformer stacks are initialised when a stage starts from
+/// scratch ([`Trainer::init_stacks`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StackInit {
+    /// PyTorch's `nn.Linear` default, uniform in ±1/√fan_in for weights and biases (what v1
+    /// was trained with).
+    #[default]
+    Pytorch,
+    /// The official code's: weights N(0, 0.02), biases 0.
+    Official,
+}
+
+/// Whether `name` is a linear layer of a transformer stack: attention, MLP and adaLN layers of
+/// the VQ-VAE, decoder and DiT blocks, and the timestep-embedding MLP (layer norms, 1×1
+/// convolutions, input/output projections, codebooks and the refiner keep their init).
+pub fn is_stack_linear(name: &str) -> bool {
+    let in_stack = name.contains(".blocks.") || name.contains(".embed_timestep.mlp.");
+    let norm = name.contains(".ln") || name.contains("norm");
+    in_stack && !norm && (name.ends_with(".weight") || name.ends_with(".bias"))
+}
+
+/// The seed of shard `k` of a step (shard 0 keeps the step's seed, so one shard is the
+/// unsharded step exactly).
+fn shard_seed(seed: u64, k: usize) -> u64 {
+    seed ^ (k as u64).wrapping_mul(0xA076_1D64_78BD_642F)
+}
+
+/// Sizes of `count` shards of `batch` (the first ones one larger when it does not divide).
+fn shard_sizes(batch: usize, count: usize) -> Vec<usize> {
+    let count = count.clamp(1, batch.max(1));
+    (0..count)
+        .map(|k| batch / count + usize::from(k < batch % count))
+        .collect()
+}
+
+/// The loss terms of a batch from its shards' `(weight, terms)`: each term's weighted sum (one
+/// shard of weight 1: its terms as they are).
+fn weighted_terms(shards: &[(f64, Terms)]) -> Terms {
+    let Some((_, first)) = shards.first() else {
+        return Vec::new();
+    };
+    first
+        .iter()
+        .enumerate()
+        .map(|(i, (name, _))| {
+            let v: f64 = shards.iter().map(|(w, t)| w * f64::from(t[i].1)).sum();
+            (*name, v as f32)
+        })
+        .collect()
+}
+
+/// `run(k)` for every shard `k < count`, on up to `threads` threads at once, in shard order.
+fn run_shards<T: Send>(
+    count: usize,
+    threads: usize,
+    run: impl Fn(usize) -> Result<T> + Sync,
+) -> Vec<Result<T>> {
+    if threads <= 1 || count <= 1 {
+        return (0..count).map(run).collect();
+    }
+    let mut outs = Vec::with_capacity(count);
+    let run = &run;
+    for group in (0..count).collect::<Vec<_>>().chunks(threads) {
+        std::thread::scope(|sc| {
+            let handles: Vec<_> = group.iter().map(|&k| sc.spawn(move || run(k))).collect();
+            for h in handles {
+                outs.push(
+                    h.join().unwrap_or_else(|_| {
+                        Err(candle_core::Error::msg("a shard's thread panicked"))
+                    }),
+                );
+            }
+        });
+    }
+    outs
+}
+
+/// Whether a stage's frozen networks run on the fast engine: the refiner always does; the
+/// lower-diffusion and decoder stages unless [`Trainer::set_frozen_engine`] turned it off.
+fn wants_engine(stage: Stage) -> bool {
+    matches!(
+        stage,
+        Stage::Refiner | Stage::DiffusionLower | Stage::Decoder
+    )
 }
 
 fn step_seed(seed: u64, stage: Stage, step: usize) -> u64 {
@@ -191,7 +315,7 @@ impl Trainer {
                 weight_decay: schedule.weight_decay,
             },
         )?;
-        let engine = if stage == Stage::Refiner {
+        let engine = if wants_engine(stage) {
             Some(crate::fast::FastModel::new(
                 config,
                 &crate::io::varmap_tensors(&varmap),
@@ -208,7 +332,71 @@ impl Trainer {
             seed,
             step: 0,
             engine,
+            shards: Shards::default(),
         })
+    }
+
+    /// Computes each batch as shards ([`Shards`]). Panics on zero shards or threads.
+    pub fn set_shards(&mut self, shards: Shards) {
+        self.shards = shards.checked();
+    }
+
+    /// Re-initialises the linear layers of the transformer stacks this stage trains
+    /// ([`is_stack_linear`]) as `init` says, from an RNG seeded by `seed` and the stage. Call
+    /// it on a stage started from scratch, before its first step. Returns how many tensors
+    /// were set (0 for [`StackInit::Pytorch`], which is how they were made).
+    pub fn init_stacks(&mut self, init: StackInit, seed: u64) -> Result<usize> {
+        if init == StackInit::Pytorch {
+            return Ok(0);
+        }
+        use rand::SeedableRng;
+        use rand_distr::Distribution;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(step_seed(seed, self.stage, usize::MAX));
+        let normal = rand_distr::Normal::new(0.0f32, 0.02).expect("valid normal");
+        let mut n = 0;
+        for name in self.trained_names() {
+            if !is_stack_linear(&name) {
+                continue;
+            }
+            let data = self.varmap.data().lock().expect("varmap lock");
+            let var = &data[&name];
+            let shape = var.as_tensor().shape().clone();
+            let values: Vec<f32> = if name.ends_with(".bias") {
+                vec![0.0; shape.elem_count()]
+            } else {
+                (0..shape.elem_count())
+                    .map(|_| normal.sample(&mut rng))
+                    .collect()
+            };
+            var.set(&Tensor::from_vec(values, shape, var.as_tensor().device())?)?;
+            n += 1;
+        }
+        self.model.prepare()?;
+        if let Some(e) = &mut self.engine {
+            *e = crate::fast::FastModel::new(
+                &self.model.config,
+                &crate::io::varmap_tensors(&self.varmap),
+            )?;
+        }
+        Ok(n)
+    }
+
+    /// Whether the lower-diffusion and decoder stages sample their frozen conditioning latents
+    /// with the fast engine (`true`, the default) or through candle (`false`: the way before
+    /// 2026-12-21, kept to compare speed and losses). No effect on the other stages.
+    pub fn set_frozen_engine(&mut self, on: bool) -> Result<()> {
+        if self.stage == Stage::Refiner || !wants_engine(self.stage) {
+            return Ok(());
+        }
+        self.engine = if on {
+            Some(crate::fast::FastModel::new(
+                &self.model.config,
+                &self.tensors(),
+            )?)
+        } else {
+            None
+        };
+        Ok(())
     }
 
     /// Names of the variables this stage optimises.
@@ -222,51 +410,108 @@ impl Trainer {
         let epoch = self.step / self.schedule.steps_per_epoch.max(1);
         self.opt.config.lr = self.schedule.lr_at(epoch);
         let seed = step_seed(self.seed, self.stage, self.step);
-        let mut codes = None;
-        let (loss, terms) = if self.stage == Stage::Refiner {
-            let engine = self.engine.as_ref().expect("refiner stage has an engine");
-            let (windows, target) = sampler.sequence(self.schedule.batch, seed);
-            let n = target.len() / POSE_DIM;
-            let mut ws = crate::fast::Workspace::default();
-            let mut x = Vec::with_capacity(n * POSE_DIM);
-            let cfg = &self.model.config;
-            let (half, lat) = (cfg.window / 2, cfg.latent_dim);
-            for chunk in 0..n.div_ceil(64) {
-                let a = chunk * 64;
-                let b = (a + 64).min(n);
-                let mut nu = Vec::new();
-                let mut nl = Vec::new();
-                for i in a..b {
-                    let (u, l) = crate::estimator::window_noise(
-                        seed,
-                        i as u64,
-                        half,
-                        lat,
-                        cfg.sampler.init_noise,
-                    );
-                    nu.extend(u);
-                    nl.extend(l);
-                }
-                let w = &windows[a * cfg.window * 54..b * cfg.window * 54];
-                x.extend(engine.infer_windows(w, b - a, &nu, &nl, &mut ws));
-            }
-            let dev = &self.model.device;
-            let xin = Tensor::from_vec(x, (1, n, POSE_DIM), dev)?;
-            let pred = self.model.refiner.forward_seq(&xin)?.squeeze(0)?;
-            let tgt = Tensor::from_vec(target, (n, POSE_DIM), dev)?;
-            stages::refiner_loss(&pred, &tgt)?
-        } else {
-            let batch = sampler.batch(self.schedule.batch, seed, &self.model.device)?;
-            let (loss, terms, c) = stages::stage_loss_codes(&self.model, self.stage, &batch, seed)?;
-            codes = c;
-            (loss, terms)
-        };
-        let missing = self.opt.backward_step(&loss)?;
+        if self.stage == Stage::Refiner {
+            let (loss, terms) = self.refiner_loss(sampler, seed)?;
+            let missing = self.opt.backward_step(&loss)?;
+            self.step += 1;
+            return Ok((terms, missing));
+        }
+        let (loss, terms, codes) = self.sharded_losses(sampler, seed)?;
+        let grads: Vec<(f64, candle_core::backprop::GradStore)> =
+            loss.into_iter().map(|(w, g, _)| (w, g)).collect();
+        let missing = self.opt.step_with(&grads)?;
         if let Some(codes) = codes {
             self.cvq_update(&codes)?;
         }
         self.step += 1;
         Ok((terms, missing))
+    }
+
+    /// The refiner stage's loss on one sequence: the frozen networks' poses by the engine,
+    /// refined with gradients.
+    fn refiner_loss(&self, sampler: &WindowSampler, seed: u64) -> Result<(Tensor, Terms)> {
+        let engine = self.engine.as_ref().expect("refiner stage has an engine");
+        let (windows, target) = sampler.sequence(self.schedule.batch, seed);
+        let n = target.len() / POSE_DIM;
+        let mut ws = crate::fast::Workspace::default();
+        let mut x = Vec::with_capacity(n * POSE_DIM);
+        let cfg = &self.model.config;
+        let (half, lat) = (cfg.window / 2, cfg.latent_dim);
+        for chunk in 0..n.div_ceil(64) {
+            let a = chunk * 64;
+            let b = (a + 64).min(n);
+            let mut nu = Vec::new();
+            let mut nl = Vec::new();
+            for i in a..b {
+                let (u, l) = crate::estimator::window_noise(
+                    seed,
+                    i as u64,
+                    half,
+                    lat,
+                    cfg.sampler.init_noise,
+                );
+                nu.extend(u);
+                nl.extend(l);
+            }
+            let w = &windows[a * cfg.window * 54..b * cfg.window * 54];
+            x.extend(engine.infer_windows(w, b - a, &nu, &nl, &mut ws));
+        }
+        let dev = &self.model.device;
+        let xin = Tensor::from_vec(x, (1, n, POSE_DIM), dev)?;
+        let pred = self.model.refiner.forward_seq(&xin)?.squeeze(0)?;
+        let tgt = Tensor::from_vec(target, (n, POSE_DIM), dev)?;
+        stages::refiner_loss(&pred, &tgt)
+    }
+
+    /// The loss terms (weighted by shard size), the CVQ codes of all shards, and per shard its
+    /// weight, gradients and size, of one step's batch ([`Shards`]).
+    #[allow(clippy::type_complexity)]
+    fn sharded_losses(
+        &self,
+        sampler: &WindowSampler,
+        seed: u64,
+    ) -> Result<(
+        Vec<(f64, candle_core::backprop::GradStore, usize)>,
+        Terms,
+        Option<stages::VqCodes>,
+    )> {
+        let sizes = shard_sizes(self.schedule.batch, self.shards.count);
+        let (model, stage, engine) = (&self.model, self.stage, self.engine.as_ref());
+        let run = |k: usize| -> Result<(
+            Terms,
+            Option<stages::VqCodes>,
+            candle_core::backprop::GradStore,
+        )> {
+            let s = shard_seed(seed, k);
+            let batch = sampler.batch(sizes[k], s, &model.device)?;
+            let (loss, terms, codes) = stages::stage_loss_codes(model, stage, &batch, s, engine)?;
+            Ok((terms, codes, loss.backward()?))
+        };
+        let outs = run_shards(sizes.len(), self.shards.threads, run);
+        let total = self.schedule.batch.max(1) as f64;
+        let mut shard_terms = Vec::with_capacity(outs.len());
+        let mut shards = Vec::with_capacity(outs.len());
+        let (mut feats, mut idx) = (Vec::new(), Vec::new());
+        for (k, out) in outs.into_iter().enumerate() {
+            let (t, codes, grads) = out?;
+            let w = sizes[k] as f64 / total;
+            if let Some(c) = codes {
+                feats.push(c.features);
+                idx.push(c.indices);
+            }
+            shard_terms.push((w, t));
+            shards.push((w, grads, sizes[k]));
+        }
+        let terms = weighted_terms(&shard_terms);
+        let codes = if feats.is_empty() {
+            None
+        } else {
+            Some(stages::VqCodes {
+                features: Tensor::cat(&feats, 0)?,
+                indices: Tensor::cat(&idx, 0)?,
+            })
+        };
+        Ok((shards, terms, codes))
     }
 
     /// The CVQ code update of a VQ-VAE stage after its optimiser step (nothing when the
@@ -314,7 +559,7 @@ impl Trainer {
         self.opt.load_state(&t, step as u64)?;
         self.step = step;
         self.model.prepare()?;
-        if self.stage == Stage::Refiner {
+        if self.engine.is_some() {
             self.engine = Some(crate::fast::FastModel::new(
                 &self.model.config,
                 &self.tensors(),
@@ -407,6 +652,7 @@ pub struct RegressionTrainer {
     pub seed: u64,
     /// Steps done.
     pub step: usize,
+    shards: Shards,
 }
 
 /// The stage name of the regression baseline (checkpoints, logs).
@@ -445,7 +691,13 @@ impl RegressionTrainer {
             schedule,
             seed,
             step: 0,
+            shards: Shards::default(),
         })
+    }
+
+    /// Computes each batch as shards ([`Shards`]). Panics on zero shards or threads.
+    pub fn set_shards(&mut self, shards: Shards) {
+        self.shards = shards.checked();
     }
 
     /// One optimiser step; returns the loss terms and how many variables got no gradient.
@@ -454,14 +706,31 @@ impl RegressionTrainer {
         self.opt.config.lr = self.schedule.lr_at(epoch);
         let seed = (self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (0xBA5E << 48))
             ^ (self.step as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
-        let batch = sampler.batch(self.schedule.batch, seed, &Device::Cpu)?;
-        let b = batch.sparse.dim(0)?;
-        let pred = self.model.forward(&batch.sparse, true)?;
-        let target = stages::last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
-        let (loss, terms) = stages::pose_loss(&pred, &target, &batch.pos_last)?;
-        let missing = self.opt.backward_step(&loss)?;
+        let sizes = shard_sizes(self.schedule.batch, self.shards.count);
+        let model = &self.model;
+        let run = |k: usize| -> Result<(Terms, candle_core::backprop::GradStore)> {
+            let batch = sampler.batch(sizes[k], shard_seed(seed, k), &Device::Cpu)?;
+            let b = batch.sparse.dim(0)?;
+            let pred = model.forward(&batch.sparse, true)?;
+            let target = stages::last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
+            let (loss, terms) = stages::pose_loss(&pred, &target, &batch.pos_last)?;
+            Ok((terms, loss.backward()?))
+        };
+        let total = self.schedule.batch.max(1) as f64;
+        let mut grads = Vec::with_capacity(sizes.len());
+        let mut shard_terms = Vec::with_capacity(sizes.len());
+        for (k, out) in run_shards(sizes.len(), self.shards.threads, run)
+            .into_iter()
+            .enumerate()
+        {
+            let (t, g) = out?;
+            let w = sizes[k] as f64 / total;
+            shard_terms.push((w, t));
+            grads.push((w, g));
+        }
+        let missing = self.opt.step_with(&grads)?;
         self.step += 1;
-        Ok((terms, missing))
+        Ok((weighted_terms(&shard_terms), missing))
     }
 
     /// Every variable's value.

@@ -1,6 +1,7 @@
 //! AdamW with state that can be saved and restored (candle-nn's keeps it private), so a resumed
 //! run continues bit for bit.
 
+use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 use std::collections::HashMap;
 
@@ -58,7 +59,13 @@ impl AdamW {
 
     /// Backward pass of `loss` and one update. Returns how many variables got no gradient.
     pub fn backward_step(&mut self, loss: &Tensor) -> Result<usize> {
-        let grads = loss.backward()?;
+        self.step_with(&[(1.0, loss.backward()?)])
+    }
+
+    /// One update with the gradient `Σ wᵢ gᵢ` of several backward passes (the shards of a
+    /// batch, `wᵢ` the share of the batch each one holds; one pass with weight 1 is
+    /// [`AdamW::backward_step`] exactly). Returns how many variables got no gradient.
+    pub fn step_with(&mut self, grads: &[(f64, GradStore)]) -> Result<usize> {
         self.step += 1;
         let c = self.config;
         let t = self.step as i32;
@@ -66,7 +73,17 @@ impl AdamW {
         let bc2 = 1.0 - c.beta2.powi(t);
         let mut missing = 0;
         for (i, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var) else {
+            let mut sum: Option<Tensor> = None;
+            for (w, store) in grads {
+                if let Some(g) = store.get(var) {
+                    let g = if *w == 1.0 { g.clone() } else { (g * *w)? };
+                    sum = Some(match sum {
+                        Some(s) => (s + g)?,
+                        None => g,
+                    });
+                }
+            }
+            let Some(g) = sum.as_ref() else {
                 missing += 1;
                 continue;
             };

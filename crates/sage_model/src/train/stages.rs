@@ -10,6 +10,7 @@ use super::data::Batch;
 use super::fk::{fk_positions, identity6d};
 use super::loss::{mean_l2, smooth_l1};
 use crate::POSE_DIM;
+use crate::fast::{FastModel, Workspace};
 use crate::model::SageModel;
 use crate::vqvae::Part;
 use candle_core::{D, Device, IndexOp, Result, Tensor};
@@ -82,10 +83,48 @@ impl Stage {
     }
 }
 
+fn gaussian_vec(n: usize, scale: f32, rng: &mut impl Rng) -> Vec<f32> {
+    (0..n)
+        .map(|_| StandardNormal.sample(rng))
+        .map(|v: f32| v * scale)
+        .collect()
+}
+
 fn gaussian(shape: &[usize], rng: &mut impl Rng, dev: &Device) -> Result<Tensor> {
     let n: usize = shape.iter().product();
-    let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
-    Tensor::from_vec(v, shape, dev)
+    Tensor::from_vec(gaussian_vec(n, 1.0, rng), shape, dev)
+}
+
+/// The frozen networks a stage does not train, as the fast inference engine: the decoder stage
+/// and the lower diffusion stage sample their conditioning latents with it (no autograd graph,
+/// the engine's kernels) instead of through candle. `None` computes them with candle, as the
+/// trained networks are computed (same values to float rounding; `tests/train.rs` compares).
+pub type Frozen<'a> = Option<&'a FastModel>;
+
+/// Upper (and, for `Some(noise_lower)`, lower) latents sampled by the frozen diffusion models of
+/// `engine` from their initial noise (already times `init_noise`), `(B, T/2, latent)` each.
+fn engine_samples(
+    engine: &FastModel,
+    batch: &Batch,
+    noise_upper: Vec<f32>,
+    noise_lower: Option<Vec<f32>>,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let cfg = &engine.config;
+    let b = batch.sparse.dim(0)?;
+    let windows: Vec<f32> = batch.sparse.flatten_all()?.to_vec1()?;
+    let mut ws = Workspace::default();
+    let mut up = noise_upper;
+    engine.sample_upper(&windows, b, &mut up, &mut ws);
+    let lo = noise_lower.map(|mut l| {
+        engine.sample_lower(&windows, b, &up, &mut l, &mut ws);
+        l
+    });
+    let shape = (b, cfg.window / 2, cfg.latent_dim);
+    let dev = batch.sparse.device();
+    Ok((
+        Tensor::from_vec(up, shape, dev)?,
+        lo.map(|l| Tensor::from_vec(l, shape, dev)).transpose()?,
+    ))
 }
 
 fn joint_index(joints: &[usize], dev: &Device) -> Result<Tensor> {
@@ -131,25 +170,27 @@ pub fn stage_loss(
     batch: &Batch,
     seed: u64,
 ) -> Result<(Tensor, Terms)> {
-    stage_loss_codes(model, stage, batch, seed).map(|(l, t, _)| (l, t))
+    stage_loss_codes(model, stage, batch, seed, None).map(|(l, t, _)| (l, t))
 }
 
-/// [`stage_loss`], plus the VQ-VAE stages' codes (for the CVQ update).
+/// [`stage_loss`], plus the VQ-VAE stages' codes (for the CVQ update); `frozen` computes the
+/// frozen diffusion samples of the lower-diffusion and decoder stages (ignored by the others).
 pub fn stage_loss_codes(
     model: &SageModel,
     stage: Stage,
     batch: &Batch,
     seed: u64,
+    frozen: Frozen,
 ) -> Result<(Tensor, Terms, Option<VqCodes>)> {
     let vq = |part| vqvae_loss(model, part, batch, seed).map(|(l, t, c)| (l, t, Some(c)));
     let other = |r: Result<(Tensor, Terms)>| r.map(|(l, t)| (l, t, None));
     match stage {
         Stage::VqVaeUpper => vq(model.vqvae_upper.part()),
         Stage::VqVaeLower => vq(Part::Lower),
-        Stage::DiffusionUpper => other(diffusion_loss(model, false, batch, seed)),
-        Stage::DiffusionLower => other(diffusion_loss(model, true, batch, seed)),
-        Stage::Decoder => other(decoder_loss(model, batch, seed, false)),
-        Stage::Finetune => other(decoder_loss(model, batch, seed, true)),
+        Stage::DiffusionUpper => other(diffusion_loss(model, false, batch, seed, None)),
+        Stage::DiffusionLower => other(diffusion_loss(model, true, batch, seed, frozen)),
+        Stage::Decoder => other(decoder_loss(model, batch, seed, false, frozen)),
+        Stage::Finetune => other(decoder_loss(model, batch, seed, true, None)),
         Stage::Refiner => candle_core::bail!("the refiner trains on sequences: use refiner_loss"),
     }
 }
@@ -267,7 +308,13 @@ pub fn quantized_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result
 
 /// The diffusion target: the quantised latent divided by `SageConfig::latent_scale`.
 fn target_latent(model: &SageModel, lower: bool, batch: &Batch) -> Result<Tensor> {
-    quantized_latent(model, lower, batch)? / model.config.latent_scale[usize::from(lower)] as f64
+    let scale = model.config.latent_scale[usize::from(lower)];
+    if scale == 0.0 {
+        candle_core::bail!(
+            "latent_scale is 0 (the no-latent control): the diffusion stages cannot be trained"
+        );
+    }
+    quantized_latent(model, lower, batch)? / scale as f64
 }
 
 /// Root mean square of the quantised latents of one part over a batch (to set
@@ -296,10 +343,20 @@ fn cond_mask(b: usize, joints: usize, rng: &mut impl Rng, dev: &Device) -> Resul
 }
 
 /// The upper latent sampled by the frozen upper model (full DDIM, no gradient).
-fn sampled_upper(model: &SageModel, batch: &Batch, rng: &mut impl Rng) -> Result<Tensor> {
+fn sampled_upper(
+    model: &SageModel,
+    batch: &Batch,
+    rng: &mut impl Rng,
+    frozen: Frozen,
+) -> Result<Tensor> {
     let cfg = &model.config;
     let b = batch.sparse.dim(0)?;
     let dev = batch.sparse.device();
+    let n = b * cfg.window / 2 * cfg.latent_dim;
+    if let Some(engine) = frozen {
+        let noise = gaussian_vec(n, cfg.sampler.init_noise, rng);
+        return Ok(engine_samples(engine, batch, noise, None)?.0);
+    }
     let noise = (gaussian(&[b, cfg.window / 2, cfg.latent_dim], rng, dev)?
         * cfg.sampler.init_noise as f64)?;
     let c = model.diffusion_upper.condition(&batch.sparse)?;
@@ -311,6 +368,7 @@ fn diffusion_loss(
     lower: bool,
     batch: &Batch,
     seed: u64,
+    frozen: Frozen,
 ) -> Result<(Tensor, Terms)> {
     let cfg = &model.config;
     let dev = batch.sparse.device();
@@ -323,7 +381,7 @@ fn diffusion_loss(
         &model.diffusion_upper
     };
     let upper = if lower && model.config.stratified {
-        Some(sampled_upper(model, batch, &mut rng)?)
+        Some(sampled_upper(model, batch, &mut rng, frozen)?)
     } else {
         None
     };
@@ -384,14 +442,46 @@ fn decoder_loss(
     batch: &Batch,
     seed: u64,
     finetune: bool,
+    frozen: Frozen,
 ) -> Result<(Tensor, Terms)> {
     let cfg = &model.config;
-    let dev = batch.sparse.device();
     let b = batch.sparse.dim(0)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let shape = [b, cfg.window / 2, cfg.latent_dim];
-    let nu = (gaussian(&shape, &mut rng, dev)? * cfg.sampler.init_noise as f64)?;
-    let nl = (gaussian(&shape, &mut rng, dev)? * cfg.sampler.init_noise as f64)?;
+    let n = shape.iter().product();
+    let (nu, nl) = (
+        gaussian_vec(n, cfg.sampler.init_noise, &mut rng),
+        gaussian_vec(n, cfg.sampler.init_noise, &mut rng),
+    );
+    let [su, sl] = cfg.latent_scale;
+    let (up, lo) = match frozen.filter(|_| !finetune) {
+        Some(engine) => engine_samples(engine, batch, nu, cfg.disentangled.then_some(nl))?,
+        None => sampled_both(model, batch, finetune, nu, nl)?,
+    };
+    let lo = lo.map(|l| l * sl as f64).transpose()?;
+    let y = model
+        .decoder
+        .forward(&(up * su as f64)?, lo.as_ref(), &batch.sparse, true)?;
+    let t = y.dim(1)?;
+    let pred = y.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, 132)
+    let target = last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
+    pose_loss(&pred, &target, &batch.pos_last)
+}
+
+/// Both parts' latents sampled by candle, with gradients through the DDIM chains when
+/// `finetune`.
+fn sampled_both(
+    model: &SageModel,
+    batch: &Batch,
+    finetune: bool,
+    nu: Vec<f32>,
+    nl: Vec<f32>,
+) -> Result<(Tensor, Option<Tensor>)> {
+    let cfg = &model.config;
+    let dev = batch.sparse.device();
+    let shape = (batch.sparse.dim(0)?, cfg.window / 2, cfg.latent_dim);
+    let nu = Tensor::from_vec(nu, shape, dev)?;
+    let nl = Tensor::from_vec(nl, shape, dev)?;
     let cu = model.diffusion_upper.condition(&batch.sparse)?;
     let up = if finetune {
         model.diffusion_upper.sample_with_grad(&nu, None, &cu)?
@@ -410,15 +500,7 @@ fn decoder_loss(
         }
         None => None,
     };
-    let [su, sl] = cfg.latent_scale;
-    let lo = lo.map(|l| l * sl as f64).transpose()?;
-    let y = model
-        .decoder
-        .forward(&(up * su as f64)?, lo.as_ref(), &batch.sparse, true)?;
-    let t = y.dim(1)?;
-    let pred = y.narrow(1, t - 1, 1)?.squeeze(1)?; // (B, 132)
-    let target = last_frame(&batch.rot6d)?.reshape((b, POSE_DIM))?;
-    pose_loss(&pred, &target, &batch.pos_last)
+    Ok((up, lo))
 }
 
 /// The refiner loss on one sequence: `pred (N, 132)` refined, `target (N, 132)`, positions from
