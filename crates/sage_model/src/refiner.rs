@@ -13,6 +13,9 @@ use candle_nn::{VarBuilder, gru};
 #[derive(Clone, Debug)]
 pub struct Refiner {
     layers: Vec<GRU>,
+    /// Each layer's `(W_ih, b_ih, W_hh, b_hh)` (the same variables as `layers`), for the
+    /// whole-sequence path of [`Refiner::forward_seq`].
+    weights: Vec<[Tensor; 4]>,
     linear: Linear,
     hidden: usize,
 }
@@ -28,19 +31,23 @@ impl Refiner {
     /// Builds the refiner.
     pub fn new(cfg: &SageConfig, vb: VarBuilder) -> Result<Self> {
         let r = &cfg.refiner;
-        let layers = (0..r.layers)
-            .map(|k| {
-                let input = if k == 0 { POSE_DIM } else { r.hidden };
-                gru(
-                    input,
-                    r.hidden,
-                    GRUConfig::default(),
-                    vb.pp(format!("refine_net.l{k}")),
-                )
-            })
-            .collect::<Result<_>>()?;
+        let mut layers = Vec::with_capacity(r.layers);
+        let mut weights = Vec::with_capacity(r.layers);
+        for k in 0..r.layers {
+            let input = if k == 0 { POSE_DIM } else { r.hidden };
+            let vb = vb.pp(format!("refine_net.l{k}"));
+            layers.push(gru(input, r.hidden, GRUConfig::default(), vb.clone())?);
+            let g3 = 3 * r.hidden;
+            weights.push([
+                vb.get((g3, input), "weight_ih_l0")?,
+                vb.get(g3, "bias_ih_l0")?,
+                vb.get((g3, r.hidden), "weight_hh_l0")?,
+                vb.get(g3, "bias_hh_l0")?,
+            ]);
+        }
         Ok(Self {
             layers,
+            weights,
             linear: linear(r.hidden, POSE_DIM, vb.pp("linear"))?,
             hidden: r.hidden,
         })
@@ -66,8 +73,21 @@ impl Refiner {
         x + self.linear.forward(&h)?
     }
 
-    /// A whole sequence `(B, N, 132)` from zero state.
+    /// A whole sequence `(B, N, 132)` from zero state: each layer's input products of all
+    /// frames at once, then its recurrence as one operation ([`crate::ops::gru_sequence`], with
+    /// a backward pass through time): what training uses. Same values as [`Refiner::step`]
+    /// frame by frame (tested).
     pub fn forward_seq(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for [w_ih, b_ih, w_hh, b_hh] in &self.weights {
+            let gi = crate::ops::add_bias(&crate::ops::matmul_rows(&h, &w_ih.t()?)?, b_ih)?;
+            h = crate::ops::gru_sequence(&gi, w_hh, b_hh)?;
+        }
+        x + self.linear.forward(&h)?
+    }
+
+    /// [`Refiner::forward_seq`] frame by frame through [`Refiner::step`] (candle-nn's GRU).
+    pub fn forward_seq_stepwise(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n, _) = x.dims3()?;
         let mut state = self.zero_state(b, x.device())?;
         let mut out = Vec::with_capacity(n);

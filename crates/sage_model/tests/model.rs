@@ -81,6 +81,19 @@ fn every_preset_builds_and_every_module_has_the_right_shapes() {
         );
         let r = m.refiner.forward_seq(&y).unwrap();
         assert_eq!(r.dims(), &[b, t, 132]);
+        // the whole-sequence GRU gives candle-nn's frame-by-frame values
+        let stepwise = m.refiner.forward_seq_stepwise(&y).unwrap();
+        let d = (&r - &stepwise)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-4, "{name}: refiner paths differ by {d}");
     }
 }
 

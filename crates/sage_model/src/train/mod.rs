@@ -433,15 +433,13 @@ impl Trainer {
         let engine = self.engine.as_ref().expect("refiner stage has an engine");
         let (windows, target) = sampler.sequence(self.schedule.batch, seed);
         let n = target.len() / POSE_DIM;
-        let mut ws = crate::fast::Workspace::default();
-        let mut x = Vec::with_capacity(n * POSE_DIM);
         let cfg = &self.model.config;
         let (half, lat) = (cfg.window / 2, cfg.latent_dim);
-        for chunk in 0..n.div_ceil(64) {
-            let a = chunk * 64;
-            let b = (a + 64).min(n);
-            let mut nu = Vec::new();
-            let mut nl = Vec::new();
+        // the frozen networks' poses, 64 windows at a time, the chunks spread over the shard
+        // threads (the engine's results do not depend on how a batch is split)
+        let chunk = |c: usize| -> Result<Vec<f32>> {
+            let (a, b) = (c * 64, (c * 64 + 64).min(n));
+            let (mut nu, mut nl) = (Vec::new(), Vec::new());
             for i in a..b {
                 let (u, l) = crate::estimator::window_noise(
                     seed,
@@ -454,7 +452,12 @@ impl Trainer {
                 nl.extend(l);
             }
             let w = &windows[a * cfg.window * 54..b * cfg.window * 54];
-            x.extend(engine.infer_windows(w, b - a, &nu, &nl, &mut ws));
+            let mut ws = crate::fast::Workspace::default();
+            Ok(engine.infer_windows(w, b - a, &nu, &nl, &mut ws))
+        };
+        let mut x = Vec::with_capacity(n * POSE_DIM);
+        for part in run_shards(n.div_ceil(64), self.shards.threads, chunk) {
+            x.extend(part?);
         }
         let dev = &self.model.device;
         let xin = Tensor::from_vec(x, (1, n, POSE_DIM), dev)?;

@@ -14,10 +14,14 @@
 //! bounds are in `kernels`; tests below compare forward and backward against candle's
 //! operations). Off the CPU (a CUDA build) every function falls back to candle's operations.
 
+mod gru;
+
+pub use gru::gru_sequence;
+
 use crate::kernels;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-fn f32s<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+pub(super) fn f32s<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
         candle_core::bail!("{what}: only f32 is supported");
     };
@@ -27,7 +31,7 @@ fn f32s<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     Ok(&v[a..b])
 }
 
-fn out(v: Vec<f32>, shape: &Shape) -> Result<(CpuStorage, Shape)> {
+pub(super) fn out(v: Vec<f32>, shape: &Shape) -> Result<(CpuStorage, Shape)> {
     Ok((CpuStorage::F32(v), shape.clone()))
 }
 
