@@ -359,7 +359,7 @@ fn a_rig_without_a_required_bone_is_refused_by_name() {
 #[test]
 fn a_map_with_swapped_sides_is_refused() {
     let dir = tempdir();
-    let map = dir.join("swap.toml");
+    let map = dir.path().join("swap.toml");
     std::fs::write(&map, "[bones]\nleft_shoulder = \"upperarm.r\"\nright_shoulder = \"upperarm.l\"\nleft_elbow = \"lowerarm.r\"\nright_elbow = \"lowerarm.l\"\nleft_wrist = \"wrist.r\"\nright_wrist = \"wrist.l\"\n").unwrap();
     let m = sage_character::BoneMapFile::from_path(&map).unwrap();
     let e = CharacterRig::from_path(character("kaykit"), Some(&m))
@@ -368,10 +368,9 @@ fn a_map_with_swapped_sides_is_refused() {
     assert!(e.contains("opposite sides"), "{e}");
 }
 
-fn tempdir() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sage-character-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A temporary folder, removed when the returned guard drops (at the end of the test).
+fn tempdir() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
 }
 
 #[test]
@@ -499,7 +498,7 @@ fn a_map_file_binds_unknown_names() {
     ];
     assert!(renamed(&names).is_err(), "no convention knows these names");
     let dir = tempdir();
-    let map = dir.join("b.toml");
+    let map = dir.path().join("b.toml");
     let smpl = [
         "pelvis",
         "left_hip",

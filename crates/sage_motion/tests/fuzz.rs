@@ -35,11 +35,12 @@ fn head(bytes: &[u8], lines: usize) -> Vec<u8> {
     bytes.to_vec()
 }
 
-/// A temporary file per reader (readers that take paths).
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sage-fuzz-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+/// A temporary file per reader (readers that take paths), in a folder of its own that is
+/// removed when the returned guard drops (at the end of the test).
+fn scratch(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join(name);
+    (d, p)
 }
 
 /// A clip cut to its hierarchy and first `frames` frames (its `Frames:` line made to agree).
@@ -107,7 +108,7 @@ fn import_bvh(bytes: &[u8], path: &Path) -> Result<(), String> {
 
 #[test]
 fn bvh_reader_and_import() {
-    let path = scratch("fuzz.bvh");
+    let (_dir_path, path) = scratch("fuzz.bvh");
     let r = fuzz(
         &bvh_fixtures(),
         per_fixture(1500),
@@ -123,7 +124,7 @@ fn bvh_reader_and_import() {
 /// was refused with a message naming the clip but not the file.
 #[test]
 fn an_import_that_turns_non_finite_names_the_file() {
-    let path = scratch("huge.bvh");
+    let (_dir_path, path) = scratch("huge.bvh");
     let text = String::from_utf8(bvh_fixtures()[0].clone()).unwrap();
     // the first motion line's first value (the root's X position) → 3e38
     let motion = text.find("Frame Time:").unwrap();
@@ -205,10 +206,10 @@ fn amass_npz_reader() {
     let mut clip = rec.ground_truth_clip(120.0).unwrap();
     clip.local_rotations.truncate(8);
     clip.root_translation.truncate(8);
-    let src = scratch("fixture.npz");
+    let (_dir_src, src) = scratch("fixture.npz");
     sage_motion::amass::write_amass_npz(&src, &clip, glam::Vec3::ZERO).unwrap();
     let fixture = std::fs::read(&src).unwrap();
-    let path = scratch("fuzz_poses.npz");
+    let (_dir_path, path) = scratch("fuzz_poses.npz");
     let opts = sage_motion::amass::AmassOptions::default();
     let r = fuzz(
         &[fixture],
@@ -229,7 +230,7 @@ fn amass_npz_reader() {
 #[test]
 fn map_quirks_and_split_files() {
     let map = b"name = \"fuzz\"\nreference = \"auto\"\n[joints]\npelvis = \"Hips\"\nleft_hip = \"LeftUpLeg\"\nright_hip = \"RightUpLeg\"\nleft_knee = \"LeftLeg\"\n".to_vec();
-    let path = scratch("fuzz-map.toml");
+    let (_dir_path, path) = scratch("fuzz-map.toml");
     let r = fuzz(
         &[map],
         per_fixture(10_000),
@@ -269,7 +270,7 @@ fn map_quirks_and_split_files() {
     r.check("quirks table", 10_000, &ALLOC);
 
     let split = head(&read("data/split.toml"), 40);
-    let path = scratch("fuzz-split.toml");
+    let (_dir_path, path) = scratch("fuzz-split.toml");
     let r = fuzz(
         &[split],
         per_fixture(10_000),
@@ -288,7 +289,7 @@ fn map_quirks_and_split_files() {
 
 #[test]
 fn the_bvh_fixtures_import_as_they_are() {
-    let path = scratch("as-is.bvh");
+    let (_dir_path, path) = scratch("as-is.bvh");
     for (i, f) in bvh_fixtures().iter().enumerate().take(3) {
         let r = import_bvh(f, &path);
         assert!(r.is_ok(), "fixture {i}: {r:?}");
