@@ -9,7 +9,9 @@
 #   e4   both diffusion stages again with a constant learning rate and a final tenth at ×0.1,
 #        then `sage diagnose` (the sampled latents' distances) against v1's
 #   e5   both diffusion stages again with the official N(0, 0.02) stack init, then diagnose
-# Usage: scripts/recipe.sh e1|e3|e4|e5
+#   e0   the control of e4 and e5: both diffusion stages again as v1's recipe (official drops,
+#        PyTorch init), then diagnose
+# Usage: scripts/recipe.sh e0|e1|e3|e4|e5|v1-diagnose
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
   . "$(dirname "$0")/common.sh"
@@ -33,16 +35,17 @@ main() {
       fresh_copy
       $S train decoder --out "$out" --fresh --zero-latents --resume || return 1
       evals "$out" "" ;;
-    e4|e5)
+    e0|e4|e5)
       fresh_copy
       local opt=(--lr-schedule final-decay)
       [ "$e" = e5 ] && opt=(--init official)
+      [ "$e" = e0 ] && opt=()
       $S train diffusion-upper --out "$out" --fresh --resume "${opt[@]}" || return 1
       $S train diffusion-lower --out "$out" --fresh --resume "${opt[@]}" || return 1
       $S diagnose --weights "$out/weights.safetensors" --json "$out/diagnose.json" || return 1 ;;
     v1-diagnose)
       mkdir -p runs/v1 && $S diagnose --weights assets/models/sage-cpu64-v1.safetensors --json runs/v1/diagnose.json ;;
-    *) echo "usage: $0 e1|e3|e4|e5|v1-diagnose"; return 1 ;;
+    *) echo "usage: $0 e0|e1|e3|e4|e5|v1-diagnose"; return 1 ;;
   esac
 }
 main "$@"; exit

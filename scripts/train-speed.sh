@@ -7,6 +7,7 @@
 #    from the shipped v1 weights with the stage's own parameters re-initialised (`--fresh`;
 #    fine-tuning continues v1); the median windows/s after the first 5 steps of each run, then
 #    the mean over repetitions → runs/speed/rates.md.
+#    REPS=0 skips them.
 # 2. Curves (CURVE_STEPS, default 600 = 3 epochs × 200, so the learning-rate drops happen): the
 #    same from-v1 start per stage and configuration, one run each, overlaid with `sage losses`
 #    → runs/speed/<stage>.png. CURVE_STEPS=0 skips them.
@@ -17,7 +18,7 @@ main() {
   local steps=${STEPS:-30} reps=${REPS:-3} curve=${CURVE_STEPS:-600} st cfg k
   local stages=${STAGES:-"vqvae-upper vqvae-lower diffusion-upper diffusion-lower decoder finetune refiner"}
   mkdir -p runs/speed
-  : > runs/speed/rates.tsv
+  [ "$reps" -gt 0 ] && : > runs/speed/rates.tsv
   one() { # one LABEL BIN ARGS STAGE DIR EPOCHS STEPS_PER_EPOCH
     local label=$1 bin=$2 args=$3 st=$4 d=$5 fresh=--fresh
     rm -rf "$d" && mkdir -p "$d" && cp assets/models/sage-cpu64-v1.safetensors "$d/weights.safetensors"
@@ -39,7 +40,7 @@ print('$st\t$label\t%.1f' % statistics.median(float(x['windows_per_s']) for x in
       done
     done
   done
-  python3 - "$@" <<'PY' | tee runs/speed/rates.md
+  [ "$reps" -gt 0 ] && python3 - "$@" <<'PY' | tee runs/speed/rates.md
 import collections, statistics, sys
 labels = [a.split("|")[0] for a in sys.argv[1:]]
 rates = collections.defaultdict(list)

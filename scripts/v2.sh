@@ -1,0 +1,33 @@
+#!/bin/bash
+# The re-budgeted recipe of issue 34 (docs/training.md "A re-budgeted recipe"), CMU train split
+# only, both cores (two shards), from scratch into runs/v2 (every stage resumes with --resume):
+#   VQ-VAEs   4000 × 128 each (twice v1's: their rotation loss was still falling)
+#   diffusion 2400 × 128 each, constant learning rate with a final tenth at ×0.1 (E4)
+#   decoder   16000 × 64 (twice v1's: at this scale the decoder is where accuracy comes from, E3)
+#   finetune  1500 × 64 (v1: 450 × 32; E1, E2: short helps the other studio, long helps CMU)
+#   refiner   v1's 480 × 300 frames
+# then the test-split evaluations (CMU and, when data/bandai2.sagedata exists, Bandai-2; with
+# and without the refiner) into runs/v2/eval-*.json.
+# (the body is one function, read whole before it runs: editing this file during a run is safe)
+main() {
+  cd "$(dirname "$0")/.." || return 1
+  local S=${SAGE:-sage} out=runs/v2
+  unset RAYON_NUM_THREADS
+  $S train vqvae-upper --preset cpu-64 --out $out --epochs 16 --resume || return 1
+  $S train vqvae-lower --out $out --epochs 16 --resume || return 1
+  $S train diffusion-upper --out $out --lr-schedule final-decay --resume || return 1
+  $S train diffusion-lower --out $out --lr-schedule final-decay --resume || return 1
+  $S train decoder --out $out --epochs 16 --resume || return 1
+  $S train finetune --out $out --epochs 3 --steps-per-epoch 500 --batch 64 --resume || return 1
+  $S train refiner --out $out --resume || return 1
+  local n r
+  for r in "" "--no-refiner"; do
+    $S eval --weights $out/weights.safetensors --split test $r --json "$out/eval-cmu${r:+-noref}.json" || return 1
+    $S eval --weights $out/weights.safetensors --split test $r --noise --json "$out/eval-cmu-noise${r:+-noref}.json" || return 1
+    if [ -f data/bandai2.sagedata ]; then
+      $S eval --weights $out/weights.safetensors --split test $r --data data/bandai2.sagedata \
+        --split-file data/bandai2-split.toml --json "$out/eval-bandai2${r:+-noref}.json" || return 1
+    fi
+  done
+}
+main "$@"; exit
