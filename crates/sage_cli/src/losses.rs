@@ -64,14 +64,14 @@ fn read(label: &str, path: &std::path::Path, term: &str) -> Result<Curve> {
     })
 }
 
-/// Exponential moving average (0.95) of the loss.
+/// Centred moving average of the loss over 25 steps (fewer at the ends): no lag, so runs can
+/// be compared step for step.
 fn smooth(points: &[(f64, f64)]) -> Vec<f64> {
-    let mut ema = points[0].1;
-    points
-        .iter()
-        .map(|p| {
-            ema = 0.95 * ema + 0.05 * p.1;
-            ema
+    const HALF: usize = 12;
+    (0..points.len())
+        .map(|i| {
+            let w = &points[i.saturating_sub(HALF)..(i + HALF + 1).min(points.len())];
+            w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64
         })
         .collect()
 }
@@ -105,32 +105,47 @@ pub fn run(a: LossesArgs) -> Result<()> {
         .iter()
         .map(|c| c.points.last().map_or(1.0, |p| p.0))
         .fold(1.0, f64::max);
+    // log10 of the loss on a linear axis, labelled with the loss itself: plotters' log axis
+    // draws no labels over a range of less than a decade, which is what two runs of one stage
+    // usually span
+    let (ly0, ly1) = (lo.log10(), hi.max(lo * 1.01).log10());
+    let pad = 0.03 * (ly1 - ly0);
     let root = BitMapBackend::new(&a.out, (900, 520)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(format!("{}: {}", a.title, a.term), ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(36)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0f64..max_step, (lo..hi.max(lo * 1.01)).log_scale())?;
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..max_step, (ly0 - pad)..(ly1 + pad))?;
     chart
         .configure_mesh()
         .x_desc("step")
-        .y_desc(format!("{} (log)", a.term))
-        .y_label_formatter(&|v| format!("{v:.1e}"))
+        .y_desc(format!("{} (log scale)", a.term))
+        .y_label_formatter(&|v| {
+            let x = 10f64.powf(*v);
+            if x >= 0.01 {
+                format!("{x:.3}")
+            } else {
+                format!("{x:.2e}")
+            }
+        })
         .x_label_formatter(&|v| format!("{v:.0}"))
         .label_style(("sans-serif", 13))
+        .light_line_style(WHITE.mix(0.0))
         .draw()?;
+    let log = |v: f64| v.max(lo).log10();
     for (i, c) in curves.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
-        chart.draw_series(LineSeries::new(c.points.clone(), color.mix(0.2)))?;
+        let raw: Vec<(f64, f64)> = c.points.iter().map(|p| (p.0, log(p.1))).collect();
+        chart.draw_series(LineSeries::new(raw, color.mix(0.2)))?;
         let s: Vec<(f64, f64)> = c
             .points
             .iter()
             .zip(smooth(&c.points))
-            .map(|(p, v)| (p.0, v))
+            .map(|(p, v)| (p.0, log(v)))
             .collect();
-        let last = s.last().map_or(0.0, |p| p.1);
+        let last = smooth(&c.points).last().copied().unwrap_or(0.0);
         chart
             .draw_series(LineSeries::new(s, color.stroke_width(2)))?
             .label(format!("{} (last moving average {last:.4})", c.label))
@@ -170,6 +185,7 @@ mod tests {
         let c = read("a", &p, "total").unwrap();
         assert_eq!(c.points.len(), 2);
         assert_eq!(c.points[1], (2.0, 1.0));
+        assert_eq!(smooth(&c.points), vec![1.5, 1.5]);
         assert!(read("a", &p, "nope").is_err());
         let out = dir.path().join("o.png");
         run(LossesArgs {
