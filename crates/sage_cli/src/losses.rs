@@ -64,6 +64,15 @@ fn read(label: &str, path: &std::path::Path, term: &str) -> Result<Curve> {
     })
 }
 
+/// A loss value with three or four significant digits (`0.0123` → `1.23e-2`).
+fn short(x: f64) -> String {
+    if x >= 0.01 {
+        format!("{x:.4}")
+    } else {
+        format!("{x:.3e}")
+    }
+}
+
 /// Centred moving average of the loss over 25 steps (fewer at the ends): no lag, so runs can
 /// be compared step for step.
 fn smooth(points: &[(f64, f64)]) -> Vec<f64> {
@@ -122,14 +131,7 @@ pub fn run(a: LossesArgs) -> Result<()> {
         .configure_mesh()
         .x_desc("step")
         .y_desc(format!("{} (log scale)", a.term))
-        .y_label_formatter(&|v| {
-            let x = 10f64.powf(*v);
-            if x >= 0.01 {
-                format!("{x:.3}")
-            } else {
-                format!("{x:.2e}")
-            }
-        })
+        .y_label_formatter(&|v| short(10f64.powf(*v)))
         .x_label_formatter(&|v| format!("{v:.0}"))
         .label_style(("sans-serif", 13))
         .light_line_style(WHITE.mix(0.0))
@@ -148,7 +150,7 @@ pub fn run(a: LossesArgs) -> Result<()> {
         let last = smooth(&c.points).last().copied().unwrap_or(0.0);
         chart
             .draw_series(LineSeries::new(s, color.stroke_width(2)))?
-            .label(format!("{} (last moving average {last:.4})", c.label))
+            .label(format!("{} (last moving average {})", c.label, short(last)))
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
             });
