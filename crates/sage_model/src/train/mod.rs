@@ -553,12 +553,21 @@ impl Trainer {
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         let json = serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?;
         let run = (self.stage.name(), self.step, self.seed, &self.schedule);
-        write_checkpoint(path, &self.tensors(), &self.opt, ("sage_config", json), run)
+        let config = ("sage_config", json);
+        write_checkpoint(
+            path,
+            &self.tensors(),
+            &self.opt,
+            config,
+            run,
+            self.shards.count,
+        )
     }
 
-    /// Resumes from a checkpoint written by [`Trainer::save_checkpoint`] for the same stage.
+    /// Resumes from a checkpoint written by [`Trainer::save_checkpoint`] for the same stage and
+    /// shard count ([`Trainer::set_shards`] first: another count would continue another run).
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
-        let (t, step) = read_checkpoint(path, self.stage.name(), &self.varmap)?;
+        let (t, step) = read_checkpoint(path, self.stage.name(), &self.varmap, self.shards.count)?;
         self.opt.load_state(&t, step as u64)?;
         self.step = step;
         self.model.prepare()?;
@@ -572,15 +581,16 @@ impl Trainer {
     }
 }
 
-/// Writes weights (`w.<name>`), the optimiser's moments, the model config (`(key, json)`) and
-/// the run's `(stage, step, seed, schedule)` to a checkpoint file (atomically: a temporary file
-/// renamed).
+/// Writes weights (`w.<name>`), the optimiser's moments, the model config (`(key, json)`), the
+/// run's `(stage, step, seed, schedule)` and its shard count to a checkpoint file (atomically: a
+/// temporary file renamed).
 fn write_checkpoint(
     path: &Path,
     weights: &HashMap<String, Tensor>,
     opt: &AdamW,
     config: (&str, String),
     (stage, step, seed, schedule): (&str, usize, u64, &StageSchedule),
+    shards: usize,
 ) -> Result<()> {
     let mut t: HashMap<String, Tensor> = weights
         .iter()
@@ -595,6 +605,7 @@ fn write_checkpoint(
         ("step", step.to_string()),
         ("seed", seed.to_string()),
         ("schedule", schedule),
+        ("shards", shards.to_string()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
@@ -606,12 +617,14 @@ fn write_checkpoint(
     std::fs::rename(&tmp, path).map_err(candle_core::Error::wrap)
 }
 
-/// Reads a checkpoint of `stage`: sets every variable of `varmap` from it and returns all its
-/// tensors (for the optimiser state) and the step.
+/// Reads a checkpoint of `stage` written with `shards` shards (checkpoints from before shards
+/// existed count as one): sets every variable of `varmap` from it and returns all its tensors
+/// (for the optimiser state) and the step.
 fn read_checkpoint(
     path: &Path,
     stage: &str,
     varmap: &VarMap,
+    shards: usize,
 ) -> Result<(HashMap<String, Tensor>, usize)> {
     let bytes = std::fs::read(path).map_err(candle_core::Error::wrap)?;
     let (_, meta) =
@@ -628,6 +641,14 @@ fn read_checkpoint(
         .get("step")
         .and_then(|s| s.parse().ok())
         .ok_or_else(|| candle_core::Error::msg("checkpoint has no step"))?;
+    let written: usize = m.get("shards").and_then(|s| s.parse().ok()).unwrap_or(1);
+    if written != shards {
+        candle_core::bail!(
+            "{}: the run was trained with {written} shard(s) per batch; resume it with --shards \
+             {written} (another count would continue a different run)",
+            path.display()
+        );
+    }
     let t = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
     {
         let data = varmap.data().lock().expect("varmap lock");
@@ -745,18 +766,21 @@ impl RegressionTrainer {
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         let json = serde_json::to_string(&self.model.config).map_err(candle_core::Error::msg)?;
         let run = (REGRESSION_STAGE, self.step, self.seed, &self.schedule);
+        let config = (crate::io::REGRESSION_KEY, json);
         write_checkpoint(
             path,
             &self.tensors(),
             &self.opt,
-            (crate::io::REGRESSION_KEY, json),
+            config,
             run,
+            self.shards.count,
         )
     }
 
-    /// Resumes from a checkpoint written by [`RegressionTrainer::save_checkpoint`].
+    /// Resumes from a checkpoint written by [`RegressionTrainer::save_checkpoint`] with the same
+    /// shard count.
     pub fn load_checkpoint(&mut self, path: &Path) -> Result<()> {
-        let (t, step) = read_checkpoint(path, REGRESSION_STAGE, &self.varmap)?;
+        let (t, step) = read_checkpoint(path, REGRESSION_STAGE, &self.varmap, self.shards.count)?;
         self.opt.load_state(&t, step as u64)?;
         self.step = step;
         Ok(())
