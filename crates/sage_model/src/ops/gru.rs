@@ -19,8 +19,10 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tenso
 /// `wb (3H, H + 1)`, `Wₕₕ` with `bₕₕ` as its last column → hidden states `(B, N, H)`.
 struct GruSeq;
 
-/// The forward recurrence of one sequence; with `keep`, every step's `h_prev`, gates and
-/// `Wₕₕh + bₕₕ` (for the backward pass).
+/// What the backward pass needs of the forward recurrence of one sequence: every step's
+/// `h_prev`, gates and the `n` part of `Wₕₕh + bₕₕ`. (The forward pass discards it; the
+/// backward pass runs the recurrence again rather than keep it between the two, which a custom
+/// op cannot: its output is the hidden states only.)
 struct Trace {
     /// Per step: `h_prev (H)`.
     h_prev: Vec<f32>,
@@ -145,12 +147,12 @@ impl CustomOp3 for GruSeqGrad {
             let gi_i = &gi[i * n * g3..(i + 1) * n * g3];
             let tr = recur(gi_i, wb, h_dim, &mut hs);
             let mut carry = vec![0.0f32; h_dim];
+            let mut dh_prev = vec![0.0f32; h_dim];
             for t in (0..n).rev() {
                 let gates = &tr.gates[t * g3..(t + 1) * g3];
                 let h_prev = &tr.h_prev[t * h_dim..(t + 1) * h_dim];
                 let ghn = &tr.ghn[t * h_dim..(t + 1) * h_dim];
                 let dgi_t = &mut dgi[(i * n + t) * g3..(i * n + t + 1) * g3];
-                let mut dh_prev = vec![0.0f32; h_dim];
                 for k in 0..h_dim {
                     let dh = dh_out[(i * n + t) * h_dim + k] + carry[k];
                     let (r, z, nn) = (gates[k], gates[h_dim + k], gates[2 * h_dim + k]);
@@ -178,7 +180,7 @@ impl CustomOp3 for GruSeqGrad {
                         *d += g * w;
                     }
                 }
-                carry = dh_prev;
+                std::mem::swap(&mut carry, &mut dh_prev);
             }
         }
         dgi.extend(dwb);
@@ -268,18 +270,7 @@ mod tests {
         )
         .unwrap();
         let ours = gru_sequence(&gi, w_hh.as_tensor(), b_hh.as_tensor()).unwrap();
-        let diff = |a: &Tensor, b: &Tensor| {
-            (a - b)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
+        let diff = crate::ops::tests::max_diff;
         assert!(
             diff(&ours, &reference) < 1e-5,
             "forward differs by {}",

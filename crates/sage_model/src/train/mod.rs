@@ -169,6 +169,9 @@ pub fn is_stack_linear(name: &str) -> bool {
     in_stack && !norm && (name.ends_with(".weight") || name.ends_with(".bias"))
 }
 
+/// One shard's weight (its share of the batch) and gradients.
+type ShardGrads = (f64, candle_core::backprop::GradStore);
+
 /// The seed of shard `k` of a step (shard 0 keeps the step's seed, so one shard is the
 /// unsharded step exactly).
 fn shard_seed(seed: u64, k: usize) -> u64 {
@@ -417,9 +420,7 @@ impl Trainer {
             return Ok((terms, missing));
         }
         let (loss, terms, codes) = self.sharded_losses(sampler, seed)?;
-        let grads: Vec<(f64, candle_core::backprop::GradStore)> =
-            loss.into_iter().map(|(w, g, _)| (w, g)).collect();
-        let missing = self.opt.step_with(&grads)?;
+        let missing = self.opt.step_with(&loss)?;
         if let Some(codes) = codes {
             self.cvq_update(&codes)?;
         }
@@ -466,18 +467,13 @@ impl Trainer {
         stages::refiner_loss(&pred, &tgt)
     }
 
-    /// The loss terms (weighted by shard size), the CVQ codes of all shards, and per shard its
-    /// weight, gradients and size, of one step's batch ([`Shards`]).
-    #[allow(clippy::type_complexity)]
+    /// Per shard its weight (share of the batch) and gradients, the loss terms (weighted by
+    /// shard size) and the CVQ codes of all shards, of one step's batch ([`Shards`]).
     fn sharded_losses(
         &self,
         sampler: &WindowSampler,
         seed: u64,
-    ) -> Result<(
-        Vec<(f64, candle_core::backprop::GradStore, usize)>,
-        Terms,
-        Option<stages::VqCodes>,
-    )> {
+    ) -> Result<(Vec<ShardGrads>, Terms, Option<stages::VqCodes>)> {
         let sizes = shard_sizes(self.schedule.batch, self.shards.count);
         let (model, stage, engine) = (&self.model, self.stage, self.engine.as_ref());
         let run = |k: usize| -> Result<(
@@ -503,7 +499,7 @@ impl Trainer {
                 idx.push(c.indices);
             }
             shard_terms.push((w, t));
-            shards.push((w, grads, sizes[k]));
+            shards.push((w, grads));
         }
         let terms = weighted_terms(&shard_terms);
         let codes = if feats.is_empty() {
