@@ -6,6 +6,7 @@ d = sys.argv[1] if len(sys.argv) > 1 else "docs/solve/locomotion"
 rows = [
     ("raw (placed by the ground-truth head)", "raw"),
     ("solved, before (no locomotion state)", "before"),
+    ("solved, no lean (`max_lean=0`: the default before)", "nolean"),
     ("**solved** (`SolveSettings::default()`)", "solved"),
     ("solved before, plugin default (`game()`, no locomotion state)", "before-game"),
     ("**solved, plugin default** (`game()`: + grounding)", "game"),

@@ -112,6 +112,12 @@ pub struct LocomotionSettingsReflect {
     pub airborne: f32,
     /// See [`LocomotionSettings::support_margin`].
     pub support_margin: f32,
+    /// See [`LocomotionSettings::max_lean`].
+    pub max_lean: f32,
+    /// See [`LocomotionSettings::lean_margin`].
+    pub lean_margin: f32,
+    /// See [`LocomotionSettings::lean_speed`].
+    pub lean_speed: f32,
     /// See [`LocomotionSettings::turn_step`].
     pub turn_step: f32,
     /// See [`LocomotionSettings::max_stance`].

@@ -10,7 +10,7 @@ use sage_motion::metrics::{
     EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_locomotion_table,
     format_solve_table, format_table, mean_over_sequences,
 };
-use sage_solve::{FootClearance, SolveSettings, solve_model_frame_sequence};
+use sage_solve::{FootClearance, SolveSettings, SolveTrace, solve_model_frame_sequence_traced};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -82,6 +82,11 @@ pub struct EvalArgs {
     /// the full-rate run gives that frame, so the difference is the rate alone.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=8))]
     pub model_every: u32,
+    /// With `--solve`: where the locomotion metrics come from, by the solve's state and what
+    /// each foot did (foot skate and phantom steps on the ground truth's standing frames, foot
+    /// skate on its walking frames), pooled over the clips' frames.
+    #[arg(long, requires = "solve")]
+    pub breakdown: bool,
     /// Write the per-sequence and mean metrics here as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -130,6 +135,8 @@ pub struct ClipRun {
     pub gt: Vec<[glam::Vec3; sage_body::NUM_JOINTS]>,
     /// The clip's floor height.
     pub floor: f32,
+    /// Each solved pose's locomotion state and foot plans (with `solve`).
+    pub trace: Option<Vec<SolveTrace>>,
 }
 
 /// Runs one clip (see [`ClipRun`]).
@@ -165,8 +172,9 @@ pub fn run_clip(
         .collect();
     let floor = clip_floor(&gt, spec.percentile);
     let mut root = None;
+    let mut trace = None;
     if let Some(settings) = solve {
-        let solved = solve_model_frame_sequence(
+        let solved = solve_model_frame_sequence_traced(
             &s,
             &pred,
             &trackers,
@@ -180,6 +188,7 @@ pub fn run_clip(
         );
         pred = solved.iter().map(|p| p.0).collect();
         root = Some(solved.iter().map(|p| p.1).collect::<Vec<_>>());
+        trace = Some(solved.iter().map(|p| p.2).collect::<Vec<_>>());
     }
     Ok(ClipRun {
         pred,
@@ -187,6 +196,7 @@ pub fn run_clip(
         wrists,
         gt,
         floor,
+        trace,
     })
 }
 
@@ -201,6 +211,21 @@ pub fn evaluate(
     seed: u64,
     solve: Option<&SolveSettings>,
     every: usize,
+) -> Result<(Vec<(String, Metrics)>, Metrics)> {
+    evaluate_with_breakdown(model, clips, noise, refiner, seed, solve, every, None)
+}
+
+/// [`evaluate`], adding each solved clip to `breakdown`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_with_breakdown(
+    model: &EvalModel,
+    clips: &[&sage_motion::Clip],
+    noise: bool,
+    refiner: bool,
+    seed: u64,
+    solve: Option<&SolveSettings>,
+    every: usize,
+    mut breakdown: Option<&mut crate::breakdown::Breakdown>,
 ) -> Result<(Vec<(String, Metrics)>, Metrics)> {
     let s = Skeleton::smpl_mean();
     let spec = FloorSpec::CMU;
@@ -223,6 +248,9 @@ pub fn evaluate(
                 floor_height: Some(r.floor),
             },
         );
+        if let Some(b) = breakdown.as_deref_mut() {
+            b.add(&s, &r, c.fps as f64);
+        }
         per.push((c.name.clone(), m));
     }
     let mean = mean_over_sequences(&per.iter().map(|p| p.1).collect::<Vec<_>>());
@@ -286,6 +314,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 "stand_hold" => l.stand_hold = v,
                 "window" => l.window = v,
                 "support_margin" => l.support_margin = v,
+                "max_lean" => l.max_lean = v,
+                "lean_margin" => l.lean_margin = v,
+                "lean_speed" => l.lean_speed = v,
                 "turn_step" => l.turn_step = v,
                 "max_stance" => l.max_stance = v,
                 "step_time" => l.step_time = v,
@@ -314,7 +345,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("wrote {}", a.sheet_out.display());
         return Ok(());
     }
-    let (per, mean) = evaluate(
+    let mut breakdown = crate::breakdown::Breakdown::default();
+    let (per, mean) = evaluate_with_breakdown(
         &model,
         &refs,
         a.noise,
@@ -322,6 +354,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         a.seed,
         settings.as_ref(),
         a.model_every as usize,
+        a.breakdown.then_some(&mut breakdown),
     )?;
     let label = format!(
         "{} ({}, {} clips{}{}{}{})",
@@ -355,6 +388,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
     println!("{}", format_table(&[(&label, mean)]));
     println!("{}", format_solve_table(&[(&label, mean)]));
     println!("{}", format_locomotion_table(&[(&label, mean)]));
+    if a.breakdown {
+        println!("{}", breakdown.table());
+    }
     if let Some(j) = &a.json {
         std::fs::write(
             j,

@@ -14,6 +14,7 @@ static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod breakdown;
 mod compare;
 mod convert;
 mod data;

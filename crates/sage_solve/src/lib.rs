@@ -290,6 +290,8 @@ pub struct Solver {
     toe_off: [Option<f64>; 2],
     /// Seconds since either of the model's feet was last in contact.
     model_free: f64,
+    /// The planted stance's lean: the horizontal shift of the pelvis applied (Y-up world).
+    lean: Vec3,
 }
 
 /// Descendants of each joint, including itself (for moving a subtree).
@@ -344,6 +346,7 @@ impl Solver {
         }
         self.locomotion.move_origin(rotation, translation);
         self.stance.move_origin(rotation, translation);
+        self.lean = rotation * self.lean;
         self.pelvis_filter = OneEuroVec3::default();
         self.rot_filters.clear();
     }
@@ -361,6 +364,11 @@ impl Solver {
     /// Procedural steps the planted stance has taken in this stream.
     pub fn steps_taken(&self) -> u64 {
         self.stance.steps
+    }
+
+    /// The planted stance: what each foot does while the state is a planted one.
+    pub fn stance(&self) -> &Stance {
+        &self.stance
     }
 
     /// Solves one pose (see the crate docs). Non-finite input comes back unchanged.
@@ -531,14 +539,39 @@ impl Solver {
             };
             let ground_toe = |q: Vec3| ground.height(q.x, q.z) + input.feet.toe;
             let mut stance_targets = None;
-            if planted && let Some(v) = &stance_view {
+            let mut lean_target = Vec3::ZERO;
+            let head_p = p[Joint::Head.index()];
+            if planted && let Some(v) = stance_view.as_mut() {
                 if !self.stance.active() {
                     self.stance
                         .begin(self.last_feet, self.last_contact, v, loco, &ground_toe);
                 }
+                // the lean the feet need; the steps are judged with it
+                lean_target = self.stance.lean(v, head_p, loco);
+                let r = stance::lean_rotation(head_p, v.pelvis, lean_target);
+                v.pelvis = head_p + r * (v.pelvis - head_p);
+                for h in v.hips.iter_mut() {
+                    h.0 = head_p + r * (h.0 - head_p);
+                }
                 stance_targets = Some(self.stance.update(dt, v, loco, &ground_toe));
             } else if self.stance.active() {
                 self.stance.end(loco.step_height * scale);
+            }
+            // the lean shown follows what is needed at `lean_speed` (and eases out off a stance)
+            let step = loco.lean_speed.max(0.0) * scale * dt;
+            let d = lean_target - self.lean;
+            self.lean = if d.length() <= step {
+                lean_target
+            } else {
+                self.lean + d * (step / d.length())
+            };
+            if self.lean.length_squared() > 1e-12 {
+                let r = stance::lean_rotation(head_p, p[0], self.lean);
+                for j in 0..NUM_JOINTS {
+                    p[j] = head_p + r * (p[j] - head_p);
+                    g[j] = (r * g[j]).normalize();
+                }
+                pelvis = p[0];
             }
             let fw = s.foot_weight.clamp(0.0, 1.0);
             for (side, leg) in LEGS.iter().enumerate() {
@@ -774,6 +807,57 @@ pub fn solve_model_frame_sequence(
     fps: f32,
     settings: &SolveSettings,
 ) -> Vec<([Quat; NUM_JOINTS], Vec3)> {
+    solve_model_frame_sequence_traced(skeleton, poses, trackers, floor, feet, fps, settings)
+        .into_iter()
+        .map(|(l, p, _)| (l, p))
+        .collect()
+}
+
+/// What a foot did in one solved pose (for breakdowns of the locomotion metrics).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum FootTrace {
+    /// Following the model's contacts (locked while the model's foot is in contact).
+    Model,
+    /// Easing from a planted stance's foot into the model's.
+    Releasing,
+    /// Held where a planted stance put it.
+    Planted,
+    /// A planted stance's procedural step, and why it was taken.
+    Stepping(stance::StepReason),
+}
+
+impl FootTrace {
+    /// A short lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Model => "model",
+            Self::Releasing => "releasing",
+            Self::Planted => "planted",
+            Self::Stepping(r) => match r {
+                stance::StepReason::Down => "stepping (down)",
+                stance::StepReason::Support => "stepping (support)",
+                stance::StepReason::Turn => "stepping (turn)",
+                stance::StepReason::Far => "stepping (far)",
+                stance::StepReason::Reach => "stepping (reach)",
+            },
+        }
+    }
+}
+
+/// Per pose of [`solve_model_frame_sequence_traced`]: the locomotion state and what each foot
+/// did.
+pub type SolveTrace = (Locomotion, [FootTrace; 2]);
+
+/// [`solve_model_frame_sequence`], with each pose's [`SolveTrace`].
+pub fn solve_model_frame_sequence_traced(
+    skeleton: &Skeleton,
+    poses: &[[Quat; NUM_JOINTS]],
+    trackers: &[ModelFrameTrackers],
+    floor: f32,
+    feet: FootClearance,
+    fps: f32,
+    settings: &SolveSettings,
+) -> Vec<([Quat; NUM_JOINTS], Vec3, SolveTrace)> {
     use sage_body::{bevy_to_model_pos, bevy_to_model_rot, model_to_bevy_pos, model_to_bevy_rot};
     let ground = sage_body::ground::FlatGround { height: floor };
     let mut solver = Solver::new();
@@ -803,7 +887,14 @@ pub fn solve_model_frame_sequence(
             let out = solver.solve(&input, &ground, settings);
             let mut l = out.local;
             l[0] = bevy_to_model_rot(l[0]);
-            (l, bevy_to_model_pos(out.pelvis))
+            let st = solver.stance();
+            let trace = [0, 1].map(|k| match st.feet[k] {
+                stance::FootPlan::Planted { .. } => FootTrace::Planted,
+                stance::FootPlan::Stepping { reason, .. } => FootTrace::Stepping(reason),
+                stance::FootPlan::Free if st.release[k].is_some() => FootTrace::Releasing,
+                stance::FootPlan::Free => FootTrace::Model,
+            });
+            (l, bevy_to_model_pos(out.pelvis), (out.locomotion, trace))
         })
         .collect()
 }

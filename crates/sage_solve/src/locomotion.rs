@@ -115,6 +115,14 @@ pub struct LocomotionSettings {
     pub turn_step: f32,
     /// …or when a foot is this far (horizontally) from where the body would put it.
     pub max_stance: f32,
+    /// The most a planted stance shifts the pelvis (turning the body about the head, a lean)
+    /// to keep it over the feet and the feet in the legs' reach, before it steps (metres; 0:
+    /// no lean, the stance steps at once).
+    pub max_lean: f32,
+    /// The lean brings the pelvis within this distance of the feet's support polygon.
+    pub lean_margin: f32,
+    /// How fast the lean follows what is needed (m/s).
+    pub lean_speed: f32,
     /// Seconds of a procedural step (lift-off to landing).
     pub step_time: f32,
     /// Height of a procedural step's arc (metres).
@@ -165,6 +173,10 @@ impl LocomotionSettings {
         // planted: the pelvis outside the feet's support polygon p99 0.056 m (Bandai-2: 0.060),
         // plus 4 cm for the model's pelvis (0.06 gave more phantom steps on both test splits)
         support_margin: 0.10,
+        // the lean: back within the planted pelvis's p99 outside the support polygon
+        max_lean: 0.12,
+        lean_margin: 0.06,
+        lean_speed: 0.6,
         // not from the ground truth (its feet turn with the body): chosen on the CMU test
         // split (0.6 → 0.8 rad and 0.3 → 0.4 m: fewer phantom steps, docs/solve.md)
         turn_step: 0.8,

@@ -10,9 +10,43 @@
 //! the one farther from its place; it lands where the model's foot is when that is plausible
 //! (near the procedural placement under the body, facing the body's way), else at the
 //! procedural placement: the rig's rest stance under the pelvis, turned to the body's yaw.
+//!
+//! Before it steps, a stance **leans** ([`LocomotionSettings::max_lean`]): the model's pelvis,
+//! placed under the tracked head, often drifts off the feet, and the whole body is turned about
+//! the head (which stays on its tracker) by the smallest angle that brings the pelvis back over
+//! the feet and the planted ankles into the legs' reach ([`lean_rotation`]). The step triggers
+//! judge the leaned body, so a step comes only when the largest lean is not enough.
 
 use crate::locomotion::{LocomotionSettings, wrap_angle, yaw_of};
 use glam::{Quat, Vec2, Vec3};
+
+/// Why a procedural step was taken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum StepReason {
+    /// A foot in the air when the stance began comes down.
+    Down,
+    /// The pelvis left the feet's support polygon.
+    Support,
+    /// The body turned away from the feet.
+    Turn,
+    /// A foot is too far from where the body would put it.
+    Far,
+    /// A leg cannot reach its planted foot.
+    Reach,
+}
+
+impl StepReason {
+    /// A short lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Down => "down",
+            Self::Support => "support",
+            Self::Turn => "turn",
+            Self::Far => "far",
+            Self::Reach => "reach",
+        }
+    }
+}
 
 /// What one foot does in a planted stance.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,6 +74,8 @@ pub enum FootPlan {
         t: f32,
         /// The step's duration.
         duration: f32,
+        /// Why it was taken.
+        reason: StepReason,
     },
 }
 
@@ -57,6 +93,7 @@ impl FootPlan {
                 to_rotation,
                 t,
                 duration,
+                ..
             } => {
                 let u = (t / duration.max(1e-3)).clamp(0.0, 1.0);
                 let e = u * u * (3.0 - 2.0 * u);
@@ -89,6 +126,18 @@ impl FootPlan {
             }
         }
     }
+}
+
+/// The rotation about the tracked `head` that moves the `pelvis` by (about) the horizontal
+/// `shift`: the whole body turned about the head, so the head stays on its tracker while the
+/// pelvis moves over the feet (a lean).
+pub fn lean_rotation(head: Vec3, pelvis: Vec3, shift: Vec3) -> Quat {
+    let a = pelvis - head;
+    let b = a + shift;
+    if shift.length_squared() < 1e-12 || a.length_squared() < 1e-8 || b.length_squared() < 1e-8 {
+        return Quat::IDENTITY;
+    }
+    Quat::from_rotation_arc(a.normalize(), b.normalize())
 }
 
 /// Most points [`outside_distance`] looks at (the first finite ones; a stance has four).
@@ -310,6 +359,7 @@ impl Stance {
                         to_rotation,
                         t: 0.0,
                         duration,
+                        reason: StepReason::Down,
                     }
                 }
                 None => {
@@ -415,6 +465,15 @@ impl Stance {
                 };
                 if let Some((from, from_rotation)) = self.feet[side].target(0.0) {
                     let (to, to_rotation) = Self::landing(v, side, s, ground);
+                    let reason = if short[0] || short[1] {
+                        StepReason::Reach
+                    } else if out > s.support_margin * scale {
+                        StepReason::Support
+                    } else if turn > s.turn_step {
+                        StepReason::Turn
+                    } else {
+                        StepReason::Far
+                    };
                     self.feet[side] = FootPlan::Stepping {
                         from,
                         to,
@@ -422,12 +481,80 @@ impl Stance {
                         to_rotation,
                         t: 0.0,
                         duration: s.step_time,
+                        reason,
                     };
                 }
             }
         }
         let h = s.step_height * scale;
         [0, 1].map(|side| self.feet[side].target(h).unwrap_or(v.model_toes[side]))
+    }
+
+    /// The lean that keeps the body over its planted feet: the smallest horizontal shift of
+    /// the pelvis (towards the middle of the feet's support polygon, at most
+    /// [`LocomotionSettings::max_lean`]) that puts it within [`LocomotionSettings::lean_margin`]
+    /// of the polygon and each planted ankle within its leg's reach, the body turned about the
+    /// tracked `head` so the head stays on its tracker ([`lean_rotation`]). Zero when no shift
+    /// is needed; the largest one when no shift is enough (a step follows).
+    pub(crate) fn lean(&self, v: &StanceView, head: Vec3, s: &LocomotionSettings) -> Vec3 {
+        if s.max_lean <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let scale = v.avatar_scale;
+        let mut pts = [Vec2::NAN; 4];
+        let mut ankles = [None; 2];
+        for side in 0..2 {
+            if let Some((toe, rot)) = self.feet[side].target(0.0) {
+                let ankle = toe - rot * v.toe_offsets[side];
+                pts[2 * side] = flat(toe);
+                pts[2 * side + 1] = flat(ankle);
+                ankles[side] = Some(ankle);
+            }
+        }
+        let (mut c, mut n) = (Vec2::ZERO, 0.0);
+        for x in pts.iter().filter(|x| x.is_finite()) {
+            c += *x;
+            n += 1.0;
+        }
+        if n == 0.0 {
+            return Vec3::ZERO;
+        }
+        let to = c / n - flat(v.pelvis);
+        let room = to.length().min(s.max_lean * scale);
+        if room < 1e-4 {
+            return Vec3::ZERO;
+        }
+        let dir = to.normalize();
+        let ok = |a: f32| {
+            let shift = Vec3::new(dir.x * a, 0.0, dir.y * a);
+            let r = lean_rotation(head, v.pelvis, shift);
+            let pelvis = head + r * (v.pelvis - head);
+            if outside_distance(&pts, flat(pelvis)) > s.lean_margin * scale {
+                return false;
+            }
+            (0..2).all(|side| {
+                let (hip, reach) = v.hips[side];
+                ankles[side]
+                    .is_none_or(|a| (head + r * (hip - head)).distance(a) <= reach + 0.01 * scale)
+            })
+        };
+        let a = if ok(0.0) {
+            0.0
+        } else if !ok(room) {
+            room
+        } else {
+            let (mut lo, mut hi) = (0.0f32, room);
+            for _ in 0..16 {
+                let mid = 0.5 * (lo + hi);
+                if ok(mid) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            hi
+        };
+        Vec3::new(dir.x * a, 0.0, dir.y * a)
     }
 
     /// The world moved.
@@ -473,6 +600,7 @@ mod tests {
             to_rotation: Quat::from_rotation_y(1.0),
             t: 0.175,
             duration: 0.35,
+            reason: StepReason::Support,
         };
         let (p, _) = f.target(0.06).unwrap();
         assert!(
@@ -486,6 +614,7 @@ mod tests {
             to_rotation: Quat::from_rotation_y(1.0),
             t: 0.35,
             duration: 0.35,
+            reason: StepReason::Support,
         };
         let (p, q) = end.target(0.06).unwrap();
         assert!(p.distance(Vec3::new(0.3, 0.0, 0.0)) < 1e-5);

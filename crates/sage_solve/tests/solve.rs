@@ -220,3 +220,71 @@ fn collar_assist_extends_the_reach() {
     );
     assert!(off.positions[20].distance(target) > 0.03);
 }
+
+/// A player standing still (the head tracker fixed) whose model bows: the spine bends forward
+/// by up to 0.5 rad and the model's pelvis, placed under the tracked head, swings back off the
+/// feet. Returns the feet's total paths, the steps taken, the head's worst distance from its
+/// tracker and the pelvis's worst distance outside the feet's support.
+fn bow(max_lean: f32) -> ([f32; 2], u64, f32, f32) {
+    let s = Skeleton::smpl_mean();
+    let g = FlatGround { height: 0.0 };
+    let mut settings = SolveSettings::default();
+    settings.locomotion.max_lean = max_lean;
+    let mut solver = Solver::new();
+    let rest = standing();
+    let h = pelvis_height(&s, &rest, 0.0);
+    let head = forward_kinematics(&s, &rest, Vec3::new(0.0, h, 0.0)).positions[Joint::Head.index()];
+    let (mut path, mut last) = ([0.0f32; 2], [None::<Vec3>; 2]);
+    let (mut head_err, mut outside) = (0.0f32, 0.0f32);
+    for frame in 0..240 {
+        let t = frame as f32 / 60.0;
+        let u = (t / 2.0).clamp(0.0, 1.0);
+        let mut local = rest;
+        local[Joint::Spine1.index()] = Quat::from_rotation_x(0.5 * u * u * (3.0 - 2.0 * u));
+        // the model's pelvis under the tracked head
+        let rel = forward_kinematics(&s, &local, Vec3::ZERO).positions[Joint::Head.index()];
+        let mut inp = input(&s, local, head - rel);
+        inp.head = Some(JointTarget {
+            position: head,
+            rotation: Quat::IDENTITY,
+            weight: 1.0,
+        });
+        let out = solver.solve(&inp, &g, &settings);
+        if frame >= 60 {
+            for (k, j) in [10, 11].into_iter().enumerate() {
+                if let Some(l) = last[k] {
+                    path[k] += out.positions[j].distance(l);
+                }
+                last[k] = Some(out.positions[j]);
+            }
+        }
+        head_err = head_err.max(out.positions[Joint::Head.index()].distance(head));
+        let pts: Vec<Vec2> = [7, 8, 10, 11]
+            .map(|j| Vec2::new(out.positions[j].x, out.positions[j].z))
+            .to_vec();
+        let pelvis = Vec2::new(out.pelvis.x, out.pelvis.z);
+        outside = outside.max(sage_solve::stance::outside_distance(&pts, pelvis));
+    }
+    (path, solver.steps_taken(), head_err, outside)
+}
+
+#[test]
+fn a_bow_leans_the_body_over_planted_feet_instead_of_stepping() {
+    // without the lean the pelvis leaves the support and the stance steps
+    let (_, steps, head0, out) = bow(0.0);
+    assert!(
+        steps > 0 && out > 0.1,
+        "no lean: {steps} steps, pelvis {out} m outside"
+    );
+    // with it: no step, the feet still, the pelvis back over the feet; the lean turns the body
+    // about the head, so the head is no farther from its tracker (the legs' pelvis drop,
+    // which both do, moves it)
+    let (path, steps, head, out) = bow(SolveSettings::default().locomotion.max_lean);
+    assert_eq!(steps, 0);
+    assert!(path[0] < 0.005 && path[1] < 0.005, "{path:?}");
+    assert!(out < 0.07, "pelvis {out} m outside the support");
+    assert!(
+        head <= head0 + 1e-3,
+        "the head {head} m off its tracker, {head0} without the lean"
+    );
+}
