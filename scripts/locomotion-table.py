@@ -6,11 +6,12 @@ d = sys.argv[1] if len(sys.argv) > 1 else "docs/solve/locomotion"
 rows = [
     ("raw (placed by the ground-truth head)", "raw"),
     ("solved, before (no locomotion state)", "before"),
-    ("solved, no lean (`max_lean=0`: the default before)", "nolean"),
+    ("solved, no lean (`max_lean=0`)", "nolean"),
     ("**solved** (`SolveSettings::default()`)", "solved"),
     ("solved before, plugin default (`game()`, no locomotion state)", "before-game"),
     ("**solved, plugin default** (`game()`: + grounding)", "game"),
     ("solved, phase-timed walking steps", "phase"),
+    ("solved, walking on the gait phase (`phase_gait`)", "gait"),
 ]
 cols = [("MPJPE", "mpjpe"), ("Lower PE", "lower_pe"), ("Jitter", "jitter"),
         ("skate standing", "foot_skate_standing"), ("GT standing", "gt_foot_skate_standing"),

@@ -21,6 +21,7 @@ main() {
     $S eval --weights $W --split test $n --solve --solve-without locomotion,+grounding --json $out/cmu-before-game$x.json
     $S eval --weights $W --split test $n --solve --solve-without +phase --json $out/cmu-phase$x.json
     $S eval --weights $W --split test $n --solve --solve-locomotion max_lean=0 --json $out/cmu-nolean$x.json
+    $S eval --weights $W --split test $n --solve --solve-without +gait --json $out/cmu-gait$x.json
     if [ -f data/bandai2.sagedata ]; then
       local B="--data data/bandai2.sagedata --split-file data/bandai2-split.toml --json-means-only"
       $S eval --weights $W --split test $n $B --json $out/bandai2-raw$x.json
@@ -30,6 +31,7 @@ main() {
       $S eval --weights $W --split test $n $B --solve --solve-without locomotion,+grounding --json $out/bandai2-before-game$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without +phase --json $out/bandai2-phase$x.json
       $S eval --weights $W --split test $n $B --solve --solve-locomotion max_lean=0 --json $out/bandai2-nolean$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-without +gait --json $out/bandai2-gait$x.json
     fi
   done
 }

@@ -287,6 +287,28 @@ fn walking_on_procedural_steps_alternates() {
     assert!(slide < 0.03, "a planted foot slid {slide} m");
 }
 
+#[test]
+fn walking_on_the_gait_phase_alternates() {
+    // with `phase_gait` on (steps timed by the head's bob and sway): alternating steps, no
+    // planted foot sliding, the body carried along
+    let poses = run(walking, 0.0, 6.5, |a| {
+        let mut s = a.solve;
+        s.locomotion.phase_gait = true;
+        a.with_solve(s)
+    });
+    let (starts, slide) = steps(&poses);
+    let alternating = starts.windows(2).filter(|w| w[0].1 != w[1].1).count() + 1;
+    let moved =
+        poses.last().unwrap().position(Joint::Pelvis).z - poses[0].position(Joint::Pelvis).z;
+    println!(
+        "walking (gait phase): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m",
+        starts.len()
+    );
+    assert!(alternating >= 4, "{starts:?}");
+    assert!(slide < 0.03, "a planted foot slid {slide} m");
+    assert!(moved > 2.5, "the body moved {moved} m");
+}
+
 /// 1.5 s standing, then a 180° turn on the spot over 3 s, then standing.
 fn turning(t: f32) -> Motion {
     let u = ((t - 1.5) / 3.0).clamp(0.0, 1.0);

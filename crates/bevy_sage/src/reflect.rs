@@ -86,6 +86,20 @@ pub struct LocomotionSettingsReflect {
     pub enabled: bool,
     /// See [`LocomotionSettings::phase_steps`].
     pub phase_steps: bool,
+    /// See [`LocomotionSettings::phase_gait`].
+    pub phase_gait: bool,
+    /// See [`LocomotionSettings::footfall_delay`].
+    pub footfall_delay: f32,
+    /// See [`LocomotionSettings::heel_raise`].
+    pub heel_raise: f32,
+    /// See [`LocomotionSettings::gait_heel_raise`].
+    pub gait_heel_raise: f32,
+    /// See [`LocomotionSettings::heel_band`].
+    pub heel_band: f32,
+    /// See [`LocomotionSettings::heel_first`].
+    pub heel_first: bool,
+    /// See [`LocomotionSettings::heel_speed`].
+    pub heel_speed: f32,
     /// See [`LocomotionSettings::plant_cold`].
     pub plant_cold: bool,
     /// See [`LocomotionSettings::pelvis_speed`].

@@ -109,9 +109,11 @@ pub fn solve_settings(without: &[String]) -> Result<SolveSettings> {
             "+grounding" => s.ground_feet = true,
             "locomotion" => s.locomotion.enabled = false,
             "+phase" => s.locomotion.phase_steps = true,
+            "+gait" => s.locomotion.phase_gait = true,
+            "gait" => s.locomotion.phase_gait = false,
             "phase" => s.locomotion.phase_steps = false,
             o => anyhow::bail!(
-                "--solve-without takes hands, collar, head, feet, grounding, +grounding, locomotion, phase or +phase, not `{o}`"
+                "--solve-without takes hands, collar, head, feet, grounding, +grounding, locomotion, phase, +phase, gait or +gait, not `{o}`"
             ),
         }
     }
@@ -325,6 +327,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 "crouch" => l.crouch = v,
                 "toe_off_delay" => l.toe_off_delay = v,
                 "bob_depth" => l.bob_depth = v,
+                "footfall_delay" => l.footfall_delay = v,
+                "heel_raise" => l.heel_raise = v,
+                "gait_heel_raise" => l.gait_heel_raise = v,
+                "heel_band" => l.heel_band = v,
+                "heel_first" => l.heel_first = v != 0.0,
+                "heel_speed" => l.heel_speed = v,
                 "glide_time" => l.glide_time = v,
                 "pelvis_speed" => l.pelvis_speed = v != 0.0,
                 "plant_cold" => l.plant_cold = v != 0.0,

@@ -292,6 +292,10 @@ pub struct Solver {
     model_free: f64,
     /// The planted stance's lean: the horizontal shift of the pelvis applied (Y-up world).
     lean: Vec3,
+    /// Phase-timed gait: each foot's next lift-off and landing (the detector's clock).
+    gait_lift: [Option<(f64, f64)>; 2],
+    /// Each planted foot's heel raise (radians).
+    heel: [f32; 2],
 }
 
 /// Descendants of each joint, including itself (for moving a subtree).
@@ -315,6 +319,12 @@ fn turn_subtree(g: &mut [Quat; NUM_JOINTS], p: &mut [Vec3; NUM_JOINTS], j: usize
         g[k] = (q * g[k]).normalize();
         p[k] = c + q * (p[k] - c);
     }
+}
+
+/// How far leg `side`'s ankle reaches from its hip in `p` (the exact two-bone reach).
+fn leg_reach(p: &[Vec3; NUM_JOINTS], side: usize, soft: f32) -> f32 {
+    let [hip, knee, ankle, _] = LEGS[side].map(|j| j.index());
+    exact_reach(p[knee].distance(p[hip]), p[ankle].distance(p[knee]), soft)
 }
 
 fn finite_pose(local: &[Quat; NUM_JOINTS], pelvis: Vec3) -> bool {
@@ -369,6 +379,61 @@ impl Solver {
     /// The planted stance: what each foot does while the state is a planted one.
     pub fn stance(&self) -> &Stance {
         &self.stance
+    }
+
+    /// The phase-timed gait's events of this pose: a footfall read from the head lands its
+    /// foot and times the other's next step (lift-off `toe_off_delay` after the footfall's
+    /// contact start, landing one step period after it); a step due now starts, to under where
+    /// the body will be half the foot's stance after it lands.
+    fn gait_steps(
+        &mut self,
+        v: &StanceView,
+        loco: &LocomotionSettings,
+        ground: &dyn Fn(Vec3) -> f32,
+    ) {
+        let now = self.locomotion.time();
+        let period = self
+            .locomotion
+            .step_period()
+            .unwrap_or(0.55)
+            .clamp(0.3, 0.9);
+        let swing = (period - loco.toe_off_delay).max(0.5 * loco.step_time) as f64;
+        if self.gait_lift == [None; 2] && self.locomotion.footfall().is_none() {
+            // a walk starts: the foot farther behind the body's travel steps first, the other
+            // a step period later
+            let vel = self.locomotion.velocity();
+            let back = |k: usize| {
+                self.stance.feet[k]
+                    .target(0.0)
+                    .map_or(0.0, |(t, _)| -(t - v.pelvis).dot(vel))
+            };
+            let k = if back(0) >= back(1) { 0 } else { 1 };
+            self.gait_lift[k] = Some((now, now + swing));
+            self.gait_lift[1 - k] = Some((now + period as f64, now + period as f64 + swing));
+        }
+        if let Some(f) = self.locomotion.footfall() {
+            self.stance.land(f.side, ground);
+            let start = f.time - loco.footfall_delay as f64;
+            let (lift, p) = (loco.toe_off_delay as f64, period as f64);
+            // the other foot's next step, and this one's after it (until the next footfall
+            // read retimes both: a footfall the head does not show is not a step missed)
+            self.gait_lift[1 - f.side] = Some((start + lift, start + p));
+            self.gait_lift[f.side] = Some((start + p + lift, start + 2.0 * p));
+        }
+        for k in 0..2 {
+            if let Some((lift, land)) = self.gait_lift[k]
+                && now >= lift
+            {
+                // and the one after, a stride later
+                self.gait_lift[k] = Some((lift + 2.0 * period as f64, land + 2.0 * period as f64));
+                let d = ((land - now) as f32).max(0.5 * loco.step_time);
+                // it lands ahead of the body by half its stance (a step period and the
+                // double support), so the body passes over it mid-stance
+                let stance = period + loco.toe_off_delay;
+                let lead = self.locomotion.velocity() * (d + 0.5 * stance);
+                self.stance.step_to(k, v, lead, d, ground);
+            }
+        }
     }
 
     /// Solves one pose (see the crate docs). Non-finite input comes back unchanged.
@@ -456,17 +521,14 @@ impl Solver {
                     rest_toes: [10, 11].map(|j| Vec3::new(rest[j].x - hd.x, 0.0, rest[j].z - hd.z)),
                     toe_offsets: [10, 11].map(|j| input.skeleton.offsets[j]),
                     hips: [0, 1].map(|k| {
-                        let [hip, knee, ankle, _] = LEGS[k].map(|j| j.index());
-                        let reach = exact_reach(
-                            p[knee].distance(p[hip]),
-                            p[ankle].distance(p[knee]),
-                            s.leg_ik.soft,
-                        );
+                        let hip = LEGS[k][0].index();
+                        let reach = leg_reach(&p, k, s.leg_ik.soft);
                         // the pelvis may drop to keep a planted foot in reach
                         (p[hip], reach + s.max_pelvis_drop * scale)
                     }),
                     avatar_scale: scale,
                     lead: Vec3::ZERO,
+                    gait: false,
                 });
             }
             // a walk whose model feet never plant (they glide): procedural steps, led by the
@@ -474,19 +536,29 @@ impl Solver {
             let glide = locomotion == Locomotion::Walking
                 && loco.glide_time > 0.0
                 && self.model_free > loco.glide_time as f64;
-            if glide && let Some(v) = stance_view.as_mut() {
+            // a walk on procedural steps timed by the head's footfalls
+            let gait = locomotion == Locomotion::Walking && loco.phase_gait;
+            if !gait {
+                self.gait_lift = [None; 2];
+            }
+            if (glide || gait)
+                && let Some(v) = stance_view.as_mut()
+            {
+                v.gait = gait;
                 v.lead = self.locomotion.velocity() * loco.step_time;
                 // on the move a foot steps before the leg needs the pelvis lowered
-                for h in v.hips.iter_mut() {
-                    h.1 -= s.max_pelvis_drop * scale;
+                if !gait {
+                    for h in v.hips.iter_mut() {
+                        h.1 -= s.max_pelvis_drop * scale;
+                    }
                 }
             }
-            let planted = (locomotion.planted() || glide)
+            let planted = (locomotion.planted() || glide || gait)
                 && stance_view.is_some()
                 && (self.locomotion.warm() || loco.plant_cold);
             // phase-timed contacts while walking: a foot's contact starts at its footfall (read
             // from the head) and ends a little after the other foot's
-            let phase_walk = loco.phase_steps && locomotion == Locomotion::Walking;
+            let phase_walk = loco.phase_steps && !gait && locomotion == Locomotion::Walking;
             if phase_walk {
                 let now = self.locomotion.time();
                 if let Some(f) = self.locomotion.footfall() {
@@ -546,8 +618,12 @@ impl Solver {
                     self.stance
                         .begin(self.last_feet, self.last_contact, v, loco, &ground_toe);
                 }
-                // the lean the feet need; the steps are judged with it
-                lean_target = self.stance.lean(v, head_p, loco);
+                if gait {
+                    self.gait_steps(v, loco, &ground_toe);
+                } else {
+                    // the lean the feet need; the steps are judged with it
+                    lean_target = self.stance.lean(v, head_p, loco);
+                }
                 let r = stance::lean_rotation(head_p, v.pelvis, lean_target);
                 v.pelvis = head_p + r * (v.pelvis - head_p);
                 for h in v.hips.iter_mut() {
@@ -604,15 +680,48 @@ impl Solver {
                 ankle_targets[side] = ankle_t;
                 ankle_rots[side] = rot;
             }
+            // a planted foot out of reach rolls onto its toes before the pelvis is lowered
+            // (which would take the head off its tracker). Standing, the raise holds still
+            // until what is needed leaves a band around it (so sway and tracker noise do not
+            // move the ankles; the pelvis drop covers the difference); a walk's follows at once
+            if stance_targets.is_some() {
+                for (side, leg) in LEGS.iter().enumerate() {
+                    let [hip, _, _, toe] = leg.map(|j| j.index());
+                    let reach = leg_reach(&p, side, s.leg_ik.soft) - 1e-4;
+                    let toe_t =
+                        ankle_targets[side] + ankle_rots[side] * input.skeleton.offsets[toe];
+                    let most = if gait {
+                        loco.gait_heel_raise
+                    } else {
+                        loco.heel_raise
+                    };
+                    // standing, only what the pelvis drop cannot do (`heel_first` off)
+                    let from = if gait || loco.heel_first {
+                        p[hip]
+                    } else {
+                        p[hip] - Vec3::Y * (s.max_pelvis_drop * scale)
+                    };
+                    let need =
+                        stance::heel_raise_angle(from, ankle_targets[side], toe_t, reach, most);
+                    let h = &mut self.heel[side];
+                    if gait {
+                        *h = need;
+                    } else if (need - *h).abs() > loco.heel_band {
+                        let want = need - loco.heel_band.copysign(need - *h) * 0.5;
+                        let step = loco.heel_speed * dt;
+                        *h += (want - *h).clamp(-step, step);
+                    }
+                    (ankle_targets[side], ankle_rots[side]) =
+                        stance::turn_heel(p[hip], ankle_targets[side], ankle_rots[side], toe_t, *h);
+                }
+            } else {
+                self.heel = [0.0; 2];
+            }
             // lower the pelvis if a target is out of the leg's exact reach
             let mut drop = 0.0f32;
             for (side, leg) in LEGS.iter().enumerate() {
-                let [hip, knee, ankle, _] = leg.map(|j| j.index());
-                let reach = exact_reach(
-                    p[knee].distance(p[hip]),
-                    p[ankle].distance(p[knee]),
-                    s.leg_ik.soft,
-                ) - 1e-4;
+                let hip = leg[0].index();
+                let reach = leg_reach(&p, side, s.leg_ik.soft) - 1e-4;
                 let v = p[hip] - ankle_targets[side];
                 let horiz2 = v.x * v.x + v.z * v.z;
                 if v.length() > reach {
@@ -839,6 +948,7 @@ impl FootTrace {
                 stance::StepReason::Turn => "stepping (turn)",
                 stance::StepReason::Far => "stepping (far)",
                 stance::StepReason::Reach => "stepping (reach)",
+                stance::StepReason::Gait => "stepping (gait)",
             },
         }
     }

@@ -33,6 +33,8 @@ pub enum StepReason {
     Far,
     /// A leg cannot reach its planted foot.
     Reach,
+    /// A walk's step, timed by the gait phase read from the head.
+    Gait,
 }
 
 impl StepReason {
@@ -44,6 +46,7 @@ impl StepReason {
             Self::Turn => "turn",
             Self::Far => "far",
             Self::Reach => "reach",
+            Self::Gait => "gait",
         }
     }
 }
@@ -140,6 +143,72 @@ pub fn lean_rotation(head: Vec3, pelvis: Vec3, shift: Vec3) -> Quat {
     Quat::from_rotation_arc(a.normalize(), b.normalize())
 }
 
+/// A planted foot's heel raised: the foot turned about its toe joint by the smallest angle (at
+/// most `max` radians) that brings its `ankle` within `reach` of the `hip`, as a walk's
+/// trailing foot rolls onto its toes. Returns the ankle and the foot's (ankle's) rotation.
+pub fn heel_raise(
+    hip: Vec3,
+    ankle: Vec3,
+    rotation: Quat,
+    toe: Vec3,
+    reach: f32,
+    max: f32,
+) -> (Vec3, Quat) {
+    let a = heel_raise_angle(hip, ankle, toe, reach, max);
+    turn_heel(hip, ankle, rotation, toe, a)
+}
+
+/// The angle [`heel_raise`] turns the foot by.
+pub fn heel_raise_angle(hip: Vec3, ankle: Vec3, toe: Vec3, reach: f32, max: f32) -> f32 {
+    if max <= 0.0 || hip.distance(ankle) <= reach {
+        return 0.0;
+    }
+    let Some((axis, angle)) = heel_axis(hip, ankle, toe) else {
+        return 0.0;
+    };
+    let arm = ankle - toe;
+    let fits = |a: f32| (toe + Quat::from_axis_angle(axis, a) * arm).distance(hip) <= reach;
+    let top = angle.min(max);
+    if !fits(top) {
+        return top;
+    }
+    let (mut lo, mut hi) = (0.0f32, top);
+    for _ in 0..16 {
+        let mid = 0.5 * (lo + hi);
+        if fits(mid) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    hi
+}
+
+/// The foot turned about its toe joint by `angle` radians, its ankle towards the `hip`.
+/// Returns the ankle and the foot's (ankle's) rotation.
+pub fn turn_heel(hip: Vec3, ankle: Vec3, rotation: Quat, toe: Vec3, angle: f32) -> (Vec3, Quat) {
+    match heel_axis(hip, ankle, toe) {
+        Some((axis, _)) if angle > 0.0 => {
+            let q = Quat::from_axis_angle(axis, angle);
+            (toe + q * (ankle - toe), (q * rotation).normalize())
+        }
+        _ => (ankle, rotation),
+    }
+}
+
+/// The axis a heel turns about (through the toe, taking the ankle towards the hip) and the
+/// angle that points it at the hip.
+fn heel_axis(hip: Vec3, ankle: Vec3, toe: Vec3) -> Option<(Vec3, f32)> {
+    let arm = ankle - toe;
+    let to_hip = hip - toe;
+    if arm.length_squared() < 1e-10 || to_hip.length_squared() < 1e-10 {
+        return None;
+    }
+    let (axis, angle) =
+        Quat::from_rotation_arc(arm.normalize(), to_hip.normalize()).to_axis_angle();
+    axis.is_finite().then_some((axis, angle))
+}
+
 /// Most points [`outside_distance`] looks at (the first finite ones; a stance has four).
 pub const MAX_SUPPORT_POINTS: usize = 8;
 
@@ -233,6 +302,7 @@ pub(crate) fn flat(v: Vec3) -> Vec2 {
 }
 
 /// What the stance needs of the current pose to plan a step.
+#[derive(Clone, Copy)]
 pub(crate) struct StanceView {
     /// The pelvis's position (the model's, placed by the head tracker): the body's centre of
     /// support.
@@ -253,6 +323,9 @@ pub(crate) struct StanceView {
     /// Where the body will be by the time a step lands, relative to now (horizontal; zero
     /// while standing, the body's velocity × the step time while walking on procedural steps).
     pub lead: Vec3,
+    /// Walking on the gait phase: the steps are timed by the head's footfalls
+    /// ([`Stance::step_to`]); only a foot too far or out of reach steps on its own.
+    pub gait: bool,
 }
 
 /// The planted stance of both feet.
@@ -445,17 +518,30 @@ impl Stance {
             let mut short = [false; 2];
             for side in 0..2 {
                 if let Some((toe, rot)) = self.feet[side].target(0.0) {
-                    let ankle = toe - rot * v.toe_offsets[side];
                     let (hip, reach) = v.hips[side];
-                    short[side] = hip.distance(ankle) > reach + 0.02 * scale;
+                    let mut ankle = toe - rot * v.toe_offsets[side];
+                    // a planted foot may roll onto its toes
+                    let most = if v.gait {
+                        s.gait_heel_raise
+                    } else {
+                        s.heel_raise
+                    };
+                    ankle = heel_raise(hip, ankle, rot, toe, reach, most).0;
+                    // (and only when a step would help: a foot under the body that the leg
+                    // cannot reach either, because the model's pelvis is too high, stays)
+                    let mut home = Self::home(v, side);
+                    home.y = toe.y;
+                    let at_home = home - Quat::from_rotation_y(v.body_yaw) * v.toe_offsets[side];
+                    short[side] = hip.distance(ankle) > reach + 0.02 * scale
+                        && hip.distance(at_home) <= reach + 0.02 * scale;
                 }
             }
-            if out > s.support_margin * scale
-                || turn > s.turn_step
-                || far > s.max_stance * scale
-                || short[0]
-                || short[1]
-            {
+            // walking on the gait phase, the body leaves the support, turns and moves away from
+            // the feet all the time: only a foot out of reach steps on its own
+            let support = !v.gait && out > s.support_margin * scale;
+            let turned = !v.gait && turn > s.turn_step;
+            let far = !v.gait && far > s.max_stance * scale;
+            if support || turned || far || short[0] || short[1] {
                 let side = if short[0] != short[1] {
                     if short[0] { 0 } else { 1 }
                 } else if err[0] >= err[1] {
@@ -467,9 +553,9 @@ impl Stance {
                     let (to, to_rotation) = Self::landing(v, side, s, ground);
                     let reason = if short[0] || short[1] {
                         StepReason::Reach
-                    } else if out > s.support_margin * scale {
+                    } else if support {
                         StepReason::Support
-                    } else if turn > s.turn_step {
+                    } else if turned {
                         StepReason::Turn
                     } else {
                         StepReason::Far
@@ -488,6 +574,48 @@ impl Stance {
         }
         let h = s.step_height * scale;
         [0, 1].map(|side| self.feet[side].target(h).unwrap_or(v.model_toes[side]))
+    }
+
+    /// Gait: foot `side` has landed (a footfall read from the head). A step still in the air
+    /// is put down where it is.
+    pub(crate) fn land(&mut self, side: usize, ground: &dyn Fn(Vec3) -> f32) {
+        if let FootPlan::Stepping { .. } = self.feet[side]
+            && let Some((mut toe, rotation)) = self.feet[side].target(0.0)
+        {
+            toe.y = ground(toe);
+            self.feet[side] = FootPlan::Planted { toe, rotation };
+            self.steps += 1;
+            self.since_step = 0.0;
+        }
+    }
+
+    /// Gait: foot `side` lifts off now and lands in `duration` seconds under where the body
+    /// will then be plus `lead` (the rig's rest stance turned to the body's yaw). A foot already
+    /// in the air, or not in a stance, is left alone.
+    pub(crate) fn step_to(
+        &mut self,
+        side: usize,
+        v: &StanceView,
+        lead: Vec3,
+        duration: f32,
+        ground: &dyn Fn(Vec3) -> f32,
+    ) {
+        let FootPlan::Planted { toe, rotation } = self.feet[side] else {
+            return;
+        };
+        let mut view = *v;
+        view.lead = Vec3::new(lead.x, 0.0, lead.z);
+        let mut to = Self::home(&view, side);
+        to.y = ground(to);
+        self.feet[side] = FootPlan::Stepping {
+            from: toe,
+            to,
+            from_rotation: rotation,
+            to_rotation: Quat::from_rotation_y(v.body_yaw),
+            t: 0.0,
+            duration: duration.max(0.05),
+            reason: StepReason::Gait,
+        };
     }
 
     /// The lean that keeps the body over its planted feet: the smallest horizontal shift of
@@ -589,6 +717,33 @@ mod tests {
         assert!((outside_distance(&pts[..1], Vec2::new(-0.1, 0.2)) - 0.1).abs() < 1e-6);
         assert!(outside_distance(&[], Vec2::ZERO).is_infinite());
         assert!(outside_distance(&[Vec2::NAN, pts[0], pts[3]], Vec2::ZERO).is_finite());
+    }
+
+    #[test]
+    fn a_raised_heel_turns_the_foot_about_its_toe_into_reach() {
+        // a foot 0.6 m behind a hip 0.85 m up: the flat foot's ankle is out of a 0.95 m reach
+        let hip = Vec3::new(0.0, 0.85, 0.0);
+        let toe = Vec3::new(0.0, 0.0, -0.6);
+        let ankle = toe + Vec3::new(0.0, 0.06, -0.13);
+        let rot = Quat::IDENTITY;
+        assert!(hip.distance(ankle) > 0.95);
+        let (a, q) = heel_raise(hip, ankle, rot, toe, 0.95, 1.3);
+        assert!(
+            (a.distance(toe) - ankle.distance(toe)).abs() < 1e-5,
+            "turned about the toe"
+        );
+        assert!(hip.distance(a) <= 0.95 + 1e-4, "{}", hip.distance(a));
+        assert!(hip.distance(a) > 0.95 - 1e-3, "the smallest turn");
+        assert!(a.y > ankle.y, "the heel goes up");
+        // the rotation turns the toe offset the same way
+        assert!((toe + q * (ankle - toe) - a).length() < 1e-5);
+        // within reach, or no raise allowed: unchanged
+        assert_eq!(heel_raise(hip, ankle, rot, toe, 1.2, 1.3), (ankle, rot));
+        assert_eq!(heel_raise(hip, ankle, rot, toe, 0.95, 0.0), (ankle, rot));
+        // a raise too small to reach: the largest one
+        let (b, _) = heel_raise(hip, ankle, rot, toe, 0.5, 0.2);
+        let turned = (ankle - toe).angle_between(b - toe);
+        assert!((turned - 0.2).abs() < 1e-4, "{turned}");
     }
 
     #[test]
