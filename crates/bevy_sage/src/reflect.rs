@@ -110,6 +110,8 @@ pub struct LocomotionSettingsReflect {
     pub walk_on: f32,
     /// See [`LocomotionSettings::walk_off`].
     pub walk_off: f32,
+    /// See [`LocomotionSettings::walk_head`].
+    pub walk_head: f32,
     /// See [`LocomotionSettings::run_on`].
     pub run_on: f32,
     /// See [`LocomotionSettings::shift_speed`].

@@ -313,6 +313,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             match k {
                 "walk_on" => *l = l.with_walk_on(v),
                 "walk_hold" => l.walk_hold = v,
+                "walk_head" => l.walk_head = v,
                 "stand_hold" => l.stand_hold = v,
                 "window" => l.window = v,
                 "support_margin" => l.support_margin = v,

@@ -115,6 +115,9 @@ pub struct LocomotionSettings {
     pub walk_on: f32,
     /// …and ends below this one.
     pub walk_off: f32,
+    /// A walk also needs the head's own horizontal speed above this fraction of
+    /// [`Self::walk_on`] (0: the body's speed alone).
+    pub walk_head: f32,
     /// Running starts above this speed (and ends below 80 % of it).
     pub run_on: f32,
     /// Standing becomes shifting weight above this head speed.
@@ -189,6 +192,10 @@ impl LocomotionSettings {
         window: 0.8,
         walk_on: 0.35,
         walk_off: 0.25,
+        // walk_on comes from the head's speeds (above): the head must move that fast too (a
+        // bow or a lean moves the model's pelvis under the head; 0.7 and 1.0 measured on both
+        // test splits, docs/solve.md)
+        walk_head: 1.0,
         // Bandai-2 running frames: head speed p5 2.2 m/s (the pelvis category's bound is 2.0)
         run_on: 2.2,
         // planted: head speed p50
@@ -268,6 +275,7 @@ pub struct LocomotionDetector {
     walk_since: Option<f64>,
     still_since: Option<f64>,
     speed: f32,
+    head_speed: f32,
     warm: bool,
     yaw_rate: f32,
     velocity: Vec3,
@@ -419,6 +427,8 @@ impl LocomotionDetector {
             let d = body - first.body;
             self.velocity = Vec3::new(d.x, 0.0, d.z) / span;
             self.speed = self.velocity.length() / scale;
+            let dh = head - first.pos;
+            self.head_speed = dh.x.hypot(dh.z) / span / scale;
             self.yaw_rate = (yaw - first.yaw) / span;
         }
         let height = (head.y - ground) / standing_height.max(1e-3);
@@ -437,7 +447,7 @@ impl LocomotionDetector {
                 Some(*self.still_since.get_or_insert(self.time))
             };
             since.is_none_or(|t| self.time - t < s.stand_hold as f64)
-        } else if self.speed > s.walk_on {
+        } else if self.speed > s.walk_on && self.head_speed > s.walk_on * s.walk_head {
             let since = *self.walk_since.get_or_insert(self.time);
             self.time - since >= s.walk_hold as f64
         } else {
