@@ -102,7 +102,7 @@ impl Breakdown {
             out += &format!(
                 "| {} | {} | {:.1} | {:.2} | {:.1} | {:.2} | {:.1} | {:.2} | {:.1} |\n",
                 l.name(),
-                f.name(),
+                f,
                 100.0 * c.standing.0 / sn,
                 mean(c.standing),
                 100.0 * c.standing.1 / ss,

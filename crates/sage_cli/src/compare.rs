@@ -168,8 +168,26 @@ fn measure(a: &CompareArgs) -> Result<Vec<Row>> {
         crate::weights::note_provenance(&weights);
         let model = EvalModel::load(&weights)?;
         eprintln!("{label}: evaluating {}", weights.display());
-        let (_, clean) = evaluate(&model, &clips, false, refiner, a.seed, settings.as_ref(), 1)?;
-        let (_, noisy) = evaluate(&model, &clips, true, refiner, a.seed, settings.as_ref(), 1)?;
+        let (_, clean) = evaluate(
+            &model,
+            &clips,
+            false,
+            refiner,
+            a.seed,
+            settings.as_ref(),
+            1,
+            None,
+        )?;
+        let (_, noisy) = evaluate(
+            &model,
+            &clips,
+            true,
+            refiner,
+            a.seed,
+            settings.as_ref(),
+            1,
+            None,
+        )?;
         let (latency_ms, latency_of) = latency(&model, a.frames)?;
         rows.push(Row {
             label: label.to_string(),

@@ -10,7 +10,7 @@ use sage_motion::metrics::{
     EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_locomotion_table,
     format_solve_table, format_table, mean_over_sequences,
 };
-use sage_solve::{FootClearance, SolveSettings, SolveTrace, solve_model_frame_sequence_traced};
+use sage_solve::{FootClearance, SolveSettings, SolveTrace, solve_model_frame_sequence};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -176,7 +176,7 @@ pub fn run_clip(
     let mut root = None;
     let mut trace = None;
     if let Some(settings) = solve {
-        let solved = solve_model_frame_sequence_traced(
+        let solved = solve_model_frame_sequence(
             &s,
             &pred,
             &trackers,
@@ -204,22 +204,10 @@ pub fn run_clip(
 
 /// Metrics of every clip of a split, and their mean. With `solve`, the model's poses go through
 /// the solve stage first (placed by the tracked head, as in the plugin); without, they are
-/// placed by the ground-truth head (the paper's protocol).
-pub fn evaluate(
-    model: &EvalModel,
-    clips: &[&sage_motion::Clip],
-    noise: bool,
-    refiner: bool,
-    seed: u64,
-    solve: Option<&SolveSettings>,
-    every: usize,
-) -> Result<(Vec<(String, Metrics)>, Metrics)> {
-    evaluate_with_breakdown(model, clips, noise, refiner, seed, solve, every, None)
-}
-
-/// [`evaluate`], adding each solved clip to `breakdown`.
+/// placed by the ground-truth head (the paper's protocol). Each solved clip is also added to
+/// `breakdown`, if given.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_with_breakdown(
+pub fn evaluate(
     model: &EvalModel,
     clips: &[&sage_motion::Clip],
     noise: bool,
@@ -355,7 +343,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         return Ok(());
     }
     let mut breakdown = crate::breakdown::Breakdown::default();
-    let (per, mean) = evaluate_with_breakdown(
+    let (per, mean) = evaluate(
         &model,
         &refs,
         a.noise,

@@ -901,27 +901,6 @@ impl Solver {
 /// `(position, global rotation)`.
 pub type ModelFrameTrackers = [(Vec3, Quat); 3];
 
-/// The solve of a whole sequence of model poses in the **model frame** (Z up, joint 0's
-/// rotation global in that frame), as `sage eval --solve` runs it: each pose is placed so its
-/// head meets the head tracker, converted to the Y-up frame the solver works in, solved with
-/// the same [`Solver`] the plugin uses, and converted back. `floor` is the floor's model-frame
-/// height; `feet` the skeleton's foot clearances. Returns local rotations and pelvis positions
-/// in the model frame.
-pub fn solve_model_frame_sequence(
-    skeleton: &Skeleton,
-    poses: &[[Quat; NUM_JOINTS]],
-    trackers: &[ModelFrameTrackers],
-    floor: f32,
-    feet: FootClearance,
-    fps: f32,
-    settings: &SolveSettings,
-) -> Vec<([Quat; NUM_JOINTS], Vec3)> {
-    solve_model_frame_sequence_traced(skeleton, poses, trackers, floor, feet, fps, settings)
-        .into_iter()
-        .map(|(l, p, _)| (l, p))
-        .collect()
-}
-
 /// What a foot did in one solved pose (for breakdowns of the locomotion metrics).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum FootTrace {
@@ -935,31 +914,29 @@ pub enum FootTrace {
     Stepping(stance::StepReason),
 }
 
-impl FootTrace {
-    /// A short lower-case name.
-    pub fn name(self) -> &'static str {
+/// A short lower-case name: `model`, `releasing`, `planted`, `stepping (reason)`.
+impl std::fmt::Display for FootTrace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::Model => "model",
-            Self::Releasing => "releasing",
-            Self::Planted => "planted",
-            Self::Stepping(r) => match r {
-                stance::StepReason::Down => "stepping (down)",
-                stance::StepReason::Support => "stepping (support)",
-                stance::StepReason::Turn => "stepping (turn)",
-                stance::StepReason::Far => "stepping (far)",
-                stance::StepReason::Reach => "stepping (reach)",
-                stance::StepReason::Gait => "stepping (gait)",
-            },
+            Self::Model => f.write_str("model"),
+            Self::Releasing => f.write_str("releasing"),
+            Self::Planted => f.write_str("planted"),
+            Self::Stepping(r) => write!(f, "stepping ({})", r.name()),
         }
     }
 }
 
-/// Per pose of [`solve_model_frame_sequence_traced`]: the locomotion state and what each foot
+/// Per pose of [`solve_model_frame_sequence`]: the locomotion state and what each foot
 /// did.
 pub type SolveTrace = (Locomotion, [FootTrace; 2]);
 
-/// [`solve_model_frame_sequence`], with each pose's [`SolveTrace`].
-pub fn solve_model_frame_sequence_traced(
+/// The solve of a whole sequence of model poses in the **model frame** (Z up, joint 0's
+/// rotation global in that frame), as `sage eval --solve` runs it: each pose is placed so its
+/// head meets the head tracker, converted to the Y-up frame the solver works in, solved with
+/// the same [`Solver`] the plugin uses, and converted back. `floor` is the floor's model-frame
+/// height; `feet` the skeleton's foot clearances. Returns local rotations and pelvis positions
+/// in the model frame, and each pose's [`SolveTrace`].
+pub fn solve_model_frame_sequence(
     skeleton: &Skeleton,
     poses: &[[Quat; NUM_JOINTS]],
     trackers: &[ModelFrameTrackers],

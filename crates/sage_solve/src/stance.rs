@@ -168,7 +168,15 @@ pub fn heel_raise_angle(hip: Vec3, ankle: Vec3, toe: Vec3, reach: f32, max: f32)
     };
     let arm = ankle - toe;
     let fits = |a: f32| (toe + Quat::from_axis_angle(axis, a) * arm).distance(hip) <= reach;
-    let top = angle.min(max);
+    smallest_fitting(angle.min(max), fits)
+}
+
+/// The smallest `a` in `[0, top]` for which `fits(a)` holds (bisection to `top`/2¹⁶; `fits`
+/// turns true once and stays true as `a` grows), or `top` if even it does not fit.
+fn smallest_fitting(top: f32, fits: impl Fn(f32) -> bool) -> f32 {
+    if fits(0.0) {
+        return 0.0;
+    }
     if !fits(top) {
         return top;
     }
@@ -666,22 +674,7 @@ impl Stance {
                     .is_none_or(|a| (head + r * (hip - head)).distance(a) <= reach + 0.01 * scale)
             })
         };
-        let a = if ok(0.0) {
-            0.0
-        } else if !ok(room) {
-            room
-        } else {
-            let (mut lo, mut hi) = (0.0f32, room);
-            for _ in 0..16 {
-                let mid = 0.5 * (lo + hi);
-                if ok(mid) {
-                    hi = mid;
-                } else {
-                    lo = mid;
-                }
-            }
-            hi
-        };
+        let a = smallest_fitting(room, ok);
         Vec3::new(dir.x * a, 0.0, dir.y * a)
     }
 
