@@ -118,6 +118,8 @@ pub struct LocomotionSettingsReflect {
     pub shift_speed: f32,
     /// See [`LocomotionSettings::walk_hold`].
     pub walk_hold: f32,
+    /// See [`LocomotionSettings::cold_hold`].
+    pub cold_hold: f32,
     /// See [`LocomotionSettings::stand_hold`].
     pub stand_hold: f32,
     /// See [`LocomotionSettings::turn_rate`].

@@ -10,7 +10,9 @@ use sage_motion::metrics::{
     EvalContext, FloorSpec, Metrics, clip_floor, evaluate_sequence_with, format_locomotion_table,
     format_solve_table, format_table, mean_over_sequences,
 };
-use sage_solve::{FootClearance, SolveSettings, SolveTrace, solve_model_frame_sequence};
+use sage_solve::{
+    FootClearance, LocomotionSettings, SolveSettings, SolveTrace, solve_model_frame_sequence,
+};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -59,8 +61,7 @@ pub struct EvalArgs {
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_contact: Option<Vec<f32>>,
     /// Locomotion settings of the solve, `KEY=VALUE,...` (fields of
-    /// `sage_solve::LocomotionSettings`: walk_on, walk_hold, window, support_margin, turn_step,
-    /// max_stance, step_time, step_height, airborne, crouch, toe_off_delay, bob_depth).
+    /// `sage_solve::LocomotionSettings` by name, e.g. `walk_on=0.4,max_lean=0,plant_cold=false`).
     #[arg(long, value_delimiter = ',', requires = "solve")]
     pub solve_locomotion: Vec<String>,
     /// Draw a contact sheet of this clip (by name) instead of scoring: the solve without the
@@ -291,42 +292,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             s.lock.max_drift = d;
         }
         for kv in &a.solve_locomotion {
-            let (k, v) = kv
-                .split_once('=')
-                .with_context(|| format!("--solve-locomotion takes KEY=VALUE, not `{kv}`"))?;
-            let v: f32 = v
-                .parse()
-                .with_context(|| format!("--solve-locomotion {kv}"))?;
-            let l = &mut s.locomotion;
-            match k {
-                "walk_on" => *l = l.with_walk_on(v),
-                "walk_hold" => l.walk_hold = v,
-                "walk_head" => l.walk_head = v,
-                "stand_hold" => l.stand_hold = v,
-                "window" => l.window = v,
-                "support_margin" => l.support_margin = v,
-                "max_lean" => l.max_lean = v,
-                "lean_margin" => l.lean_margin = v,
-                "lean_speed" => l.lean_speed = v,
-                "turn_step" => l.turn_step = v,
-                "max_stance" => l.max_stance = v,
-                "step_time" => l.step_time = v,
-                "step_height" => l.step_height = v,
-                "airborne" => l.airborne = v,
-                "crouch" => l.crouch = v,
-                "toe_off_delay" => l.toe_off_delay = v,
-                "bob_depth" => l.bob_depth = v,
-                "footfall_delay" => l.footfall_delay = v,
-                "heel_raise" => l.heel_raise = v,
-                "gait_heel_raise" => l.gait_heel_raise = v,
-                "heel_band" => l.heel_band = v,
-                "heel_first" => l.heel_first = v != 0.0,
-                "heel_speed" => l.heel_speed = v,
-                "glide_time" => l.glide_time = v,
-                "pelvis_speed" => l.pelvis_speed = v != 0.0,
-                "plant_cold" => l.plant_cold = v != 0.0,
-                o => anyhow::bail!("--solve-locomotion: no setting `{o}`"),
-            }
+            s.locomotion = set_locomotion(s.locomotion, kv)?;
         }
         if a.solve_filter {
             s.filter = Some(Default::default());
@@ -399,4 +365,52 @@ pub fn run(a: EvalArgs) -> Result<()> {
         )?;
     }
     Ok(())
+}
+
+/// `settings` with one `KEY=VALUE` of `--solve-locomotion` applied: any field of
+/// [`LocomotionSettings`] by its name (booleans as `true`/`false` or 1/0); `walk_on` moves
+/// `walk_off` with it ([`LocomotionSettings::with_walk_on`]).
+fn set_locomotion(settings: LocomotionSettings, kv: &str) -> Result<LocomotionSettings> {
+    let (k, v) = kv
+        .split_once('=')
+        .with_context(|| format!("--solve-locomotion takes KEY=VALUE, not `{kv}`"))?;
+    let mut json = serde_json::to_value(settings)?;
+    let field = json
+        .get_mut(k)
+        .with_context(|| format!("--solve-locomotion: no setting `{k}`"))?;
+    *field = match (&*field, v) {
+        (serde_json::Value::Bool(_), "true" | "1") => true.into(),
+        (serde_json::Value::Bool(_), "false" | "0") => false.into(),
+        (serde_json::Value::Bool(_), _) => anyhow::bail!("--solve-locomotion {kv}: true or false"),
+        _ => v
+            .parse::<f64>()
+            .with_context(|| format!("--solve-locomotion {kv}"))?
+            .into(),
+    };
+    let out: LocomotionSettings = serde_json::from_value(json)?;
+    Ok(if k == "walk_on" {
+        settings.with_walk_on(out.walk_on)
+    } else {
+        out
+    })
+}
+
+#[cfg(test)]
+mod set_locomotion_tests {
+    use super::*;
+
+    #[test]
+    fn any_field_by_name() {
+        let d = LocomotionSettings::CMU;
+        let s = set_locomotion(d, "run_on=1.5").unwrap();
+        assert_eq!(s.run_on, 1.5);
+        assert!(!set_locomotion(d, "plant_cold=false").unwrap().plant_cold);
+        assert!(set_locomotion(d, "heel_first=1").unwrap().heel_first);
+        let w = set_locomotion(d, "walk_on=0.7").unwrap();
+        assert_eq!((w.walk_on, w.walk_off), (0.7, 0.7 * d.walk_off / d.walk_on));
+        assert!(set_locomotion(d, "no_such=1").is_err());
+        assert!(set_locomotion(d, "run_on=fast").is_err());
+        assert!(set_locomotion(d, "plant_cold=2").is_err());
+        assert!(set_locomotion(d, "run_on").is_err());
+    }
 }
