@@ -13,7 +13,13 @@
 //! you that character, seen in first person: its head and neck are on a layer your eyes do not
 //! render (`SageFirstPerson`); the mirror image stays the mannequin.
 //!
-//! Stand upright for the first two seconds: that is the height calibration. On the keyboard, C
+//! `SageXrPlugin` samples the head only once the runtime has located it, stands the avatar in
+//! `LOCAL_FLOOR` (else `STAGE`, else `LOCAL`, whose floor it places from the eye height: set
+//! `SageXrPlugin::local_eye_height` for a seated player) and turns runtime recenters into
+//! `TrackingOriginMoved` (`docs/plugin.md`, "VR").
+//!
+//! Stand upright for the first two seconds after the headset shows the scene: that is the height
+//! calibration. On the keyboard, C
 //! calibrates again (or send `Recalibrate`), R starts / stops recording the trackers to
 //! `recordings/vr-<time>.sagerec` (device poses; replay them with the playback example).
 
@@ -25,19 +31,21 @@ use bevy_mod_openxr::{
     action_binding::{OxrSendActionBindings, OxrSuggestActionBinding},
     action_set_attaching::OxrAttachActionSet,
     action_set_syncing::{OxrActionSetSyncSet, OxrSyncActionSet},
-    add_xr_plugins, openxr_session_running,
+    add_xr_plugins,
+    init::OxrInitPlugin,
+    openxr_session_running,
     resources::OxrInstance,
     session::OxrSession,
 };
 use bevy_mod_xr::camera::XrCamera;
-use bevy_mod_xr::session::{XrSessionCreated, XrTracker, session_available};
-use bevy_mod_xr::spaces::XrSpaceLocationFlags;
+use bevy_mod_xr::session::{XrSessionCreated, session_available};
 use sage_avatar::body::skeleton::MIRROR;
 use sage_avatar::plugin::character::SageFirstPerson;
+use sage_avatar::plugin::xr::{SageXrPlugin, request_local_floor, xr_head_space};
 use sage_avatar::plugin::{
     AvatarEntities, AvatarJoint, BodyPose, HeadHeight, Joint, PoseKind, PoseSource, Recalibrate,
     SageAvatar, SagePlugins, SageSystems, SpawnSageAvatar, StartRecording, StopRecording, Tracker,
-    TrackerRole, TrackerSource, head_from_eyes,
+    TrackerRole,
 };
 
 /// The mirror plane is z = MIRROR_Z, facing the user (who starts at the origin looking along −Z).
@@ -66,12 +74,17 @@ fn main() -> AppExit {
         .as_ref()
         .map(|m| common::prepare_character(&mut app, m, args.map.as_deref()));
     app.insert_resource(Character(character))
-        .add_plugins(add_xr_plugins(DefaultPlugins.set(common::asset_plugin())))
-        .add_plugins(SagePlugins)
+        .add_plugins(
+            add_xr_plugins(DefaultPlugins.set(common::asset_plugin())).set(OxrInitPlugin {
+                exts: request_local_floor(OxrInitPlugin::default().exts),
+                ..default()
+            }),
+        )
+        .add_plugins((SagePlugins, SageXrPlugin::default()))
         .add_systems(Startup, setup)
         .add_systems(Startup, create_actions.run_if(session_available))
         .add_systems(OxrSendActionBindings, suggest_action_bindings)
-        .add_systems(XrSessionCreated, (spawn_hand_trackers, attach_set))
+        .add_systems(XrSessionCreated, (spawn_trackers, attach_set))
         .add_systems(
             PreUpdate,
             sync_actions
@@ -81,12 +94,7 @@ fn main() -> AppExit {
         .add_systems(
             Update,
             (
-                (
-                    head_tracker,
-                    untracked_spaces_stop_sampling,
-                    recalibrate_key,
-                )
-                    .before(SageSystems::Gather),
+                recalibrate_key.before(SageSystems::Gather),
                 mirror_pose.after(SageSystems::Apply),
                 first_person_eyes,
                 common::draw_grid,
@@ -101,10 +109,6 @@ struct Avatars {
     avatar: Entity,
     mirror: AvatarEntities,
 }
-
-/// The head tracker: the mean of the two eye views (child of the XR tracking root).
-#[derive(Component)]
-struct HeadFromEyes;
 
 fn setup(
     mut commands: Commands,
@@ -133,13 +137,6 @@ fn setup(
             ..default()
         })),
         Transform::from_xyz(0.0, 1.2, MIRROR_Z),
-    ));
-    commands.spawn((
-        Name::new("head tracker (XR view)"),
-        Transform::default(),
-        XrTracker,
-        HeadFromEyes,
-        Tracker::new(TrackerRole::Head, avatar).with_kind(PoseKind::Device),
     ));
     commands.insert_resource(Avatars { avatar, mirror });
 }
@@ -174,24 +171,6 @@ fn first_person_eyes(mut commands: Commands, character: Res<Character>, cams: Un
             .insert(bevy::camera::visibility::RenderLayers::from_layers(&[
                 0, layer,
             ]));
-    }
-}
-
-/// The head tracker follows the mean of the eye cameras (both are children of the tracking
-/// root, like the head tracker, so local transforms are enough).
-fn head_tracker(
-    cams: Query<(&XrCamera, &Transform), Without<HeadFromEyes>>,
-    mut head: Query<&mut Transform, With<HeadFromEyes>>,
-) {
-    let mut eyes: Vec<(u32, Transform)> = cams.iter().map(|(c, t)| (c.0, *t)).collect();
-    eyes.sort_by_key(|(i, _)| *i);
-    let view = match eyes.as_slice() {
-        [(_, l), (_, r), ..] => head_from_eyes(l, r),
-        [(_, one)] => *one,
-        [] => return,
-    };
-    for mut t in &mut head {
-        *t = view;
     }
 }
 
@@ -259,13 +238,25 @@ fn sync_actions(
     }
 }
 
-/// The grip spaces become the hand trackers (device poses: the grip → wrist offsets apply).
-fn spawn_hand_trackers(
+/// The view space becomes the head tracker and the grip spaces the hand trackers (device poses:
+/// the view → head and grip → wrist offsets apply). `SageXrPlugin` samples each only while the
+/// runtime locates it (a hand: while it is tracked).
+fn spawn_trackers(
     actions: Option<Res<ControllerActions>>,
     session: Res<OxrSession>,
     avatars: Res<Avatars>,
     mut commands: Commands,
 ) {
+    match xr_head_space(&session) {
+        Ok(space) => {
+            commands.spawn((
+                Name::new("head tracker (XR view space)"),
+                space,
+                Tracker::new(TrackerRole::Head, avatars.avatar).with_kind(PoseKind::Device),
+            ));
+        }
+        Err(e) => error!("could not create the view space for the head: {e}"),
+    }
     let Some(actions) = actions else { return };
     for (role, action) in [
         (TrackerRole::LeftHand, &actions.left),
@@ -281,19 +272,6 @@ fn spawn_hand_trackers(
             }
             Err(e) => error!("could not create the {role:?} grip space: {e}"),
         }
-    }
-}
-
-/// A controller that loses tracking stops feeding samples (instead of repeating a stale pose),
-/// so the plugin reports `TrackingLost` after `SageAvatar::lost_after`.
-fn untracked_spaces_stop_sampling(mut q: Query<(&XrSpaceLocationFlags, &mut Tracker)>) {
-    for (flags, mut t) in &mut q {
-        let tracked = flags.position_tracked && flags.rotation_tracked;
-        t.source = if tracked {
-            TrackerSource::Transform
-        } else {
-            TrackerSource::Samples
-        };
     }
 }
 

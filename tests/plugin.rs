@@ -401,12 +401,7 @@ struct Follow {
 fn follow(time: Res<Time>, mut q: Query<(&Follow, &mut Transform)>) {
     let t = time.elapsed_secs_f64();
     for (f, mut tf) in &mut q {
-        let fr = &f.rec.frames;
-        let i = fr.partition_point(|x| x.time <= t).clamp(1, fr.len() - 1);
-        let (a, b) = (&fr[i - 1], &fr[i]);
-        let u = ((t - a.time) / (b.time - a.time)).clamp(0.0, 1.0) as f32;
-        tf.translation = a.poses[f.k].position.lerp(b.poses[f.k].position, u);
-        tf.rotation = a.poses[f.k].rotation.slerp(b.poses[f.k].rotation, u);
+        (tf.translation, tf.rotation) = common::recording_pose(&f.rec, f.k, t);
     }
 }
 

@@ -135,3 +135,17 @@ pub fn spawn_played_avatar(app: &mut App, clip: &str) -> Entity {
         })
         .unwrap()
 }
+
+/// Pose `k` (0 head, 1 left wrist, 2 right wrist) of a recording at `t` seconds: linear and
+/// spherical interpolation between its frames, held at the ends.
+#[allow(dead_code)] // not every test binary uses it
+pub fn recording_pose(rec: &sage_motion::recording::Recording, k: usize, t: f64) -> (Vec3, Quat) {
+    let fr = &rec.frames;
+    let i = fr.partition_point(|x| x.time <= t).clamp(1, fr.len() - 1);
+    let (a, b) = (&fr[i - 1], &fr[i]);
+    let u = ((t - a.time) / (b.time - a.time)).clamp(0.0, 1.0) as f32;
+    (
+        a.poses[k].position.lerp(b.poses[k].position, u),
+        a.poses[k].rotation.slerp(b.poses[k].rotation, u),
+    )
+}

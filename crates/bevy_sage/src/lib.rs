@@ -77,6 +77,8 @@ mod systems;
 pub mod tracker;
 #[cfg(feature = "asset")]
 pub mod weights;
+#[cfg(feature = "xr")]
+pub mod xr;
 #[cfg(feature = "gizmos")]
 pub use debug::{SageDebugPlugin, SageGizmos};
 
@@ -714,15 +716,20 @@ impl Plugin for SagePlugin {
                     .after(systems::apply),
             ),
         );
+        // (characters need meshes: an app without Bevy's asset and mesh plugins, a headless
+        // server built with these features, skips them)
         #[cfg(feature = "mannequin")]
         app.add_systems(
             s,
-            character::bind_character_joints.before(SageSystems::Gather),
+            character::bind_character_joints
+                .run_if(resource_exists::<Assets<Mesh>>)
+                .before(SageSystems::Gather),
         );
         #[cfg(feature = "render")]
         app.add_systems(
             s,
             character::split_first_person
+                .run_if(resource_exists::<Assets<Mesh>>)
                 .after(character::bind_character_joints)
                 .before(SageSystems::Gather),
         );

@@ -456,7 +456,7 @@ impl LocomotionDetector {
             since.is_none_or(|t| self.time - t < s.stand_hold as f64)
         } else if self.speed > s.walk_on
             && self.head_speed > s.walk_on * s.walk_head
-            && (self.warm || span >= s.cold_hold.min(s.walk_hold))
+            && (self.warm || s.cold_hold >= s.walk_hold || span >= s.cold_hold)
         {
             let hold = if self.warm {
                 s.walk_hold
