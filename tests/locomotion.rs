@@ -10,6 +10,7 @@ use sage_avatar::plugin::prelude::*;
 use sage_avatar::plugin::{SpawnSageAvatar, model_head_height};
 use sage_body::Joint;
 use sage_motion::recording::Recording;
+use sage_solve::LocomotionSettings;
 
 /// The scripted player: a base standing pose (the first frame of the shipped 12_01 recording,
 /// moved to the origin and turned to face +Z) changed by `motion(t)`: a translation of the whole
@@ -259,8 +260,9 @@ fn walking_moves_the_body_and_planted_feet_do_not_slide() {
         .iter()
         .filter(|p| p.locomotion == Locomotion::Walking)
         .count();
+    let alternating = starts.windows(2).filter(|w| w[0].1 != w[1].1).count() + 1;
     println!(
-        "walking (defaults): {} contact starts, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m, {walked} walking steps",
+        "walking (defaults): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m, {walked} walking steps",
         starts.len()
     );
     assert!(slide < 0.03, "a planted foot slid {slide} m");
@@ -287,24 +289,52 @@ fn walking_on_procedural_steps_alternates() {
     assert!(slide < 0.03, "a planted foot slid {slide} m");
 }
 
-#[test]
-fn walking_on_the_gait_phase_alternates() {
-    // with `phase_gait` on (steps timed by the head's bob and sway): alternating steps, no
-    // planted foot sliding, the body carried along
-    let poses = run(walking, 0.0, 6.5, |a| {
-        let mut s = a.solve;
-        s.locomotion.phase_gait = true;
-        a.with_solve(s)
-    });
+/// The scripted walk with the avatar's settings changed by `settings`: contact starts,
+/// alternating ones, the worst slide of a planted foot, how far the pelvis moved (printed as
+/// `what`).
+fn walk_with(
+    what: &str,
+    settings: fn(SageAvatar) -> SageAvatar,
+) -> (Vec<(usize, usize)>, usize, f32, f32) {
+    let poses = run(walking, 0.0, 6.5, settings);
     let (starts, slide) = steps(&poses);
     let alternating = starts.windows(2).filter(|w| w[0].1 != w[1].1).count() + 1;
     let moved =
         poses.last().unwrap().position(Joint::Pelvis).z - poses[0].position(Joint::Pelvis).z;
     println!(
-        "walking (gait phase): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m",
+        "walking ({what}): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m",
         starts.len()
     );
+    (starts, alternating, slide, moved)
+}
+
+#[test]
+fn walking_on_the_gait_phase_alternates() {
+    // with `phase_gait` on (steps timed by the head's bob and sway): alternating steps, no
+    // planted foot sliding, the body carried along
+    let (starts, alternating, slide, moved) = walk_with("gait phase", |a| {
+        let mut s = a.solve;
+        s.locomotion.phase_gait = true;
+        a.with_solve(s)
+    });
     assert!(alternating >= 4, "{starts:?}");
+    assert!(slide < 0.03, "a planted foot slid {slide} m");
+    assert!(moved > 2.5, "the body moved {moved} m");
+}
+
+#[test]
+fn walking_on_the_feet_swing_reports_dragged_feet_as_not_planted() {
+    // with `reach_contacts` on (a walking foot's contact from its swing relative to the pelvis,
+    // not from its height): the model's gliding feet are held through their stance. A foot the
+    // leg cannot keep at its lock is dragged and reported as not planted: on this scripted walk
+    // the model's strides are short, so most stances are dragged (2 contact starts, measured
+    // 2026-12-21); what must hold is that a foot reported planted does not slide
+    let (starts, _, slide, moved) = walk_with("the feet's swing", |a| {
+        let mut s = a.solve;
+        s.locomotion.reach_contacts = true;
+        a.with_solve(s)
+    });
+    assert!(!starts.is_empty(), "no stance held at all");
     assert!(slide < 0.03, "a planted foot slid {slide} m");
     assert!(moved > 2.5, "the body moved {moved} m");
 }

@@ -88,6 +88,20 @@ pub struct LocomotionSettingsReflect {
     pub phase_steps: bool,
     /// See [`LocomotionSettings::phase_gait`].
     pub phase_gait: bool,
+    /// See [`LocomotionSettings::leg_warp`].
+    pub leg_warp: bool,
+    /// See [`LocomotionSettings::reach_contacts`].
+    pub reach_contacts: bool,
+    /// See [`LocomotionSettings::walk_pelvis_drop`].
+    pub walk_pelvis_drop: f32,
+    /// See [`LocomotionSettings::reach_prominence`].
+    pub reach_prominence: f32,
+    /// See [`LocomotionSettings::walk_ease_out`].
+    pub walk_ease_out: f32,
+    /// See [`LocomotionSettings::warp_max_delay`].
+    pub warp_max_delay: f32,
+    /// See [`LocomotionSettings::warp_rate`].
+    pub warp_rate: f32,
     /// See [`LocomotionSettings::footfall_delay`].
     pub footfall_delay: f32,
     /// See [`LocomotionSettings::heel_raise`].

@@ -66,6 +66,7 @@
 
 pub mod locomotion;
 pub mod stance;
+pub mod warp;
 
 pub use locomotion::{Footfall, Locomotion, LocomotionDetector, LocomotionSettings};
 use stance::{Stance, StanceView};
@@ -296,6 +297,8 @@ pub struct Solver {
     gait_lift: [Option<(f64, f64)>; 2],
     /// Each planted foot's heel raise (radians).
     heel: [f32; 2],
+    /// The time warp of the model's legs while walking, and their stance from their swing.
+    warp: warp::LegWarp,
 }
 
 /// Descendants of each joint, including itself (for moving a subtree).
@@ -443,6 +446,34 @@ impl Solver {
         ground: &dyn Ground,
         s: &SolveSettings,
     ) -> SolvedPose {
+        // walking in phase: the model's legs shown later (and mirrored) so that its footfalls
+        // land when the head says the player's do
+        let warped;
+        let input = if s.locomotion.enabled
+            && (s.locomotion.leg_warp || s.locomotion.reach_contacts)
+            && finite_pose(&input.local, input.pelvis)
+        {
+            let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
+            let toes = [fk.positions[10], fk.positions[11]];
+            let dt = if input.dt.is_finite() && input.dt > 0.0 {
+                input.dt
+            } else {
+                0.0
+            };
+            let local = self.warp.update(
+                &input.local,
+                fk.positions[0],
+                toes,
+                dt,
+                if input.scale > 1e-3 { input.scale } else { 1.0 },
+                &self.locomotion,
+                &s.locomotion,
+            );
+            warped = SolveInput { local, ..*input };
+            &warped
+        } else {
+            input
+        };
         let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
         let mut g = fk.global_rotations;
         let mut p = fk.positions;
@@ -559,6 +590,9 @@ impl Solver {
             // phase-timed contacts while walking: a foot's contact starts at its footfall (read
             // from the head) and ends a little after the other foot's
             let phase_walk = loco.phase_steps && !gait && locomotion == Locomotion::Walking;
+            // contacts from the feet's swing while walking
+            let reach_walk =
+                loco.reach_contacts && !gait && !phase_walk && locomotion == Locomotion::Walking;
             if phase_walk {
                 let now = self.locomotion.time();
                 if let Some(f) = self.locomotion.footfall() {
@@ -574,9 +608,12 @@ impl Solver {
                 }
             }
             let mut lock_params = s.lock;
-            if phase_walk {
+            if phase_walk || reach_walk {
                 // a phase-timed plant may be far from the model's foot: ease, do not let go
                 lock_params.max_drift = lock_params.max_drift.max(0.6);
+            }
+            if reach_walk {
+                lock_params.ease_out = loco.walk_ease_out;
             }
             let mut model_targets = [(Vec3::ZERO, Quat::IDENTITY, Vec3::ZERO); 2];
             let mut model_contact = [false; 2];
@@ -589,6 +626,10 @@ impl Solver {
                 let mut contact = self.contacts[side].update(model_toe, h, dt, scale, &s.contact);
                 if phase_walk {
                     contact = self.phase[side];
+                } else if reach_walk {
+                    contact = self.warp.stance()[side];
+                    self.phase[side] = contact;
+                    self.toe_off[side] = None;
                 } else {
                     self.phase[side] = contact;
                     self.toe_off[side] = None;
@@ -733,7 +774,14 @@ impl Solver {
                     drop = drop.max(need);
                 }
             }
-            let drop = drop.clamp(0.0, s.max_pelvis_drop * scale);
+            // walking on the feet's swing, a stance foot the leg cannot reach is dragged rather
+            // than the whole body lowered
+            let most = if reach_walk {
+                loco.walk_pelvis_drop.min(s.max_pelvis_drop)
+            } else {
+                s.max_pelvis_drop
+            };
+            let drop = drop.clamp(0.0, most * scale);
             if drop > 0.0 {
                 pelvis.y -= drop;
                 for x in p.iter_mut() {
@@ -787,7 +835,7 @@ impl Solver {
             for (side, leg) in LEGS.iter().enumerate() {
                 self.last_feet[side] = Some((p[leg[3].index()], g[leg[2].index()]));
                 // a foot the leg could not take to its planted place is dragged, not planted
-                if stance_targets.is_some()
+                if (stance_targets.is_some() || reach_walk)
                     && p[leg[2].index()].distance(ankle_targets[side]) > 0.01 * scale
                 {
                     contact_out[side] = false;

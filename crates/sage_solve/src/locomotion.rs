@@ -85,6 +85,26 @@ pub struct LocomotionSettings {
     /// lifting a little after the other foot lands ([`Self::toe_off_delay`]) and landing one
     /// step period after it. Instead of the model's steps (and of [`Self::phase_steps`]).
     pub phase_gait: bool,
+    /// While walking, show the model's legs later (and mirrored when that needs less delay) so
+    /// that its footfalls land when the head's say the player's do ([`crate::warp`]).
+    pub leg_warp: bool,
+    /// While walking, a foot is in contact during its stance read from its swing: from its
+    /// farthest ahead of the pelvis to its farthest behind ([`crate::warp::LegWarp::stance`]),
+    /// instead of from its height (the model's walking feet glide low).
+    pub reach_contacts: bool,
+    /// With [`Self::reach_contacts`]: how far (metres at the model's size) a foot must move back
+    /// from its farthest ahead (or forward from its farthest behind) for the extreme to count.
+    pub reach_prominence: f32,
+    /// …and the seconds a stance foot's lock eases out over after its toe-off.
+    pub walk_ease_out: f32,
+
+    /// With [`Self::reach_contacts`], the most the pelvis is lowered to keep a stance foot in
+    /// reach (metres; the solve's `max_pelvis_drop` otherwise).
+    pub walk_pelvis_drop: f32,
+    /// The longest delay the legs are shown at (seconds).
+    pub warp_max_delay: f32,
+    /// How fast the delay changes (seconds per second: the legs play at 1 ± this speed).
+    pub warp_rate: f32,
     /// The most a planted foot's heel is raised (the foot turned about its toe, radians) to
     /// keep it in its leg's reach before the pelvis is lowered: lowering the pelvis takes the
     /// head off its tracker (0: the pelvis only).
@@ -179,6 +199,13 @@ impl LocomotionSettings {
         enabled: true,
         phase_steps: false,
         phase_gait: false,
+        leg_warp: false,
+        reach_contacts: false,
+        walk_pelvis_drop: 0.0,
+        reach_prominence: 0.03,
+        walk_ease_out: 0.15,
+        warp_max_delay: 0.6,
+        warp_rate: 0.3,
         // Bandai-2 walks: the contact start nearest a footfall read from the head is p50 83 ms
         // before it
         footfall_delay: 0.083,
