@@ -10,7 +10,6 @@ use sage_avatar::plugin::prelude::*;
 use sage_avatar::plugin::{SpawnSageAvatar, model_head_height};
 use sage_body::Joint;
 use sage_motion::recording::Recording;
-use sage_solve::LocomotionSettings;
 
 /// The scripted player: a base standing pose (the first frame of the shipped 12_01 recording,
 /// moved to the origin and turned to face +Z) changed by `motion(t)`: a translation of the whole
