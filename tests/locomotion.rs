@@ -338,6 +338,22 @@ fn walking_on_the_feet_swing_reports_dragged_feet_as_not_planted() {
     assert!(moved > 2.5, "the body moved {moved} m");
 }
 
+#[test]
+fn planted_walk_holds_what_it_reports_planted() {
+    // `LocomotionSettings::planted_walk()` (longer strides, stances from the swing): a foot
+    // reported planted does not slide, and the body is carried along (on this scripted walk only 2
+    // stances are held at their lock, measured 2026-12-21; the rest are dragged, reported not
+    // planted)
+    let (starts, _, slide, moved) = walk_with("planted_walk()", |a| {
+        let mut s = a.solve;
+        s.locomotion = sage_avatar::plugin::LocomotionSettings::planted_walk();
+        a.with_solve(s)
+    });
+    assert!(!starts.is_empty(), "no stance held at all");
+    assert!(slide < 0.03, "a planted foot slid {slide} m");
+    assert!(moved > 2.5, "the body moved {moved} m");
+}
+
 /// 1.5 s standing, then a 180° turn on the spot over 3 s, then standing.
 fn turning(t: f32) -> Motion {
     let u = ((t - 1.5) / 3.0).clamp(0.0, 1.0);

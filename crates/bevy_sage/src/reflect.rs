@@ -92,6 +92,10 @@ pub struct LocomotionSettingsReflect {
     pub leg_warp: bool,
     /// See [`LocomotionSettings::reach_contacts`].
     pub reach_contacts: bool,
+    /// See [`LocomotionSettings::stride_warp`].
+    pub stride_warp: bool,
+    /// See [`LocomotionSettings::max_stride_scale`].
+    pub max_stride_scale: f32,
     /// See [`LocomotionSettings::walk_pelvis_drop`].
     pub walk_pelvis_drop: f32,
     /// See [`LocomotionSettings::reach_prominence`].

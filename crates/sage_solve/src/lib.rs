@@ -450,7 +450,7 @@ impl Solver {
         // land when the head says the player's do
         let warped;
         let input = if s.locomotion.enabled
-            && (s.locomotion.leg_warp || s.locomotion.reach_contacts)
+            && (s.locomotion.leg_warp || s.locomotion.reach_contacts || s.locomotion.stride_warp)
             && finite_pose(&input.local, input.pelvis)
         {
             let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
@@ -604,6 +604,17 @@ impl Solver {
                     if self.toe_off[k].is_some_and(|t| now >= t) {
                         self.phase[k] = false;
                         self.toe_off[k] = None;
+                    }
+                }
+            }
+            // longer strides while walking: the model's stance feet move back at the body's speed
+            if loco.enabled && loco.stride_warp && !gait {
+                let v = self.locomotion.velocity();
+                let f = self.warp.stride_scale(v.length(), loco.max_stride_scale);
+                if f > 1.0 {
+                    let travel = v.normalize_or_zero();
+                    for (k, t) in toes.iter_mut().enumerate() {
+                        *t += self.warp.stride_offset(k, *t, p[0], travel, f);
                     }
                 }
             }

@@ -92,6 +92,12 @@ pub struct LocomotionSettings {
     /// farthest ahead of the pelvis to its farthest behind ([`crate::warp::LegWarp::stance`]),
     /// instead of from its height (the model's walking feet glide low).
     pub reach_contacts: bool,
+    /// While walking, lengthen the model's strides: each foot swings farther about the middle
+    /// of its swing, so that a stance foot moves back relative to the pelvis at the body's speed
+    /// (the model's stance feet glide: its strides are shorter than the body's travel).
+    pub stride_warp: bool,
+    /// The most [`Self::stride_warp`] lengthens a stride (times).
+    pub max_stride_scale: f32,
     /// With [`Self::reach_contacts`]: how far (metres at the model's size) a foot must move back
     /// from its farthest ahead (or forward from its farthest behind) for the extreme to count.
     pub reach_prominence: f32,
@@ -201,6 +207,8 @@ impl LocomotionSettings {
         phase_gait: false,
         leg_warp: false,
         reach_contacts: false,
+        stride_warp: false,
+        max_stride_scale: 2.0,
         walk_pelvis_drop: 0.0,
         reach_prominence: 0.03,
         walk_ease_out: 0.15,
@@ -270,6 +278,20 @@ impl LocomotionSettings {
             walk_off: walk_on * self.walk_off / self.walk_on,
             walk_on,
             ..self
+        }
+    }
+
+    /// [`Self::CMU`] with planted walking feet: the model's strides lengthened to the body's
+    /// travel ([`Self::stride_warp`]), each walking foot held through its stance read from its
+    /// swing ([`Self::reach_contacts`]) and eased out over 0.3 s. Bandai-2's walking foot skate
+    /// 87.7 → 39.8 cm/s, CMU's 69.7 → 57.8, for MPJPE +0.04 / +0.33 cm and Jitter +39 / +25 %
+    /// (`docs/solve.md`, "Walking: why the feet slide").
+    pub fn planted_walk() -> Self {
+        Self {
+            stride_warp: true,
+            reach_contacts: true,
+            walk_ease_out: 0.3,
+            ..Self::CMU
         }
     }
 

@@ -12,7 +12,8 @@
 //! Measured (`docs/solve.md`, "Walking: why the feet slide"): the model's footfalls lead the
 //! player's by only ~0.1 s, and the warp makes the walking skate worse. The model's feet glide
 //! through their stance. The same swing signal gives [`LegWarp::stance`], the contacts of
-//! [`crate::LocomotionSettings::reach_contacts`].
+//! [`crate::LocomotionSettings::reach_contacts`], and [`LegWarp::stride_scale`], the longer
+//! strides of [`crate::LocomotionSettings::stride_warp`].
 
 use crate::locomotion::{Locomotion, LocomotionDetector, LocomotionSettings};
 use glam::{Quat, Vec3};
@@ -79,6 +80,13 @@ pub struct LegWarp {
     /// toe heights do not say when they land).
     model_fall: [Option<f64>; 2],
     last_footfall: Option<f64>,
+    /// Each foot's mean reach ahead of the pelvis (the middle of its swing), and its last reach.
+    center: [Option<f32>; 2],
+    last_ahead: [Option<f32>; 2],
+    /// How fast the model's stance feet move back relative to the pelvis (m/s, smoothed).
+    back_speed: Option<f32>,
+    /// How far (0–1) the stride scaling is applied (it eases in and out with the walk).
+    stride_weight: f32,
     delay: f32,
     target: f32,
     mirror: f32,
@@ -98,6 +106,26 @@ impl LegWarp {
     pub fn stance(&self) -> [bool; 2] {
         self.reach
             .map(|r| !r.rising && r.extreme.is_some() && r.started)
+    }
+
+    /// The stride scaling ([`crate::LocomotionSettings::stride_warp`]): how much farther each
+    /// foot swings about the middle of its swing, so that a stance foot moves back relative to
+    /// the pelvis at the body's `speed` (m/s, world) and stays put: 1 (none) up to `most`,
+    /// eased in and out with the walk.
+    pub fn stride_scale(&self, speed: f32, most: f32) -> f32 {
+        let f = match self.back_speed {
+            Some(b) if b > 0.05 => (speed / b).clamp(1.0, most.max(1.0)),
+            _ => 1.0,
+        };
+        1.0 + (f - 1.0) * self.stride_weight
+    }
+
+    /// The offset that scales foot `k`'s swing by `f` (see [`Self::stride_scale`]): along
+    /// `travel`, `f − 1` times the foot's reach ahead of `pelvis` beyond the swing's middle.
+    pub fn stride_offset(&self, k: usize, toe: Vec3, pelvis: Vec3, travel: Vec3, f: f32) -> Vec3 {
+        let ahead = (toe - pelvis).dot(travel);
+        let c = self.center[k].unwrap_or(ahead);
+        travel * ((f - 1.0) * (ahead - c))
     }
 
     /// How far (0–1) the legs are mirrored now.
@@ -126,13 +154,37 @@ impl LegWarp {
             self.history.pop_front();
         }
         let travel = detector.velocity().normalize_or_zero();
+        let walking = detector.state() == Locomotion::Walking;
         for k in 0..2 {
             let ahead = (toes[k] - pelvis).dot(travel);
             if let Some(t) = self.reach[k].update(ahead, self.time, s.reach_prominence * scale) {
                 self.model_fall[k] = Some(t);
             }
+            // the swing's middle (over about a second) and the stance feet's speed back
+            let a = (dt / 1.0).min(1.0);
+            let c = self.center[k].get_or_insert(ahead);
+            *c += a * (ahead - *c);
+            if let Some(last) = self.last_ahead[k]
+                && walking
+                && dt > 0.0
+                && self.stance()[k]
+            {
+                // (the stance as read runs a little past the farthest behind, where the foot
+                // already moves forward: only the frames it moves back count)
+                let v = (last - ahead) / dt;
+                if v > 0.0 {
+                    let b = self.back_speed.get_or_insert(v);
+                    *b += (dt / 0.5).min(1.0) * (v - *b);
+                }
+            }
+            self.last_ahead[k] = Some(ahead);
         }
-        let walking = detector.state() == Locomotion::Walking;
+        let ease = dt / 0.3;
+        self.stride_weight = if walking {
+            (self.stride_weight + ease).min(1.0)
+        } else {
+            (self.stride_weight - ease).max(0.0)
+        };
         if !walking {
             self.target = 0.0;
             self.mirror_target = false;
@@ -299,5 +351,50 @@ mod tests {
         }
         assert!(frames > 150);
         assert_eq!(wrong, 0, "{wrong} of {frames} foot-frames");
+    }
+
+    #[test]
+    fn short_strides_are_scaled_to_the_body_s_travel() {
+        // the body at 1 m/s, the feet swinging only ±0.1 m about the pelvis with a 1 s stride:
+        // in a stance a foot moves back at 2·0.1·2π·(mean |cos|) ≈ 0.4 m/s on average, so the
+        // strides need about 2.5 times their length
+        let s = LocomotionSettings::CMU;
+        let mut d = LocomotionDetector::new();
+        let mut w = LegWarp::default();
+        let dt = 1.0 / 60.0;
+        let local = [Quat::IDENTITY; NUM_JOINTS];
+        assert_eq!(w.stride_scale(1.0, 4.0), 1.0, "nothing measured yet");
+        let mut last = (Vec3::ZERO, [Vec3::ZERO; 2]);
+        for i in 0..300 {
+            let t = i as f32 * dt;
+            let pelvis = Vec3::new(0.0, 0.9, t);
+            d.update(
+                pelvis + Vec3::Y * 0.7,
+                Quat::IDENTITY,
+                pelvis,
+                0.0,
+                1.6,
+                dt,
+                1.0,
+                &s,
+            );
+            let ahead = |phase: f32| 0.1 * (std::f32::consts::TAU * (t - phase)).sin();
+            let toes = [ahead(0.0), ahead(0.5)].map(|a| pelvis + Vec3::new(0.0, -0.85, a));
+            w.update(&local, pelvis, toes, dt, 1.0, &d, &s);
+            last = (pelvis, toes);
+        }
+        let f = w.stride_scale(1.0, 4.0);
+        assert!((2.0..3.2).contains(&f), "scale {f}");
+        assert_eq!(w.stride_scale(1.0, 1.5), 1.5, "capped");
+        // the offset moves a foot along the travel by (f − 1) times its reach beyond the middle
+        let (pelvis, toes) = last;
+        let off = w.stride_offset(0, toes[0], pelvis, Vec3::Z, f);
+        let beyond = (toes[0] - pelvis).z - w.center[0].unwrap();
+        assert!((off - Vec3::Z * ((f - 1.0) * beyond)).length() < 1e-6);
+        assert!(
+            w.center[0].unwrap().abs() < 0.03,
+            "the swing's middle {:?}",
+            w.center
+        );
     }
 }
