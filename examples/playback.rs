@@ -22,9 +22,9 @@ use sage_avatar::body::skeleton::METRIC_LOWER;
 use sage_avatar::body::{NUM_JOINTS, Skeleton, forward_kinematics};
 use sage_avatar::motion::recording::Recording;
 use sage_avatar::plugin::{
-    AvatarEntities, AvatarJoint, AvatarModel, HeadHeight, Joint, ModelSource, PoseEstimated,
-    RecordingPlayer, SageAvatar, SageGizmos, SageMannequin, SagePlugins, SageStats, SageSystems,
-    SpawnSageAvatar, model_head_height, rig_head_height, spawn_playback_trackers,
+    AvatarEntities, AvatarJoint, AvatarModel, HeadHeight, Joint, LocomotionSettings, ModelSource,
+    PoseEstimated, RecordingPlayer, SageAvatar, SageGizmos, SageMannequin, SagePlugins, SageStats,
+    SageSystems, SpawnSageAvatar, model_head_height, rig_head_height, spawn_playback_trackers,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -48,6 +48,10 @@ struct Args {
     /// Start on the bundled `tiny` model (`AvatarModel`) instead of the shared `cpu-64`.
     #[arg(long)]
     tiny: bool,
+    /// Walk on planted feet (`LocomotionSettings::planted_walk()`: longer strides, each stance
+    /// foot held; `docs/solve.md`, "Walking: why the feet slide").
+    #[arg(long)]
+    planted_walk: bool,
 }
 
 /// The clips, the avatar, the ghost, and the live statistics.
@@ -116,6 +120,7 @@ fn main() -> AppExit {
             current,
             show_ghost: !args.no_ghost,
             tiny: args.tiny,
+            planted_walk: args.planted_walk,
         })
         .add_systems(Startup, setup)
         .add_systems(
@@ -142,6 +147,7 @@ struct Startup0 {
     current: usize,
     show_ghost: bool,
     tiny: bool,
+    planted_walk: bool,
 }
 
 fn setup(
@@ -153,9 +159,13 @@ fn setup(
 ) {
     common::spawn_scene(&mut commands, &mut meshes, &mut materials);
     // recordings synthesised from mocap are on the SMPL mean skeleton: no calibration needed
-    let avatar = commands
-        .spawn_sage_avatar(SageAvatar::default().with_head_height(HeadHeight::Model))
-        .root;
+    let mut settings = SageAvatar::default().with_head_height(HeadHeight::Model);
+    if start.planted_walk {
+        let mut solve = settings.solve;
+        solve.locomotion = LocomotionSettings::planted_walk();
+        settings = settings.with_solve(solve);
+    }
+    let avatar = commands.spawn_sage_avatar(settings).root;
     let ghost = commands.spawn_sage_avatar(SageAvatar::default());
     commands.entity(ghost.root).insert((
         SageMannequin {
