@@ -5,28 +5,12 @@
 
 mod common;
 
-use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use common::asset;
+use sage_avatar::plugin::PoseSource;
 use sage_avatar::plugin::prelude::*;
-use sage_avatar::plugin::{PoseSource, SpawnSageAvatar};
 use sage_motion::recording::Recording;
 use std::sync::Arc;
-
-/// A tracker that plays one pose of a recording on the plugin's clock (`Time<Real>`: a 1 s frame
-/// is 1 s of the player's motion, where `Time<Virtual>` would clamp it to 0.25 s).
-#[derive(Component)]
-struct Follow {
-    rec: Arc<Recording>,
-    k: usize,
-}
-
-fn follow(time: Res<Time<Real>>, mut q: Query<(&Follow, &mut Transform)>) {
-    let t = time.elapsed_secs_f64();
-    for (f, mut tf) in &mut q {
-        (tf.translation, tf.rotation) = common::recording_pose(&f.rec, f.k, t);
-    }
-}
 
 /// At `hz` frames per second for 11 s of a recording (salsa): the messages of tracking loss, the
 /// model ticks seen after each frame, and the largest distance of the avatar's hands from their
@@ -35,33 +19,14 @@ fn run(hz: f64) -> (usize, Vec<u64>, f32, Vec<f32>) {
     let rec = Arc::new(Recording::from_path(asset("recordings/60_09.sagerec")).unwrap());
     assert!(rec.frames.last().unwrap().time > 11.9);
     let mut app = common::app(hz);
-    app.add_systems(Update, follow.before(SageSystems::Gather));
-    let (avatar, trackers) = app
-        .world_mut()
-        .run_system_once(move |mut commands: Commands| {
-            let a = commands
-                .spawn_sage_avatar(
-                    SageAvatar::default()
-                        .with_seed(10)
-                        .with_head_height(HeadHeight::Model)
-                        .with_interpolation(false),
-                )
-                .root;
-            let t = TrackerRole::ALL.map(|role| {
-                commands
-                    .spawn((
-                        Transform::default(),
-                        Tracker::new(role, a),
-                        Follow {
-                            rec: rec.clone(),
-                            k: role.index(),
-                        },
-                    ))
-                    .id()
-            });
-            (a, t)
-        })
-        .unwrap();
+    let (avatar, trackers) = common::spawn_followed(
+        &mut app,
+        rec,
+        SageAvatar::default()
+            .with_seed(10)
+            .with_head_height(HeadHeight::Model)
+            .with_interpolation(false),
+    );
     let mut cursor = bevy::ecs::message::MessageCursor::<TrackingLost>::default();
     let mut lost = 0;
     let mut ticks = Vec::new();

@@ -5,7 +5,7 @@ mod common;
 use bevy::ecs::system::RunSystemOnce;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use common::asset;
+use common::{Follow, asset};
 use sage_avatar::plugin::prelude::*;
 use sage_avatar::plugin::{
     AvatarJoint, AvatarRuntime, PoseSource, SageStats, SpawnSageAvatar,
@@ -390,41 +390,8 @@ fn async_inference_gives_the_same_poses_one_frame_later() {
     }
 }
 
-/// Trackers driven by their transforms (not by timestamped samples), moved along a recording at
-/// the frame's time, as a game or XR runtime would.
-#[derive(Component)]
-struct Follow {
-    rec: Arc<Recording>,
-    k: usize,
-}
-
-fn follow(time: Res<Time>, mut q: Query<(&Follow, &mut Transform)>) {
-    let t = time.elapsed_secs_f64();
-    for (f, mut tf) in &mut q {
-        (tf.translation, tf.rotation) = common::recording_pose(&f.rec, f.k, t);
-    }
-}
-
 fn spawn_followed(app: &mut App, rec: Arc<Recording>) -> (Entity, [Entity; 3]) {
-    app.add_systems(Update, follow.before(SageSystems::Gather));
-    app.world_mut()
-        .run_system_once(move |mut commands: Commands| {
-            let a = commands.spawn_sage_avatar(avatar_settings(10)).root;
-            let t = TrackerRole::ALL.map(|role| {
-                commands
-                    .spawn((
-                        Transform::default(),
-                        Tracker::new(role, a),
-                        Follow {
-                            rec: rec.clone(),
-                            k: role.index(),
-                        },
-                    ))
-                    .id()
-            });
-            (a, t)
-        })
-        .unwrap()
+    common::spawn_followed(app, rec, avatar_settings(10))
 }
 
 #[test]

@@ -39,11 +39,6 @@ fn rec() -> Arc<Recording> {
     Arc::new(Recording::from_path(asset("recordings/135_09.sagerec")).unwrap())
 }
 
-/// The recording's pose of `k` at `t` (joint poses, Bevy frame).
-fn joint_at(rec: &Recording, k: usize, t: f64) -> (Vec3, Quat) {
-    common::recording_pose(rec, k, t)
-}
-
 /// The OpenXR view pose whose head joint is `joint` (the inverse of `TrackerOffset::openxr_view`).
 fn view_of(joint: (Vec3, Quat)) -> (Vec3, Quat) {
     let off = TrackerOffset::openxr_view();
@@ -73,7 +68,7 @@ fn runtime(
             raw.0 = openxr::SpaceLocationFlags::EMPTY;
             continue;
         }
-        let joint = joint_at(&rt.rec, p.0.index(), t);
+        let joint = common::recording_pose(&rt.rec, p.0.index(), t);
         let (pos, rot) = if p.0 == TrackerRole::Head {
             view_of(joint)
         } else {
@@ -239,7 +234,7 @@ fn calibration_waits_for_located_views() {
 fn a_local_space_gets_its_floor_from_the_eye_height() {
     let rec = rec();
     // LOCAL: the origin where the head (the view) was at the start: every pose 1.6-odd m lower
-    let start = view_of(joint_at(&rec, 0, 0.0)).0;
+    let start = view_of(common::recording_pose(&rec, 0, 0.0)).0;
     let rt = Runtime {
         rec: rec.clone(),
         views_valid_after: 0.0,
@@ -261,7 +256,7 @@ fn a_local_space_gets_its_floor_from_the_eye_height() {
         if f > 180 && body.source == PoseSource::Estimated {
             lowest_toe = lowest_toe.min(body.positions[10].y.min(body.positions[11].y));
             let t = f as f64 / 60.0;
-            let want = joint_at(&rec, 0, t).0.y;
+            let want = common::recording_pose(&rec, 0, t).0.y;
             head_err = head_err.max((body.positions[15].y - want).abs());
         }
     }

@@ -149,3 +149,55 @@ pub fn recording_pose(rec: &sage_motion::recording::Recording, k: usize, t: f64)
         a.poses[k].rotation.slerp(b.poses[k].rotation, u),
     )
 }
+
+/// A tracker driven by its transform (not by timestamped samples), moved along pose `k` of a
+/// recording at the plugin's clock, `Time<Real>` (as a game or XR runtime would; a long frame is
+/// that much of the player's motion, where `Time<Virtual>` would clamp it to 0.25 s).
+#[allow(dead_code)] // not every test binary uses it
+#[derive(Component)]
+pub struct Follow {
+    /// The recording.
+    pub rec: Arc<sage_motion::recording::Recording>,
+    /// Its pose: 0 head, 1 left wrist, 2 right wrist.
+    pub k: usize,
+}
+
+/// Moves every [`Follow`] tracker to its recording's pose now.
+#[allow(dead_code)] // not every test binary uses it
+pub fn follow(time: Res<Time<Real>>, mut q: Query<(&Follow, &mut Transform)>) {
+    let t = time.elapsed_secs_f64();
+    for (f, mut tf) in &mut q {
+        (tf.translation, tf.rotation) = recording_pose(&f.rec, f.k, t);
+    }
+}
+
+/// An avatar with `settings` and its three trackers following `rec` ([`follow`] added before
+/// the plugin's gathering).
+#[allow(dead_code)] // not every test binary uses it
+pub fn spawn_followed(
+    app: &mut App,
+    rec: Arc<sage_motion::recording::Recording>,
+    settings: sage_avatar::plugin::SageAvatar,
+) -> (Entity, [Entity; 3]) {
+    use bevy::ecs::system::RunSystemOnce;
+    use sage_avatar::plugin::{SageSystems, SpawnSageAvatar, Tracker, TrackerRole};
+    app.add_systems(Update, follow.before(SageSystems::Gather));
+    app.world_mut()
+        .run_system_once(move |mut commands: Commands| {
+            let a = commands.spawn_sage_avatar(settings.clone()).root;
+            let t = TrackerRole::ALL.map(|role| {
+                commands
+                    .spawn((
+                        Transform::default(),
+                        Tracker::new(role, a),
+                        Follow {
+                            rec: rec.clone(),
+                            k: role.index(),
+                        },
+                    ))
+                    .id()
+            });
+            (a, t)
+        })
+        .unwrap()
+}

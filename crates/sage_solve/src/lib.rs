@@ -448,13 +448,12 @@ impl Solver {
     ) -> SolvedPose {
         // walking in phase: the model's legs shown later (and mirrored) so that its footfalls
         // land when the head says the player's do
+        let mut fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
         let warped;
         let input = if s.locomotion.enabled
             && (s.locomotion.leg_warp || s.locomotion.reach_contacts || s.locomotion.stride_warp)
             && finite_pose(&input.local, input.pelvis)
         {
-            let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
-            let toes = [fk.positions[10], fk.positions[11]];
             let dt = if input.dt.is_finite() && input.dt > 0.0 {
                 input.dt
             } else {
@@ -463,18 +462,21 @@ impl Solver {
             let local = self.warp.update(
                 &input.local,
                 fk.positions[0],
-                toes,
+                [fk.positions[10], fk.positions[11]],
                 dt,
                 if input.scale > 1e-3 { input.scale } else { 1.0 },
                 &self.locomotion,
                 &s.locomotion,
             );
             warped = SolveInput { local, ..*input };
+            // only the leg warp changes the pose (the stances and stride scale only read it)
+            if s.locomotion.leg_warp {
+                fk = forward_kinematics(input.skeleton, &warped.local, input.pelvis);
+            }
             &warped
         } else {
             input
         };
-        let fk = forward_kinematics(input.skeleton, &input.local, input.pelvis);
         let mut g = fk.global_rotations;
         let mut p = fk.positions;
         let mut pelvis = input.pelvis;

@@ -147,11 +147,15 @@ impl LegWarp {
         s: &LocomotionSettings,
     ) -> [Quat; NUM_JOINTS] {
         self.time += dt as f64;
-        let legs: Legs = LEG.map(|j| local[j]);
-        self.history.push_back((self.time, legs));
-        let keep = s.warp_max_delay as f64 + 0.2;
-        while self.history.len() > 2 && self.time - self.history[1].0 > keep {
-            self.history.pop_front();
+        if s.leg_warp {
+            // (the poses a delay can show; the stances and stride scale need none)
+            self.history.push_back((self.time, LEG.map(|j| local[j])));
+            let keep = s.warp_max_delay as f64 + 0.2;
+            while self.history.len() > 2 && self.time - self.history[1].0 > keep {
+                self.history.pop_front();
+            }
+        } else {
+            self.history.clear();
         }
         let travel = detector.velocity().normalize_or_zero();
         let walking = detector.state() == Locomotion::Walking;
