@@ -230,11 +230,10 @@ fn report(
             );
             continue;
         }
+        // (a rig without wrist bones has nothing to measure there)
         let at = |j: usize| {
-            globals
-                .get(c.joints[c.rig.map.bones[j].unwrap()])
-                .map(|g| g.translation())
-                .ok()
+            let b = c.rig.map.bones[j]?;
+            globals.get(c.joints[b]).map(|g| g.translation()).ok()
         };
         let mut line = String::new();
         for (role, j) in [

@@ -228,6 +228,10 @@ pub fn prepare_character(
             ""
         }
     );
+    for note in &rig.map.notes {
+        println!("  {note}");
+    }
+    app.add_systems(Update, report_character_failures);
     let model = std::fs::canonicalize(model).unwrap_or_else(|e| fail(&e));
     let (dir, file) = if model
         .extension()
@@ -254,6 +258,22 @@ pub fn prepare_character(
     CharacterArg {
         rig: std::sync::Arc::new(rig),
         scene: format!("character://{file}"),
+    }
+}
+
+/// Prints every [`CharacterLoadFailed`](sage_avatar::plugin::character::CharacterLoadFailed);
+/// in screenshot mode the app exits with code 1 (the picture would have no character in it).
+#[allow(dead_code)]
+pub fn report_character_failures(
+    mut failed: MessageReader<sage_avatar::plugin::character::CharacterLoadFailed>,
+    plan: Option<Res<ScreenshotPlan>>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    for f in failed.read() {
+        eprintln!("error: the character {} failed: {}", f.origin, f.reason);
+        if plan.is_some() {
+            exit.write(AppExit::from_code(1));
+        }
     }
 }
 

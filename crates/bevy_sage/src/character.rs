@@ -53,8 +53,28 @@ pub struct SageCharacter {
     pub joints: Vec<Entity>,
     /// How much an arm or leg may stretch to reach its goal (0.25 = ±25 %).
     pub max_stretch: f32,
-    /// The last problem binding the joints, if any.
+    /// The last problem loading the character or binding its joints, if any (also sent once
+    /// as [`CharacterLoadFailed`]).
     pub error: Option<String>,
+    /// The glTF scene spawned for it, watched for load failures (`None`: bare joints).
+    #[reflect(ignore)]
+    pub scene: Option<CharacterScene>,
+}
+
+/// A character cannot be shown or driven: its file, or a texture in it, failed to load (an
+/// image format the app's Bevy features do not decode, a truncated file), or its scene's joints
+/// are not the bound rig's. Sent once per character, in the first frame the failure is known
+/// (the asset server reports a failed load within a frame of finding it); the avatar keeps
+/// running (its own skeleton, its trackers) and [`SageCharacter::error`] keeps the reason.
+#[derive(Message, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Debug, PartialEq, Clone)]
+pub struct CharacterLoadFailed {
+    /// The avatar entity.
+    pub avatar: Entity,
+    /// The character's file ([`sage_character::CharacterSource::origin`]).
+    pub origin: String,
+    /// Why, for people.
+    pub reason: String,
 }
 
 impl std::fmt::Debug for SageCharacter {
@@ -133,6 +153,8 @@ impl SpawnSageCharacter for Commands<'_, '_> {
         #[cfg(feature = "render")]
         self.entity(root).insert(Visibility::default());
         // the scene's joints are found once it has spawned (`bind_character_joints`)
+        #[allow(clippy::clone_on_copy)] // a handle with `mannequin`, else `Option<Infallible>`
+        let watched = scene.clone();
         let joints = match scene {
             #[cfg(feature = "mannequin")]
             Some(h) => {
@@ -150,6 +172,7 @@ impl SpawnSageCharacter for Commands<'_, '_> {
             joints,
             max_stretch: 0.25,
             error: None,
+            scene: watched,
         });
         CharacterEntities {
             avatar: e.root,
@@ -193,18 +216,75 @@ fn spawn_skeleton(commands: &mut Commands, rig: &CharacterRig, root: Entity) -> 
     out
 }
 
+/// Why a character's scene (or the file it is in, or a texture of it) failed to load, if it did.
+#[cfg(feature = "mannequin")]
+fn load_failure(assets: &AssetServer, h: &CharacterScene) -> Option<String> {
+    use bevy::asset::{LoadState, RecursiveDependencyLoadState};
+    let mut states = vec![(
+        assets.load_state(h),
+        assets.recursive_dependency_load_state(h),
+    )];
+    // the file a labelled scene (`file.glb#Scene0`) is in
+    if let Some(path) = assets.get_path(h)
+        && let Some(id) = assets.get_path_id(path.without_label())
+    {
+        states.push((
+            assets.load_state(id),
+            assets.recursive_dependency_load_state(id),
+        ));
+    }
+    states
+        .into_iter()
+        .find_map(|(own, deps)| match (own, deps) {
+            // the first line: Bevy appends a backtrace when RUST_BACKTRACE is set
+            (LoadState::Failed(e), _) | (_, RecursiveDependencyLoadState::Failed(e)) => {
+                Some(e.to_string().lines().next().unwrap_or_default().to_string())
+            }
+            _ => None,
+        })
+}
+
+/// Records a character's failure, logs it and sends [`CharacterLoadFailed`] (once: a character
+/// with an error is not looked at again).
+#[cfg(feature = "mannequin")]
+fn fail(
+    c: &mut SageCharacter,
+    avatar: Entity,
+    reason: String,
+    failed: &mut MessageWriter<CharacterLoadFailed>,
+) {
+    warn!(
+        "sage: cannot show or drive the character {}: {reason}",
+        c.rig.source.origin
+    );
+    failed.write(CharacterLoadFailed {
+        avatar,
+        origin: c.rig.source.origin.clone(),
+        reason: reason.clone(),
+    });
+    c.error = Some(reason);
+}
+
 /// Once a character's scene has spawned: its joints among the skinned meshes' joints, by name;
 /// skin weights normalised where the file's do not sum to 1.
 #[cfg(feature = "mannequin")]
 pub(crate) fn bind_character_joints(
-    mut avatars: Query<&mut SageCharacter>,
+    mut avatars: Query<(Entity, &mut SageCharacter)>,
     children: Query<&Children>,
     skinned: Query<(&bevy::mesh::skinning::SkinnedMesh, Option<&Mesh3d>)>,
     names: Query<&Name>,
     mut meshes: ResMut<Assets<Mesh>>,
+    assets: Option<Res<AssetServer>>,
+    mut failed: MessageWriter<CharacterLoadFailed>,
 ) {
-    for mut c in &mut avatars {
+    for (avatar, mut c) in &mut avatars {
         if !c.joints.is_empty() || c.error.is_some() {
+            continue;
+        }
+        if let (Some(h), Some(assets)) = (&c.scene, &assets)
+            && let Some(reason) = load_failure(assets, h)
+        {
+            fail(&mut c, avatar, reason, &mut failed);
             continue;
         }
         let mut skin_joints: Vec<Entity> = Vec::new();
@@ -250,8 +330,8 @@ pub(crate) fn bind_character_joints(
                 }
             }
         }
-        if let Some(e) = &c.error {
-            warn!("sage: cannot drive {}: {e}", c.rig.source.origin);
+        if let Some(e) = c.error.take() {
+            fail(&mut c, avatar, e, &mut failed);
             continue;
         }
         if c.rig.weights_need_normalising {

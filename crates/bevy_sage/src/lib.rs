@@ -625,6 +625,7 @@ impl Plugin for SagePlugin {
         .add_message::<CalibrationDone>()
         .add_message::<Recalibrate>()
         .add_message::<ModelLoadFailed>()
+        .add_message::<character::CharacterLoadFailed>()
         .insert_resource(SageSchedule(self.schedule));
         reflect::register_types(app);
         stats::register(app);

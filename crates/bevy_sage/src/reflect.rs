@@ -328,6 +328,7 @@ pub(crate) fn register_types(app: &mut App) {
         .register_type::<CalibrationDone>()
         .register_type::<Recalibrate>()
         .register_type::<ModelLoadFailed>()
+        .register_type::<crate::character::CharacterLoadFailed>()
         .register_type::<LoadFailure>()
         .register_type::<StartRecording>()
         .register_type::<StopRecording>()

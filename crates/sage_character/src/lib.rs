@@ -42,6 +42,7 @@ pub mod bones;
 pub mod export;
 pub mod rig;
 pub mod source;
+pub mod synthetic;
 
 pub use bones::{BoneError, BoneMapFile, HumanoidMap};
 pub use rig::{BindError, CharacterPose, CharacterRig, Facing, PoseTargets, Soles, share_missing};

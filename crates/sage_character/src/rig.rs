@@ -26,8 +26,9 @@
 //! spine bones bend like three.
 //!
 //! **Retarget.** A mapped bone turns with its SMPL joint: `Q = W · G_j · W⁻¹ · Q_ref`. Unmapped
-//! bones between two mapped ones (a fourth spine bone) take a share of both by their place on
-//! the chain; bones co-located with a mapped sibling (three palm bones) turn with it; the other
+//! bones between two mapped ones take a share of both by their place on the chain on the spine
+//! and neck (a fourth spine bone), and turn with the upper one along a limb (an inline twist
+//! bone); bones co-located with a mapped sibling (three palm bones) turn with it; the other
 //! unmapped bones (fingers, an extra wrist bone, twist bones) follow their parent, the fingers
 //! curled into a relaxed hand; joints outside the pelvis's subtree (root, IK pole helpers) stay
 //! at rest, except a detached IK foot mapped as the ankle, which is moved with its leg.
@@ -52,6 +53,126 @@ pub enum Facing {
     NegX,
     /// ±Y or between axes.
     Other,
+}
+
+/// What a mapped bone is aimed at in the reference pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Tip {
+    /// A mapped joint.
+    Joint(usize),
+    /// The centre of the hand's joints.
+    HandCentre,
+    /// A virtual limb joint (bind pose, scene space).
+    Point(Vec3),
+}
+
+/// The limb bone a virtual joint `j` (elbow, wrist, knee, ankle) ends: the nearest mapped
+/// joint above it on its limb.
+fn limb_carrier(b: &[Option<usize>; NUM_JOINTS], j: usize) -> Option<usize> {
+    let limb: &[usize] = match j {
+        18 | 20 => &[16, 18, 20],
+        19 | 21 => &[17, 19, 21],
+        4 | 7 => &[1, 4, 7],
+        5 | 8 => &[2, 5, 8],
+        _ => return None,
+    };
+    let at = limb.iter().position(|&x| x == j)?;
+    limb[..at].iter().rev().find_map(|&x| b[x])
+}
+
+/// Where the limb joints a rig has no bone for would be (bind pose, scene space): along the
+/// limb's last bone, at SMPL's mean fractions of the way from the shoulder to the fingertips
+/// (elbow 38 %, wrist 74 %) or from the hip down to the sole (knee 45 %, ankle 90 %). The far
+/// end is the limb subtree's farthest skinned point (arms) or lowest one (legs); without a mesh,
+/// SMPL's limb length for the character's height, along the bone.
+fn virtual_limb_joints(
+    src: &CharacterSource,
+    b: &[Option<usize>; NUM_JOINTS],
+    bind_pos: &[Vec3],
+    up: Vec3,
+    head_height: f32,
+) -> [Option<Vec3>; NUM_JOINTS] {
+    let mut out = [None; NUM_JOINTS];
+    let n = src.joints.len();
+    // the points (joints, vertices) of k's subtree, without other mapped bones' subtrees
+    let points = |k: usize| {
+        let others: Vec<usize> = b.iter().flatten().copied().filter(|&x| x != k).collect();
+        let inside = |x: usize| {
+            src.descends_from(x, k)
+                && !others
+                    .iter()
+                    .any(|&o| src.descends_from(x, o) && o != k && src.descends_from(o, k))
+        };
+        let mut p: Vec<Vec3> = (0..n).filter(|&x| inside(x)).map(|x| bind_pos[x]).collect();
+        // (an even sample of a dense mesh is enough for its far end)
+        let stride = src.vertices.len().div_ceil(4096).max(1);
+        p.extend(
+            src.vertices
+                .iter()
+                .step_by(stride)
+                .filter(|v| v.joint < n && inside(v.joint))
+                .map(|v| v.position),
+        );
+        p
+    };
+    // (limb, fractions of its joints from its first joint to the far end, is a leg)
+    const LIMBS: [([usize; 3], [f32; 3], bool); 4] = [
+        ([16, 18, 20], [0.0, 0.38, 0.74], false),
+        ([17, 19, 21], [0.0, 0.38, 0.74], false),
+        ([1, 4, 7], [0.0, 0.45, 0.9], true),
+        ([2, 5, 8], [0.0, 0.45, 0.9], true),
+    ];
+    for (limb, frac, leg) in LIMBS {
+        let Some(last) = (0..3).rev().find(|&i| b[limb[i]].is_some()) else {
+            continue;
+        };
+        if last == 2 || (0..last).any(|i| b[limb[i]].is_none()) {
+            continue; // the limb ends in its own bone, or has a gap (handled by the retarget)
+        }
+        let k = b[limb[last]].unwrap();
+        let start = bind_pos[k];
+        let pts = points(k);
+        let along = |p: &Vec3| {
+            if leg {
+                -(*p - start).dot(up)
+            } else {
+                (*p - start).length()
+            }
+        };
+        let far = pts
+            .iter()
+            .copied()
+            .max_by(|x, y| along(x).total_cmp(&along(y)))
+            .filter(|p| along(p) > 0.05 * head_height);
+        let parent_dir = src.joints[k]
+            .parent
+            .map(|p| (start - bind_pos[p]).normalize_or_zero())
+            .unwrap_or(Vec3::ZERO);
+        let (dir, reach) = match far {
+            Some(f) if leg => {
+                // along the bone's mean direction, down to the sole's height
+                let c = pts.iter().copied().sum::<Vec3>() / pts.len() as f32;
+                let d = (c - start).normalize_or_zero();
+                let d = if d.dot(-up) > 0.5 { d } else { -up };
+                (d, (start - f).dot(up) / d.dot(-up))
+            }
+            Some(f) => ((f - start).normalize(), (f - start).length()),
+            None => {
+                // no mesh: SMPL's proportions of the height, along the bone
+                let d = if leg { -up } else { parent_dir };
+                let share = if leg { 0.5 } else { 0.42 };
+                (d, share * head_height * (1.0 - frac[last]))
+            }
+        };
+        if dir == Vec3::ZERO || !reach.is_finite() || reach <= 0.0 {
+            continue;
+        }
+        for i in last + 1..3 {
+            let f = (frac[i] - frac[last]) / (1.0 - frac[last]);
+            out[limb[i]] = Some(start + dir * reach * f);
+        }
+    }
+    out
 }
 
 /// How a joint's rotation is made.
@@ -148,6 +269,10 @@ pub struct CharacterRig {
     pub weights_need_normalising: bool,
     /// SMPL joints with no bone of their own (placed on the joint below them).
     pub missing: [bool; NUM_JOINTS],
+    /// Limb joints the rig has no bone for (a one-bone arm's elbow and wrist, a leg without a
+    /// knee or ankle), placed along the limb's last bone where SMPL's proportions put them
+    /// (reference pose, scene space); the limb's last bone is aimed so this point meets its goal.
+    pub virtual_ref: [Option<Vec3>; NUM_JOINTS],
     /// The pelvis bone kept its bind orientation instead of being aimed at the spine: in the
     /// bind pose it points more than [`PELVIS_MAX_SWING`] away from SMPL's pelvis → spine
     /// direction (a bone layout unlike SMPL's, e.g. RobotExpressive's `Body` above its first
@@ -238,8 +363,10 @@ impl CharacterRig {
 
         // facing
         let p = |j: usize| bind_pos[bone(j).expect("required")];
+        // the lowest mapped joint of each leg (ankle, else knee, else hip)
+        let foot = |l: usize| bind_pos[bone(7 + l).or(bone(4 + l)).or(bone(1 + l)).expect("hip")];
         let mut sole = f32::INFINITY;
-        let up0 = (p(15) - (p(7) + p(8)) * 0.5).normalize_or_zero();
+        let up0 = (p(15) - (foot(0) + foot(1)) * 0.5).normalize_or_zero();
         let left0 = ((p(1) - p(2)) + (p(16) - p(17))).normalize_or_zero();
         let up = up0;
         let left = (left0 - up * left0.dot(up)).normalize_or_zero();
@@ -261,7 +388,8 @@ impl CharacterRig {
         .map_or(Facing::Other, |(_, f)| f);
         // the soles: the lowest skinned point of the legs below the knees, never above the
         // lowest foot joint (a fixture whose mesh is not a body has its soles at its feet)
-        let knees = [bone(4).unwrap(), bone(5).unwrap()];
+        // below the knees (a leg without a knee: the whole leg)
+        let knees = [bone(4).or(bone(1)).unwrap(), bone(5).or(bone(2)).unwrap()];
         let feet_joints: Vec<usize> = [7usize, 8, 10, 11]
             .iter()
             .filter_map(|&j| bone(j))
@@ -286,10 +414,13 @@ impl CharacterRig {
         if head_height <= 0.0 {
             return Err(bad("the head is not above the soles".into()));
         }
+        // limb joints the rig has no bone for, where its last bone ends (bind pose)
+        let virt = virtual_limb_joints(&src, &b, &bind_pos, up, head_height);
+        let at = |j: usize| bone(j).map(|k| bind_pos[k]).or(virt[j]);
         // upper-arm angle below horizontal (bind pose)
         let arm_angle = {
             let a = |s: usize, e: usize| {
-                let d = (p(e) - p(s)).normalize_or_zero();
+                let d = at(e).map_or(Vec3::ZERO, |e| (e - p(s)).normalize_or_zero());
                 (-d.dot(up)).clamp(-1.0, 1.0).asin().to_degrees()
             };
             0.5 * (a(16, 18) + a(17, 19))
@@ -298,22 +429,23 @@ impl CharacterRig {
         // SMPL directions of each aim, in scene space; a missing aim child aims past it
         let smpl = Skeleton::smpl_mean();
         let smpl_rest = smpl.rest_positions();
-        let mut aim_of = vec![None::<(usize, Vec3)>; n]; // (target joint or usize::MAX for hand centre, direction)
+        let mut aim_of = vec![None::<(Tip, Vec3)>; n];
         for j in 0..NUM_JOINTS {
             let Some(k) = bone(j) else { continue };
             let mut c = AIM[j];
             while let Some(cj) = c {
-                if bone(cj).is_some() {
+                if bone(cj).is_some() || virt[cj].is_some() {
                     break;
                 }
                 c = AIM[cj];
             }
             if let Some(cj) = c {
                 let d = smpl_rest[cj] - smpl_rest[j];
-                aim_of[k] = Some((bone(cj).unwrap(), w * d.normalize()));
+                let tip = bone(cj).map_or_else(|| Tip::Point(virt[cj].unwrap()), Tip::Joint);
+                aim_of[k] = Some((tip, w * d.normalize()));
             } else if j == 20 || j == 21 {
                 let off = Vec3::from_array(SMPL_MEAN_HAND_OFFSETS[j - 20]);
-                aim_of[k] = Some((usize::MAX, w * off.normalize()));
+                aim_of[k] = Some((Tip::HandCentre, w * off.normalize()));
             }
         }
         // the bind-pose centre of each wrist's descendants (the hand's aim)
@@ -383,7 +515,17 @@ impl CharacterRig {
                 let d = bone(jd).unwrap();
                 let l1 = (bind_pos[k] - bind_pos[a]).length();
                 let l2 = (bind_pos[d] - bind_pos[k]).length();
-                let f = if l1 + l2 > 0.0 { l1 / (l1 + l2) } else { 0.5 };
+                // along a limb (an inline twist bone: Rigify's `upper_arm.L.001`) the segment is
+                // rigid with its upper joint, the bend is at the joint below; along the spine and
+                // neck the bend is shared by place
+                let limb = PARENTS[jd] == Some(ja) && !matches!(ja, 0 | 3 | 6 | 9 | 12);
+                let f = if limb {
+                    0.0
+                } else if l1 + l2 > 0.0 {
+                    l1 / (l1 + l2)
+                } else {
+                    0.5
+                };
                 drivers[k] = Driver::Between {
                     from: ja,
                     to: jd,
@@ -448,10 +590,10 @@ impl CharacterRig {
                 ref_rot[k] = bind_rot[k];
             }
             if let Some((target, dir)) = aim_of[k] {
-                let tip = if target == usize::MAX {
-                    hand_centre(k)
-                } else {
-                    Some(bind_pos[target])
+                let tip = match target {
+                    Tip::HandCentre => hand_centre(k),
+                    Tip::Joint(t) => Some(bind_pos[t]),
+                    Tip::Point(p) => Some(p),
                 };
                 if let Some(tip) = tip {
                     let cur = delta * (tip - bind_pos[k]);
@@ -491,10 +633,19 @@ impl CharacterRig {
         let to_body = w.inverse();
         let mut pos = [Vec3::ZERO; NUM_JOINTS];
         let mut missing = [false; NUM_JOINTS];
+        // a virtual limb joint moves rigidly with the limb bone it ends (in the reference too)
+        let carrier = |j: usize| limb_carrier(&b, j);
+        let mut virtual_ref = [None; NUM_JOINTS];
         for j in 0..NUM_JOINTS {
-            match bone(j) {
-                Some(k) => pos[j] = to_body * (ref_pos[k] - ref_pos[body]),
-                None => missing[j] = true,
+            match (bone(j), virt[j]) {
+                (Some(k), _) => pos[j] = to_body * (ref_pos[k] - ref_pos[body]),
+                (None, Some(v)) => {
+                    let k = carrier(j).expect("a virtual joint ends a bone");
+                    let r = ref_pos[k] + ref_rot[k] * bind_rot[k].inverse() * (v - bind_pos[k]);
+                    virtual_ref[j] = Some(r);
+                    pos[j] = to_body * (r - ref_pos[body]);
+                }
+                (None, None) => missing[j] = true,
             }
         }
         let leg = |p: &[Vec3; NUM_JOINTS]| {
@@ -543,6 +694,7 @@ impl CharacterRig {
             head_height,
             weights_need_normalising,
             missing,
+            virtual_ref,
             pelvis_kept,
             ref_rot,
             ref_pos,
@@ -656,25 +808,16 @@ impl CharacterRig {
             out
         };
         for (c, goal) in CHAINS.iter().zip(goals) {
+            let goal = w * goal;
             let Some(ks) = self.chain_bones(c) else {
+                self.aim_short_limb(&out, &mut deltas, c, goal);
                 continue;
             };
             let chain = Chain {
                 rotations: [0, 1, 2].map(|i| out.global_rotations[ks[i]]),
                 positions: [0, 1, 2].map(|i| out.positions[ks[i]]),
             };
-            let target = IkTarget {
-                position: w * goal,
-                rotation: None,
-                hint: Some(chain.positions[1]),
-            };
-            let solved = solve_two_bone(&chain, &target, &TwoBoneSettings { soft: 1.0 });
-            // the two upper bones take the IK's turn; the end joint keeps its global rotation
-            // (its delta is global)
-            for i in 0..2 {
-                let turn = solved.rotations[i] * chain.rotations[i].inverse();
-                deltas[c[i]] = (turn * deltas[c[i]]).normalize();
-            }
+            two_bone(&chain, goal, &mut deltas, c);
         }
         let mut out = self.pose_from_deltas(&deltas, pelvis_s, stretched.then_some(&stretch[..]));
         out.stretch = stretch;
@@ -747,6 +890,61 @@ impl CharacterRig {
         }
     }
 
+    /// A limb without all three bones (see [`CharacterRig::virtual_ref`]): two bones ending in a
+    /// virtual joint are solved like a full limb with that end; one bone (to a mapped or
+    /// virtual end) is turned so its end points at the goal.
+    fn aim_short_limb(
+        &self,
+        out: &CharacterPose,
+        deltas: &mut [Quat; NUM_JOINTS],
+        c: &[usize; 3],
+        goal: Vec3,
+    ) {
+        let b = &self.map.bones;
+        let Some(k0) = b[c[0]] else { return };
+        // where the limb ends now: its end bone, or the virtual end carried by its last bone
+        let Some(end) = self.joint_position(out, c[2]) else {
+            return;
+        };
+        if let Some(k1) = b[c[1]] {
+            let chain = Chain {
+                rotations: [
+                    out.global_rotations[k0],
+                    out.global_rotations[k1],
+                    out.global_rotations[k1],
+                ],
+                positions: [out.positions[k0], out.positions[k1], end],
+            };
+            two_bone(&chain, goal, deltas, c);
+        } else {
+            let from = out.positions[k0];
+            let (have, want) = (
+                (end - from).normalize_or_zero(),
+                (goal - from).normalize_or_zero(),
+            );
+            if have != Vec3::ZERO && want != Vec3::ZERO {
+                let turn = Quat::from_rotation_arc(have, want);
+                deltas[c[0]] = (turn * deltas[c[0]]).normalize();
+            }
+        }
+    }
+
+    /// Where SMPL joint `j` is on the character in `pose` (scene space): its bone's position, or
+    /// for a limb joint the rig has no bone for, its virtual point carried by the limb's last
+    /// bone ([`CharacterRig::virtual_ref`]); `None` for other joints the rig lacks.
+    pub fn joint_position(&self, pose: &CharacterPose, j: usize) -> Option<Vec3> {
+        let b = &self.map.bones;
+        if let Some(k) = b[j] {
+            return pose.positions.get(k).copied();
+        }
+        let v = self.virtual_ref[j]?;
+        let k = limb_carrier(b, j)?;
+        Some(
+            pose.positions[k]
+                + pose.global_rotations[k] * self.ref_rot[k].inverse() * (v - self.ref_pos[k]),
+        )
+    }
+
     /// The character's bones of three SMPL joints, if all are mapped.
     fn chain_bones(&self, c: &[usize; 3]) -> Option<[usize; 3]> {
         Some([
@@ -759,6 +957,21 @@ impl CharacterRig {
     /// The reference (T-posed) global rotation and position of joint `k` (scene space).
     pub fn reference(&self, k: usize) -> (Quat, Vec3) {
         (self.ref_rot[k], self.ref_pos[k])
+    }
+}
+
+/// Two-bone IK of `chain` (the SMPL joints `c`) to `goal`: the two upper bones take the IK's
+/// turn; the end joint keeps its global rotation (its delta is global).
+fn two_bone(chain: &Chain, goal: Vec3, deltas: &mut [Quat; NUM_JOINTS], c: &[usize; 3]) {
+    let target = IkTarget {
+        position: goal,
+        rotation: None,
+        hint: Some(chain.positions[1]),
+    };
+    let solved = solve_two_bone(chain, &target, &TwoBoneSettings { soft: 1.0 });
+    for i in 0..2 {
+        let turn = solved.rotations[i] * chain.rotations[i].inverse();
+        deltas[c[i]] = (turn * deltas[c[i]]).normalize();
     }
 }
 

@@ -110,8 +110,15 @@ impl CharacterSource {
         origin: &str,
         base: Option<&Path>,
     ) -> Result<Self, SourceError> {
-        let g = gltf::Gltf::from_slice(bytes)
-            .map_err(|e| SourceError::Gltf(origin.to_string(), e.to_string()))?;
+        // (the gltf crate's validation indexes some arrays unchecked: gltf-json 1.4.1 panics on
+        // a primitive whose POSITION accessor does not exist; found by tests/fuzz.rs)
+        let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)).map_err(|_| {
+            SourceError::Gltf(
+                origin.to_string(),
+                "the glTF validation failed on it (an index that points at nothing)".into(),
+            )
+        })?;
+        let g = parsed.map_err(|e| SourceError::Gltf(origin.to_string(), e.to_string()))?;
         let mut buffers: Vec<Vec<u8>> = Vec::new();
         for b in g.document.buffers() {
             let data = match b.source() {
@@ -141,6 +148,20 @@ impl CharacterSource {
         for node in doc.nodes() {
             for c in node.children() {
                 node_parent[c.index()] = Some(node.index());
+            }
+        }
+        // a node that is its own ancestor (a malformed file; glTF requires a tree)
+        for start in 0..n {
+            let (mut i, mut steps) = (start, 0);
+            while let Some(p) = node_parent[i] {
+                i = p;
+                steps += 1;
+                if steps > n {
+                    return Err(SourceError::Gltf(
+                        origin.to_string(),
+                        format!("node {start}'s parents form a loop (the nodes must form a tree)"),
+                    ));
+                }
             }
         }
         let local = |i: usize| -> Affine3A {

@@ -3,16 +3,12 @@
 //! joint goes below the ground, nothing is NaN.
 
 use glam::{Quat, Vec3};
-use sage_body::skeleton::PARENTS;
-use sage_body::{NUM_JOINTS, Skeleton, forward_kinematics};
-use sage_character::{CharacterRig, CharacterSource, Facing, PoseTargets};
-use sage_motion::recording::Recording;
-use sage_solve::{FootClearance, JointTarget, SolveInput, SolveSettings, Solver};
+use sage_body::NUM_JOINTS;
+use sage_character::{CharacterRig, CharacterSource, Facing};
 use std::path::PathBuf;
 
-fn assets() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets")
-}
+mod common;
+use common::{assets, drive, recording};
 
 fn character(name: &str) -> PathBuf {
     let a = assets().join("characters");
@@ -24,139 +20,6 @@ fn character(name: &str) -> PathBuf {
         "mannequin" => assets().join("mannequin/wooden_mannequin.glb"),
         _ => unreachable!(),
     }
-}
-
-/// SMPL children whose direction from their parent is checked (limbs, spine, neck).
-fn checked_pairs(rig: &CharacterRig) -> Vec<(usize, usize)> {
-    (1..NUM_JOINTS)
-        .filter_map(|c| {
-            let p = PARENTS[c]?;
-            // the direct SMPL bone, both ends the character's own bones; the pelvis has three
-            // children, only the spine is aimed, and not when its bone layout is unlike SMPL's
-            let unaimed = matches!(
-                (p, c),
-                (0, 1) | (0, 2) | (9, 13) | (9, 14) | (7, 10) | (8, 11)
-            ) || (p == 0 && rig.pelvis_kept);
-            let aimed = !unaimed;
-            (aimed && rig.map.bones[p].is_some() && rig.map.bones[c].is_some()).then_some((p, c))
-        })
-        .collect()
-}
-
-struct Report {
-    worst_dir_deg: f32,
-    worst_pair: (usize, usize),
-    worst_follow_mm: f32,
-    wrists_on: usize,
-    max_stretch: f32,
-    worst_wrist_mm: f32,
-    lowest_joint: f32,
-    frames: usize,
-}
-
-fn drive(rig: &CharacterRig, rec: &Recording) -> Report {
-    let w = rig.body_to_scene;
-    let smpl = Skeleton::smpl_mean();
-    // the user is the recording's performer (SMPL mean); the character is scaled to meet its head
-    let user_head = smpl.head_height() + 0.02;
-    let s = user_head / rig.head_height;
-    let skel = rig.skeleton.scaled(s);
-    let feet = FootClearance {
-        toe: rig.soles.toe * s,
-        ankle: rig.soles.ankle * s,
-    };
-    let pairs = checked_pairs(rig);
-    let mut solver = Solver::new();
-    let settings = SolveSettings::default();
-    let mut r = Report {
-        worst_dir_deg: 0.0,
-        worst_pair: (0, 0),
-        worst_follow_mm: 0.0,
-        wrists_on: 0,
-        max_stretch: 0.0,
-        worst_wrist_mm: 0.0,
-        lowest_joint: f32::INFINITY,
-        frames: 0,
-    };
-    let to_world = |p: Vec3| (w.inverse() * p) * s;
-    for f in &rec.frames {
-        let gt = f.ground_truth.as_ref().expect("ground truth");
-        let local = gt.local_rotations;
-        // 1. the retarget alone: bone directions against the SMPL pose's
-        let fk = forward_kinematics(&smpl, &local, Vec3::ZERO);
-        let pose = rig.pose(&fk.global_rotations, Vec3::ZERO, None);
-        for &(p, c) in &pairs {
-            let want = (fk.positions[c] - fk.positions[p]).normalize();
-            let (bp, bc) = (rig.map.bones[p].unwrap(), rig.map.bones[c].unwrap());
-            let got = (w.inverse() * (pose.positions[bc] - pose.positions[bp])).normalize();
-            let deg = want.dot(got).clamp(-1.0, 1.0).acos().to_degrees();
-            if deg > r.worst_dir_deg {
-                r.worst_dir_deg = deg;
-                r.worst_pair = (p, c);
-            }
-        }
-        // 2. the solve on the character's skeleton, then the character's own arms and legs
-        let mut l = local;
-        rig.share_missing(&mut l);
-        let rel = forward_kinematics(&skel, &l, Vec3::ZERO);
-        let pelvis = f.poses[0].position - rel.positions[15];
-        let target = |k: usize| JointTarget {
-            position: f.poses[k].position,
-            rotation: f.poses[k].rotation,
-            weight: 1.0,
-        };
-        let input = SolveInput {
-            skeleton: &skel,
-            scale: s * rig.head_height / user_head,
-            local: l,
-            pelvis,
-            head: Some(target(0)),
-            wrists: [Some(target(1)), Some(target(2))],
-            feet,
-            dt: 1.0 / 60.0,
-        };
-        let flat = sage_body::ground::FlatGround { height: 0.0 };
-        let out = solver.solve(&input, &flat, &settings);
-        // the character's own arms go to the trackers themselves (the skeleton's solve may be
-        // short of them on other proportions), its legs to the solved ankles
-        let targets = PoseTargets {
-            floor: Some(0.0),
-            ..PoseTargets::new(
-                [1, 2].map(|k| f.poses[k].position / s),
-                [7, 8].map(|j| out.positions[j] / s),
-            )
-        };
-        let pose = rig.pose(&out.global, out.pelvis / s, Some(&targets));
-        for (k, p) in pose.positions.iter().enumerate() {
-            assert!(p.is_finite(), "joint {k} not finite");
-            assert!(pose.rotations[k].is_finite());
-        }
-        for &x in &pose.stretch {
-            r.max_stretch = r.max_stretch.max((x - 1.0).abs());
-        }
-        for (i, j) in [20usize, 21].into_iter().enumerate() {
-            let got = to_world(pose.positions[rig.map.bones[j].unwrap()]);
-            let mm = (got - f.poses[i + 1].position).length() * 1000.0;
-            r.worst_wrist_mm = r.worst_wrist_mm.max(mm);
-            if mm <= 1.0 {
-                r.wrists_on += 1;
-            }
-            let skeleton_mm = (out.positions[j] - f.poses[i + 1].position).length() * 1000.0;
-            r.worst_follow_mm = r.worst_follow_mm.max(skeleton_mm);
-        }
-        let body = rig.map.bones[0].unwrap();
-        for k in 0..pose.positions.len() {
-            if rig.source.descends_from(k, body) {
-                r.lowest_joint = r.lowest_joint.min(to_world(pose.positions[k]).y);
-            }
-        }
-        r.frames += 1;
-    }
-    r
-}
-
-fn recording() -> Recording {
-    Recording::from_path(assets().join("recordings/05_09.sagerec")).expect("recording")
 }
 
 fn check(name: &str, facing: Facing) -> CharacterRig {
@@ -351,9 +214,31 @@ fn mixamo_names_are_detected() {
 }
 
 #[test]
-fn a_rig_without_a_required_bone_is_refused_by_name() {
-    let e = renamed(&[("lowerarm.l", "blob")]).unwrap_err().to_string();
-    assert!(e.contains("left_elbow"), "{e}");
+fn a_bone_the_names_miss_is_found_by_structure() {
+    let rig = renamed(&[("lowerarm.l", "blob")]).unwrap();
+    println!(
+        "{} {:.3} {:?}",
+        rig.map.convention, rig.map.confidence, rig.map.notes
+    );
+    for j in 0..NUM_JOINTS {
+        println!(
+            "{j} {:?} {:?}",
+            rig.map.bones[j].map(|k| &rig.source.joints[k].name),
+            rig.map.how[j]
+        );
+    }
+    assert_eq!(rig.map.convention, "structure");
+    let name = |j: usize| rig.map.bones[j].map(|k| rig.source.joints[k].name.as_str());
+    assert_eq!(name(18), Some("blob"));
+    let by_name = renamed(&[]).unwrap();
+    for j in 0..NUM_JOINTS {
+        if j != 18 {
+            let want = by_name.map.bones[j].map(|k| by_name.source.joints[k].name.as_str());
+            assert_eq!(name(j), want, "{}", sage_body::skeleton::JOINT_NAMES[j]);
+        }
+    }
+    let rep = drive(&rig, &recording());
+    assert!(rep.worst_wrist_mm <= 1.0 && rep.worst_dir_deg <= 2.0);
 }
 
 #[test]
@@ -481,22 +366,26 @@ fn vrm1_human_bones_are_read() {
 #[test]
 fn a_map_file_binds_unknown_names() {
     let names = [
-        ("hips", "B_Root"),
-        ("upperleg.l", "B_ThighL"),
-        ("upperleg.r", "B_ThighR"),
-        ("lowerleg.l", "B_ShinL"),
-        ("lowerleg.r", "B_ShinR"),
-        ("foot.l", "B_FootL"),
-        ("foot.r", "B_FootR"),
-        ("head", "B_Skull"),
-        ("upperarm.l", "B_ArmL"),
-        ("upperarm.r", "B_ArmR"),
-        ("lowerarm.l", "B_ElbowL"),
-        ("lowerarm.r", "B_ElbowR"),
-        ("wrist.l", "B_WristL"),
-        ("wrist.r", "B_WristR"),
+        ("hips", "B_01"),
+        ("upperleg.l", "B_02"),
+        ("upperleg.r", "B_03"),
+        ("lowerleg.l", "B_04"),
+        ("lowerleg.r", "B_05"),
+        ("foot.l", "B_06"),
+        ("foot.r", "B_07"),
+        ("head", "B_08"),
+        ("upperarm.l", "B_09"),
+        ("upperarm.r", "B_10"),
+        ("lowerarm.l", "B_11"),
+        ("lowerarm.r", "B_12"),
+        ("wrist.l", "B_13"),
+        ("wrist.r", "B_14"),
     ];
-    assert!(renamed(&names).is_err(), "no convention knows these names");
+    // no convention knows these names (the structure may)
+    assert!(
+        !renamed(&names).is_ok_and(|r| r.map.convention != "structure"),
+        "no convention knows these names"
+    );
     let dir = tempdir();
     let map = dir.path().join("b.toml");
     let smpl = [
@@ -534,10 +423,67 @@ fn a_map_file_binds_unknown_names() {
         .unwrap();
     let rig = CharacterRig::bind(src, Some(&m)).unwrap();
     assert_eq!(rig.map.convention, "b-rig");
-    assert_eq!(
-        rig.source.joints[rig.map.bones[20].unwrap()].name,
-        "B_WristL"
-    );
+    assert_eq!(rig.source.joints[rig.map.bones[20].unwrap()].name, "B_13");
     let rep = drive(&rig, &recording());
     assert!(rep.worst_wrist_mm <= 1.0 && rep.worst_dir_deg <= 2.0);
+}
+
+/// A glTF or GLB file with every node renamed `n<index>`.
+fn without_names(path: &std::path::Path) -> Vec<u8> {
+    let bytes = std::fs::read(path).unwrap();
+    let glb = bytes.starts_with(b"glTF");
+    let (json, bin) = if glb {
+        let len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        let json = &bytes[20..20 + len];
+        (json.to_vec(), bytes[20 + len..].to_vec())
+    } else {
+        (bytes.clone(), Vec::new())
+    };
+    let mut j: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    for (i, n) in j["nodes"].as_array_mut().unwrap().iter_mut().enumerate() {
+        n["name"] = serde_json::Value::String(format!("n{i}"));
+    }
+    let mut json = serde_json::to_vec(&j).unwrap();
+    if !glb {
+        return json;
+    }
+    while !json.len().is_multiple_of(4) {
+        json.push(b' ');
+    }
+    let mut out = b"glTF".to_vec();
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((12 + 8 + json.len() + bin.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&bin);
+    out
+}
+
+#[test]
+fn the_test_characters_without_names_bind_by_structure_alike() {
+    for (name, facing) in [
+        ("kaykit", Facing::PosZ),
+        ("male", Facing::PosX),
+        ("mannequin", Facing::PosZ),
+    ] {
+        let path = character(name);
+        let by_name = CharacterRig::from_path(&path, None).unwrap();
+        let src = CharacterSource::from_slice(&without_names(&path), name, path.parent()).unwrap();
+        let rig = CharacterRig::bind(src, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(rig.map.convention, "structure", "{name}");
+        println!("{name}: {:?}", rig.map.notes);
+        // the same bones (the spine filled along the same chain)
+        let differ: Vec<&str> = (0..NUM_JOINTS)
+            .filter(|&j| rig.map.bones[j] != by_name.map.bones[j])
+            .map(|j| sage_body::skeleton::JOINT_NAMES[j])
+            .collect();
+        assert!(
+            differ.is_empty(),
+            "{name}: structure differs from names at {differ:?}"
+        );
+        assert_eq!(rig.facing, facing, "{name}");
+        let r = drive(&rig, &recording());
+        assert!(r.worst_wrist_mm <= 1.0 && r.worst_dir_deg <= 2.0, "{name}");
+    }
 }

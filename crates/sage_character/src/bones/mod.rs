@@ -1,30 +1,57 @@
 //! Which joint of a character is which SMPL-22 joint.
 //!
 //! Found among the skin's joints only, tried in this order: a map file the game gives, the VRM
-//! 0.x / 1.0 `humanBones` table of the file, then the built-in name conventions:
+//! 0.x / 1.0 `humanBones` table of the file, the built-in name conventions, then the
+//! [`structure`] of the skin when no convention finds every bone:
 //!
 //! | convention | example names |
 //! |---|---|
 //! | `smpl` | `Pelvis L_Hip Torso Spine Chest L_Thorax L_Shoulder L_Elbow L_Wrist` (PHC / the wooden mannequin) |
 //! | `mixamo` | `mixamorig:Hips Spine Spine1 Spine2 LeftUpLeg LeftArm LeftForeArm LeftHand` (any `prefix:`) |
 //! | `unreal` | `pelvis spine_01 spine_02 spine_03 neck_01 clavicle_l upperarm_l lowerarm_l hand_l thigh_l calf_l ball_l` |
-//! | `rigify` | Blender metarig: `spine spine.001 … spine.006 thigh.L shin.L foot.L toe.L shoulder.L upper_arm.L forearm.L hand.L` |
-//! | `humanoid` | Unity / VRM / KayKit names: `Hips Spine Chest UpperChest Neck Head UpperArm.L LowerArm_R wrist.l hand.l upperleg.l toes.l` |
+//! | `rigify` | Blender metarig or its deform bones: `(DEF-)spine spine.001 … spine.006 thigh.L shin.L foot.L toe.L shoulder.L upper_arm.L forearm.L hand.L` |
+//! | `humanoid` | Unity / VRM / KayKit names: `Hips Spine Chest UpperChest Neck Head UpperArm.L LowerArm_R wrist.l hand.l upperleg.l toes.l L_Thigh` |
+//! | `names` | anything whose words say the part and side ([`name_words`]): `DEF-hips`, `J_Bip_L_UpperArm`, `Bip01 L Thigh`, `lShldrBend`, `Arm_Upper_Left`, `UPPER-ARM L`, `abdomenLower` |
+//! | `structure` | no names needed: `Bone.001`, `leg_joint_L_2` (see [`structure`]) |
 //!
-//! Names are compared after `sage_motion::skeleton_map::normalize_name` (text after the last `:`,
-//! lower case, no `_ . - space`). Then the structure is checked and repaired where a rig is
-//! unusual but unambiguous:
+//! The tables compare names after `sage_motion::skeleton_map::normalize_name` (text after the
+//! last `:`, lower case, no `_ . - space`) with a Rigify `DEF-` / `ORG-` / `MCH-` prefix
+//! dropped. The `names` reader splits a name into words (separators, case changes, digits),
+//! takes `l`/`left`/`r`/`right` anywhere as the side, ignores tool words (`DEF`, `J`, `Bip01`,
+//! `joint`, `bone`, `bend`) and skips helper, twist, IK, finger and face bones; of several
+//! bones saying the same part (`thigh.L`, `thigh.L.001`) it takes `DEF-` before plain before
+//! `ORG-`, then the unnumbered or lowest-numbered, then the one nearest the root.
+//!
+//! A character needs bones for at least the pelvis, both hips, the head and both shoulders
+//! ([`MINIMAL_JOINTS`]); knees, ankles, elbows, wrists, the spine, the neck and the toes are
+//! used where it has them (a 7-bone low-poly body binds; see [`crate::rig`] for how its
+//! one-bone limbs are driven). A name convention must find the full set (pelvis, hips, knees,
+//! ankles, head, shoulders, elbows) to be taken before the structure; a rig the structure
+//! cannot read with confidence ≥ [`MIN_CONFIDENCE`] falls back to the convention that finds
+//! the most bones including the minimal ones, and is refused otherwise, with the reason.
+//!
+//! Then the map is checked and repaired where a rig is unusual but unambiguous:
 //!
 //! * the pelvis must be an ancestor of both hips and the spine; a named `hips` bone that is not
 //!   (the legs hang from a parent of it) gives way to the lowest common ancestor;
 //! * a wrist bone (`wrist`) is preferred over a `hand` bone below it (an extra wrist joint);
-//!   without either, the lower arm's child with the largest subtree is the wrist;
+//!   without either, a named lower arm's child with the largest subtree is the wrist;
 //! * unmapped bones on the chain between the pelvis and the neck (or head) fill the missing SMPL
-//!   spine joints, evenly;
+//!   spine joints, evenly between their mapped neighbours;
 //! * an ankle bone that hangs elsewhere (an IK foot parented to the root) is accepted as a
 //!   *detached* bone: the retarget moves it with the leg;
 //! * every other mapped bone must descend from its SMPL parent's bone, and the left arm and the
 //!   left leg must be on the same side; a map that breaks this is refused with the reason.
+//!
+//! [`HumanoidMap::how`] says how each bone was found, [`HumanoidMap::confidence`] how sure the
+//! map is and [`HumanoidMap::notes`] what was decided (the structure's confidence, where left
+//! and right came from).
+
+mod names;
+pub mod structure;
+
+use names::{MIXAMO, RIGIFY, SMPL, UNREAL, by_humanoid, by_table};
+pub use names::{VRM_BONES, name_words};
 
 use crate::source::CharacterSource;
 use sage_body::NUM_JOINTS;
@@ -43,6 +70,29 @@ pub struct HumanoidMap {
     pub bones: [Option<usize>; NUM_JOINTS],
     /// SMPL joints whose bone hangs outside their parent's subtree (IK feet under the root).
     pub detached: [bool; NUM_JOINTS],
+    /// How each joint's bone was found.
+    pub how: [Option<FoundBy>; NUM_JOINTS],
+    /// How sure the map is: 1 for names, VRM and map files; the structure's confidence
+    /// ([`structure`](self#structure), at least [`MIN_CONFIDENCE`]) otherwise.
+    pub confidence: f32,
+    /// What the detection decided that a user may want to know (one line each).
+    pub notes: Vec<String>,
+}
+
+/// How a bone was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FoundBy {
+    /// By its name (a convention).
+    Name,
+    /// The VRM `humanBones` table.
+    Vrm,
+    /// The map file.
+    Map,
+    /// The skin's hierarchy and bind-pose geometry.
+    Structure,
+    /// Filled in along a chain (a spine bone between the pelvis and the neck, a wrist below a
+    /// named lower arm).
+    Chain,
 }
 
 /// Why a character cannot be bound.
@@ -50,18 +100,22 @@ pub struct HumanoidMap {
 pub enum BoneError {
     /// No convention found the required bones.
     #[error(
-        "{origin}: no humanoid bone convention matches (skin joints: {joints}); give a map file \
-         naming the character's bones by SMPL joint"
+        "{origin}: no humanoid bone convention matches (skin joints: {joints}) and {structure}; \
+         give a map file naming the character's bones by SMPL joint"
     )]
     NoConvention {
         /// The file.
         origin: String,
         /// The first joint names.
         joints: String,
+        /// Why the structure did not tell either.
+        structure: String,
     },
     /// A required bone is missing.
     #[error(
-        "{origin}: {convention}: no bone for {missing} (required: pelvis, hips, knees, ankles, head, shoulders, elbows, wrists)"
+        "{origin}: {convention}: no bone for {missing} (a character needs at least a pelvis, \
+         hips, a head and shoulders; knees, ankles, elbows and wrists where it has them){}",
+        if structure.is_empty() { String::new() } else { format!("; {structure}") }
     )]
     Missing {
         /// The file.
@@ -70,6 +124,8 @@ pub enum BoneError {
         convention: String,
         /// Missing SMPL joints.
         missing: String,
+        /// Why the structure did not tell either (empty if it was not asked).
+        structure: String,
     },
     /// The mapped bones do not form a humanoid.
     #[error("{origin}: {convention}: {reason}; is the map right?")]
@@ -126,176 +182,17 @@ impl BoneMapFile {
     }
 }
 
-type Table = [&'static [&'static str]; NUM_JOINTS];
+/// SMPL joints every character must have a bone for: the pelvis, the hips, the head and the
+/// shoulders (upper arms). Knees, ankles, elbows, wrists, the spine, the neck and the toes
+/// are used where the rig has them.
+pub const MINIMAL_JOINTS: [usize; 6] = [0, 1, 2, 15, 16, 17];
 
-const SMPL: Table = [
-    &["pelvis"],
-    &["lhip"],
-    &["rhip"],
-    &["torso", "spine1"],
-    &["lknee"],
-    &["rknee"],
-    &["spine", "spine2"],
-    &["lankle"],
-    &["rankle"],
-    &["chest", "spine3"],
-    &["ltoe", "lfoot"],
-    &["rtoe", "rfoot"],
-    &["neck"],
-    &["lthorax", "lcollar"],
-    &["rthorax", "rcollar"],
-    &["head"],
-    &["lshoulder"],
-    &["rshoulder"],
-    &["lelbow"],
-    &["relbow"],
-    &["lwrist"],
-    &["rwrist"],
-];
-
-const MIXAMO: Table = sage_motion::skeleton_map::MIXAMO_JOINTS;
-
-const UNREAL: Table = [
-    &["pelvis"],
-    &["thighl"],
-    &["thighr"],
-    &["spine01"],
-    &["calfl"],
-    &["calfr"],
-    &["spine02"],
-    &["footl"],
-    &["footr"],
-    &["spine03"],
-    &["balll"],
-    &["ballr"],
-    &["neck01"],
-    &["claviclel"],
-    &["clavicler"],
-    &["head"],
-    &["upperarml"],
-    &["upperarmr"],
-    &["lowerarml"],
-    &["lowerarmr"],
-    &["handl"],
-    &["handr"],
-];
-
-const RIGIFY: Table = [
-    &["spine"],
-    &["thighl"],
-    &["thighr"],
-    &["spine001"],
-    &["shinl"],
-    &["shinr"],
-    &["spine002"],
-    &["footl"],
-    &["footr"],
-    &["spine003"],
-    &["toel"],
-    &["toer"],
-    &["spine004"],
-    &["shoulderl"],
-    &["shoulderr"],
-    &["spine006", "spine005"],
-    &["upperarml"],
-    &["upperarmr"],
-    &["forearml"],
-    &["forearmr"],
-    &["handl"],
-    &["handr"],
-];
-
-/// Humanoid parts (Unity / VRM / KayKit); sided ones take `left`/`l` as prefix or suffix.
-const HUMANOID: [(&[&str], bool); NUM_JOINTS] = [
-    (&["hips", "hip", "pelvis"], false),
-    (&["upperleg", "thigh"], true),
-    (&["upperleg", "thigh"], true),
-    (&["spine"], false),
-    (&["lowerleg", "shin", "calf"], true),
-    (&["lowerleg", "shin", "calf"], true),
-    (&["chest"], false), // spine2 only when there is an upper chest too
-    (&["foot", "ankle"], true),
-    (&["foot", "ankle"], true),
-    (&["upperchest"], false), // else the chest
-    (&["toes", "toe", "toebase"], true),
-    (&["toes", "toe", "toebase"], true),
-    (&["neck"], false),
-    (&["shoulder", "clavicle"], true),
-    (&["shoulder", "clavicle"], true),
-    (&["head"], false),
-    (&["upperarm", "arm"], true),
-    (&["upperarm", "arm"], true),
-    (&["lowerarm", "forearm"], true),
-    (&["lowerarm", "forearm"], true),
-    (&["wrist", "hand"], true),
-    (&["wrist", "hand"], true),
-];
-
-const VRM_BONES: [&str; NUM_JOINTS] = [
-    "hips",
-    "leftUpperLeg",
-    "rightUpperLeg",
-    "spine",
-    "leftLowerLeg",
-    "rightLowerLeg",
-    "chest",
-    "leftFoot",
-    "rightFoot",
-    "upperChest",
-    "leftToes",
-    "rightToes",
-    "neck",
-    "leftShoulder",
-    "rightShoulder",
-    "head",
-    "leftUpperArm",
-    "rightUpperArm",
-    "leftLowerArm",
-    "rightLowerArm",
-    "leftHand",
-    "rightHand",
-];
-
-fn find(names: &[String], cands: &[&str]) -> Option<usize> {
-    cands.iter().find_map(|c| names.iter().position(|n| n == c))
-}
-
-fn by_table(names: &[String], t: &Table) -> [Option<usize>; NUM_JOINTS] {
-    let mut out = [None; NUM_JOINTS];
-    for j in 0..NUM_JOINTS {
-        out[j] = find(names, t[j]);
-    }
-    out
-}
-
-fn by_humanoid(names: &[String]) -> [Option<usize>; NUM_JOINTS] {
-    let mut out = [None; NUM_JOINTS];
-    for (j, (parts, sided)) in HUMANOID.iter().enumerate() {
-        let mut c: Vec<String> = Vec::new();
-        for part in *parts {
-            if *sided {
-                let (long, short) = if JOINT_NAMES[j].starts_with("left") {
-                    ("left", "l")
-                } else {
-                    ("right", "r")
-                };
-                c.extend([
-                    format!("{long}{part}"),
-                    format!("{part}{long}"),
-                    format!("{short}{part}"),
-                    format!("{part}{short}"),
-                ]);
-            } else {
-                c.push((*part).to_string());
-            }
-        }
-        let c: Vec<&str> = c.iter().map(String::as_str).collect();
-        out[j] = find(names, &c);
-    }
-    if out[9].is_none() {
-        out[9] = out[6].take(); // without an upper chest, the chest is spine3
-    }
-    out
+fn minimal_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
+    MINIMAL_JOINTS
+        .iter()
+        .filter(|&&j| b[j].is_none())
+        .map(|&j| JOINT_NAMES[j])
+        .collect()
 }
 
 fn required_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
@@ -308,7 +205,11 @@ fn required_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
 
 /// Finds the character's humanoid bones (see the module docs).
 pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<HumanoidMap, BoneError> {
-    let names: Vec<String> = src.joints.iter().map(|j| normalize_name(&j.name)).collect();
+    let names: Vec<String> = src
+        .joints
+        .iter()
+        .map(|j| names::table_name(&j.name))
+        .collect();
     let mut candidates: Vec<(String, [Option<usize>; NUM_JOINTS])> = Vec::new();
     if let Some(vrm) = &src.vrm {
         let mut b = [None; NUM_JOINTS];
@@ -332,21 +233,62 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
         candidates.push((name.to_string(), by_table(&names, t)));
     }
     candidates.push(("humanoid".to_string(), by_humanoid(&names)));
+    candidates.push(("names".to_string(), names::by_parts(src)));
+    let count = |b: &[Option<usize>; NUM_JOINTS]| b.iter().filter(|x| x.is_some()).count();
     // the first convention that finds every required bone (wrists may be inferred)
     let mut chosen = candidates
         .iter()
         .find(|(_, b)| required_missing(b).is_empty())
-        .cloned();
+        .map(|(c, b)| (c.clone(), *b, FoundBy::Name));
+    let mut confidence = 1.0;
+    let mut notes = Vec::new();
+    let mut structure_error = None;
+    if chosen.is_none() && map.is_none() {
+        // the structure, when it is sure enough; else a minimal rig the names cover
+        match structure::by_structure(src) {
+            Ok(f) if f.confidence >= MIN_CONFIDENCE => {
+                notes.push(format!(
+                    "found by structure (confidence {:.2}); left and right from {}",
+                    f.confidence, f.sides_from
+                ));
+                confidence = f.confidence;
+                chosen = Some(("structure".into(), f.bones, FoundBy::Structure));
+            }
+            Ok(f) => {
+                structure_error = Some(format!(
+                    "the structure looks like a humanoid only with confidence {:.2} (under \
+                     {MIN_CONFIDENCE}; weakest check: {})",
+                    f.confidence, f.weakest
+                ))
+            }
+            Err(e) => structure_error = Some(e),
+        }
+        if chosen.is_none() {
+            chosen = candidates
+                .iter()
+                .filter(|(_, b)| minimal_missing(b).is_empty())
+                .max_by_key(|(_, b)| count(b))
+                .map(|(c, b)| (c.clone(), *b, FoundBy::Name));
+        }
+    }
     if let Some(m) = map {
         let label = m.name.clone().unwrap_or_else(|| "map file".into());
         let mut b = chosen.as_ref().map_or([None; NUM_JOINTS], |c| c.1);
+        let mut by = chosen
+            .as_ref()
+            .map_or([None; NUM_JOINTS], |c| b.map(|x| x.map(|_| c.2)));
         for (smpl, bone) in &m.bones {
             let j = JOINT_NAMES.iter().position(|n| n == smpl).ok_or_else(|| {
                 BoneError::MapFile(label.clone(), format!("`{smpl}` is not an SMPL joint name"))
             })?;
             let k = src
                 .joint_named(bone)
-                .or_else(|| names.iter().position(|n| *n == normalize_name(bone)))
+                .or_else(|| {
+                    let want = normalize_name(bone);
+                    src.joints
+                        .iter()
+                        .position(|x| normalize_name(&x.name) == want)
+                })
                 .ok_or_else(|| {
                     BoneError::MapFile(
                         label.clone(),
@@ -356,24 +298,26 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
                     )
                 })?;
             b[j] = Some(k);
+            by[j] = Some(FoundBy::Map);
         }
-        chosen = Some((label, b));
+        return finish(src, label, b, by, 1.0, notes);
     }
     if chosen.is_none() {
         // the convention that found most of them says which are missing
         if let Some((name, b)) = candidates
             .iter()
-            .filter(|(_, b)| b.iter().filter(|x| x.is_some()).count() >= 8)
-            .max_by_key(|(_, b)| b.iter().filter(|x| x.is_some()).count())
+            .filter(|(_, b)| count(b) >= 8)
+            .max_by_key(|(_, b)| count(b))
         {
             return Err(BoneError::Missing {
                 origin: src.origin.clone(),
                 convention: name.clone(),
                 missing: required_missing(b).join(", "),
+                structure: structure_error.unwrap_or_default(),
             });
         }
     }
-    let Some((convention, mut bones)) = chosen else {
+    let Some((convention, bones, by)) = chosen else {
         let listed: Vec<&str> = src
             .joints
             .iter()
@@ -387,14 +331,32 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
                 listed.join(", "),
                 if src.joints.len() > 12 { ", ..." } else { "" }
             ),
+            structure: structure_error.unwrap_or_default(),
         });
     };
-    let missing = required_missing(&bones);
+    let how = bones.map(|x| x.map(|_| by));
+    finish(src, convention, bones, how, confidence, notes)
+}
+
+/// The lowest structure confidence [`detect`] accepts (see [`structure`]).
+pub const MIN_CONFIDENCE: f32 = 0.5;
+
+/// Checks and repairs a map (see the module docs).
+fn finish(
+    src: &CharacterSource,
+    convention: String,
+    mut bones: [Option<usize>; NUM_JOINTS],
+    mut how: [Option<FoundBy>; NUM_JOINTS],
+    confidence: f32,
+    notes: Vec<String>,
+) -> Result<HumanoidMap, BoneError> {
+    let missing = minimal_missing(&bones);
     if !missing.is_empty() {
         return Err(BoneError::Missing {
             origin: src.origin.clone(),
             convention,
             missing: missing.join(", "),
+            structure: String::new(),
         });
     }
     let err = |reason: String| BoneError::Structure {
@@ -417,10 +379,10 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
         })?;
         bones[0] = Some(lca);
     }
-    // wrists: a `wrist` bone above a `hand` bone, or the lower arm's main child
+    // wrists: a `wrist` bone above a `hand` bone, or a named lower arm's main child
     for (w, e) in [(20usize, 18usize), (21, 19)] {
-        let elbow = bones[e].expect("required");
-        if bones[w].is_none() {
+        let Some(elbow) = bones[e] else { continue };
+        if bones[w].is_none() && matches!(how[e], Some(FoundBy::Name | FoundBy::Map)) {
             let kids: Vec<usize> = (0..src.joints.len())
                 .filter(|&k| src.joints[k].parent == Some(elbow))
                 .collect();
@@ -429,13 +391,7 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
                     .filter(|&d| src.descends_from(d, k))
                     .count()
             });
-        }
-        if bones[w].is_none() {
-            return Err(BoneError::Missing {
-                origin: src.origin.clone(),
-                convention: convention.clone(),
-                missing: JOINT_NAMES[w].into(),
-            });
+            how[w] = bones[w].map(|_| FoundBy::Chain);
         }
     }
     // missing spine joints from the unmapped bones between the pelvis and the neck / head
@@ -457,25 +413,46 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
         )));
     }
     chain.reverse(); // pelvis side first
+    // each run of missing spine joints takes the free bones between its mapped neighbours
+    // (the pelvis, a mapped spine joint, the neck / head), evenly: the lowest joint lowest, the
+    // highest highest (a single one the highest)
     let spine = [3usize, 6, 9];
-    let free: Vec<usize> = chain
-        .iter()
-        .copied()
-        .filter(|c| !bones.contains(&Some(*c)))
-        .collect();
-    let missing: Vec<usize> = spine
-        .iter()
-        .copied()
-        .filter(|&j| bones[j].is_none())
-        .collect();
-    if !missing.is_empty() && !free.is_empty() && spine.iter().all(|&j| bones[j].is_none()) {
-        // evenly: spine1 lowest, spine3 highest
-        let n = free.len();
-        let m = missing.len().min(n);
-        for (i, &j) in missing.iter().take(m).enumerate() {
-            let at = if m == 1 { n - 1 } else { i * (n - 1) / (m - 1) };
-            bones[j] = Some(free[at]);
+    let at_of = |b: Option<usize>| b.and_then(|b| chain.iter().position(|&c| c == b));
+    let mut i = 0;
+    while i < spine.len() {
+        if bones[spine[i]].is_some() {
+            i += 1;
+            continue;
         }
+        let mut e = i;
+        while e < spine.len() && bones[spine[e]].is_none() {
+            e += 1;
+        }
+        let lo = if i == 0 {
+            Some(0)
+        } else {
+            at_of(bones[spine[i - 1]]).map(|a| a + 1)
+        };
+        let hi = if e == spine.len() {
+            Some(chain.len())
+        } else {
+            at_of(bones[spine[e]])
+        };
+        if let (Some(lo), Some(hi)) = (lo, hi) {
+            let free: Vec<usize> = chain[lo..hi.max(lo)]
+                .iter()
+                .copied()
+                .filter(|c| !bones.contains(&Some(*c)))
+                .collect();
+            let n = free.len();
+            let m = (e - i).min(n);
+            for (x, &j) in spine[i..e].iter().take(m).enumerate() {
+                let at = if m == 1 { n - 1 } else { x * (n - 1) / (m - 1) };
+                bones[j] = Some(free[at]);
+                how[j] = Some(FoundBy::Chain);
+            }
+        }
+        i = e;
     }
 
     // structure: each bone below its SMPL parent's bone (ankles and toes may be detached)
@@ -550,6 +527,9 @@ pub fn detect(src: &CharacterSource, map: Option<&BoneMapFile>) -> Result<Humano
         convention,
         bones,
         detached,
+        how: std::array::from_fn(|j| bones[j].and(how[j])),
+        confidence,
+        notes,
     })
 }
 
