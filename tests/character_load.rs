@@ -204,3 +204,25 @@ fn the_synthetic_character_is_not_a_bone_short() {
     assert_eq!(rig.map.convention, "vrm0");
     assert!(rig.map.bones.iter().all(Option::is_some));
 }
+
+/// `SAGE_WRITE_RIGS=DIR cargo test --features render --test character_load write_rigs` writes
+/// the files the docs' pictures show: a VRM with a JPEG texture and one whose texture is not an
+/// image.
+#[test]
+fn write_rigs() {
+    let Ok(dir) = std::env::var("SAGE_WRITE_RIGS") else {
+        return;
+    };
+    let dir = std::path::PathBuf::from(dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("jpeg-texture.vrm"),
+        character(Some(("image/jpeg", jpeg()))),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("bad-texture.glb"),
+        character(Some(("image/jpeg", b"not a jpeg".repeat(8)))),
+    )
+    .unwrap();
+}

@@ -592,3 +592,34 @@ fn a_body_that_is_not_humanoid_is_refused_with_the_reason() {
         ),
     }
 }
+
+/// `SAGE_WRITE_RIGS=DIR cargo test -p sage_character --test any_rig write_rigs` writes the
+/// synthetic rigs the docs' pictures show (`examples/character.rs --model DIR/…`).
+#[test]
+fn write_rigs() {
+    let Ok(dir) = std::env::var("SAGE_WRITE_RIGS") else {
+        return;
+    };
+    let dir = std::path::PathBuf::from(dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let layout = Layout {
+        arm_angle: 45.0,
+        z_up: true,
+        ..Layout::default()
+    };
+    std::fs::write(
+        dir.join("bone-nnn-a45-zup.glb"),
+        meaningless(&layout).to_glb(),
+    )
+    .unwrap();
+    std::fs::write(dir.join("seven-bones.glb"), seven_bones(false).to_glb()).unwrap();
+    let rigify = styled(
+        &STYLES[0],
+        &Layout {
+            arm_angle: 30.0,
+            ..Layout::default()
+        },
+        true,
+    );
+    std::fs::write(dir.join("rigify-def.glb"), rigify.to_glb()).unwrap();
+}
