@@ -439,6 +439,14 @@ impl CharacterRig {
                 }
                 c = AIM[cj];
             }
+            // a bone ending in virtual joints (a one-bone arm) aims at the last of them: the
+            // straight bone takes SMPL's shoulder → wrist direction, not its upper arm's
+            while let Some(cj) = c
+                && bone(cj).is_none()
+                && let Some(next) = AIM[cj].filter(|&n| virt[n].is_some() && bone(n).is_none())
+            {
+                c = Some(next);
+            }
             if let Some(cj) = c {
                 let d = smpl_rest[cj] - smpl_rest[j];
                 let tip = bone(cj).map_or_else(|| Tip::Point(virt[cj].unwrap()), Tip::Joint);

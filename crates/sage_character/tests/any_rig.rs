@@ -42,9 +42,51 @@ fn maps_right(rig: &SyntheticRig, what: &str) -> CharacterRig {
     bound
 }
 
+/// At SMPL's rest pose (every rotation the identity) the character stands upright: its head
+/// above its pelvis and every mapped bone (and virtual limb end) along SMPL's rest direction.
+fn upright_at_rest(rig: &CharacterRig, what: &str) {
+    let pose = rig.pose(&[glam::Quat::IDENTITY; NUM_JOINTS], Vec3::ZERO, None);
+    let to_body = rig.body_to_scene.inverse();
+    let at = |j: usize| rig.joint_position(&pose, j).map(|p| to_body * p);
+    let (head, pelvis) = (at(15).unwrap(), at(0).unwrap());
+    let up = (head - pelvis).normalize();
+    assert!(
+        up.y > 0.99,
+        "{what}: the head is not above the pelvis at rest ({up})"
+    );
+    let smpl = sage_body::Skeleton::smpl_mean().rest_positions();
+    let limbs = [[16, 18, 20], [17, 19, 21], [1, 4, 7], [2, 5, 8]];
+    // the bones the rig has: a limb whose middle joint is virtual is one straight bone
+    let pairs = limbs.iter().flat_map(|&[a, m, e]| {
+        if rig.map.bones[m].is_none() {
+            vec![(a, e)]
+        } else {
+            vec![(a, m), (m, e)]
+        }
+    });
+    for (p, c) in pairs {
+        if let (Some(a), Some(b)) = (at(p), at(c)) {
+            let want = (smpl[c] - smpl[p]).normalize();
+            let deg = (b - a)
+                .normalize()
+                .dot(want)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
+            assert!(
+                deg <= 2.0,
+                "{what}: {}→{} {deg:.2}° off SMPL's rest",
+                JOINT_NAMES[p],
+                JOINT_NAMES[c]
+            );
+        }
+    }
+}
+
 /// Driven over the recording: bones along the SMPL pose's, wrists on their trackers, no joint
 /// below the floor, nothing NaN (`drive` asserts finiteness).
 fn moves_right(rig: &CharacterRig, what: &str) {
+    upright_at_rest(rig, what);
     let r = drive(rig, &recording());
     println!(
         "{what}: via {} (confidence {:.2}), faces {:?}, arms {:.0}° below horizontal: worst bone direction {:.2}°, worst wrist {:.2} mm, short arms' worst aim {:.2}°, lowest joint {:.4} m",
@@ -475,6 +517,7 @@ fn a_seven_bone_rig_maps_what_it_has_and_aims_its_arms() {
         let arm = (rest[20] - rest[16]).length();
         let leg = (rest[7] - rest[1]).length();
         assert!(arm > 0.4 && leg > 0.7, "{what}: arm {arm:.2}, leg {leg:.2}");
+        upright_at_rest(&bound, &what);
         let r = drive(&bound, &recording());
         println!(
             "{what}: via {} (confidence {:.2}), worst bone direction {:.2}°, arms' worst aim {:.2}°, lowest joint {:.4} m",
@@ -532,6 +575,7 @@ fn two_bone_limbs_without_hands_or_feet_reach_their_goals() {
     }
     let bound = maps_right(&rig, "two-bone limbs");
     assert!(bound.virtual_ref[20].is_some() && bound.virtual_ref[7].is_some());
+    upright_at_rest(&bound, "two-bone limbs");
     let r = drive(&bound, &recording());
     println!(
         "two-bone limbs: via {}, worst bone direction {:.2}°, virtual wrists' worst aim {:.2}°, lowest joint {:.4} m",
