@@ -66,16 +66,14 @@ enum Tip {
     Point(Vec3),
 }
 
+/// The SMPL limbs: left and right arm (shoulder, elbow, wrist), left and right leg (hip, knee,
+/// ankle).
+const LIMBS: [[usize; 3]; 4] = [[16, 18, 20], [17, 19, 21], [1, 4, 7], [2, 5, 8]];
+
 /// The limb bone a virtual joint `j` (elbow, wrist, knee, ankle) ends: the nearest mapped
 /// joint above it on its limb.
 fn limb_carrier(b: &[Option<usize>; NUM_JOINTS], j: usize) -> Option<usize> {
-    let limb: &[usize] = match j {
-        18 | 20 => &[16, 18, 20],
-        19 | 21 => &[17, 19, 21],
-        4 | 7 => &[1, 4, 7],
-        5 | 8 => &[2, 5, 8],
-        _ => return None,
-    };
+    let limb = LIMBS.iter().find(|l| l[1..].contains(&j))?;
     let at = limb.iter().position(|&x| x == j)?;
     limb[..at].iter().rev().find_map(|&x| b[x])
 }
@@ -101,7 +99,7 @@ fn virtual_limb_joints(
             src.descends_from(x, k)
                 && !others
                     .iter()
-                    .any(|&o| src.descends_from(x, o) && o != k && src.descends_from(o, k))
+                    .any(|&o| src.descends_from(x, o) && src.descends_from(o, k))
         };
         let mut p: Vec<Vec3> = (0..n).filter(|&x| inside(x)).map(|x| bind_pos[x]).collect();
         // (an even sample of a dense mesh is enough for its far end)
@@ -115,14 +113,14 @@ fn virtual_limb_joints(
         );
         p
     };
-    // (limb, fractions of its joints from its first joint to the far end, is a leg)
-    const LIMBS: [([usize; 3], [f32; 3], bool); 4] = [
-        ([16, 18, 20], [0.0, 0.38, 0.74], false),
-        ([17, 19, 21], [0.0, 0.38, 0.74], false),
-        ([1, 4, 7], [0.0, 0.45, 0.9], true),
-        ([2, 5, 8], [0.0, 0.45, 0.9], true),
-    ];
-    for (limb, frac, leg) in LIMBS {
+    for limb in LIMBS {
+        // the fractions of the way from its first joint to the far end
+        let leg = limb[0] < 16;
+        let frac = if leg {
+            [0.0, 0.45, 0.9]
+        } else {
+            [0.0, 0.38, 0.74]
+        };
         let Some(last) = (0..3).rev().find(|&i| b[limb[i]].is_some()) else {
             continue;
         };
@@ -769,11 +767,10 @@ impl CharacterRig {
         let pelvis_s = w * (pelvis + up);
         let mut stretch = vec![1.0f32; self.source.joints.len()];
         let out = self.pose_from_deltas(&deltas, pelvis_s, None);
-        const CHAINS: [[usize; 3]; 4] = [[16, 18, 20], [17, 19, 21], [1, 4, 7], [2, 5, 8]];
         let goals = [t.wrists[0], t.wrists[1], t.ankles[0] + up, t.ankles[1] + up];
         // first the bone lengths a goal out of reach needs (within max_stretch), then the IK
         let mut stretched = false;
-        for (c, goal) in CHAINS.iter().zip(goals) {
+        for (c, goal) in LIMBS.iter().zip(goals) {
             let Some(ks) = self.chain_bones(c) else {
                 continue;
             };
@@ -815,7 +812,7 @@ impl CharacterRig {
         } else {
             out
         };
-        for (c, goal) in CHAINS.iter().zip(goals) {
+        for (c, goal) in LIMBS.iter().zip(goals) {
             let goal = w * goal;
             let Some(ks) = self.chain_bones(c) else {
                 self.aim_short_limb(&out, &mut deltas, c, goal);

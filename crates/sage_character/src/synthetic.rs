@@ -248,26 +248,17 @@ impl SyntheticRig {
     /// The file as a binary glTF (`.glb`; with [`SyntheticRig::vrm0`] a VRM 0.x file).
     pub fn to_glb(&self) -> Vec<u8> {
         let (doc, bin) = self.document();
-        let mut json = serde_json::to_vec(&doc).expect("JSON");
-        while !json.len().is_multiple_of(4) {
-            json.push(b' ');
+        gltf::binary::Glb {
+            header: gltf::binary::Header {
+                magic: *b"glTF",
+                version: 2,
+                length: 0, // to_vec computes it
+            },
+            json: std::borrow::Cow::Owned(serde_json::to_vec(&doc).expect("JSON")),
+            bin: Some(std::borrow::Cow::Owned(bin)),
         }
-        let mut bin = bin;
-        while !bin.len().is_multiple_of(4) {
-            bin.push(0);
-        }
-        let total = 12 + 8 + json.len() + 8 + bin.len();
-        let mut out = Vec::with_capacity(total);
-        out.extend_from_slice(b"glTF");
-        out.extend_from_slice(&2u32.to_le_bytes());
-        out.extend_from_slice(&(total as u32).to_le_bytes());
-        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-        out.extend_from_slice(b"JSON");
-        out.extend_from_slice(&json);
-        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
-        out.extend_from_slice(b"BIN\0");
-        out.extend_from_slice(&bin);
-        out
+        .to_vec()
+        .expect("a GLB")
     }
 
     /// The file as a `.gltf` (JSON, the buffer embedded as a base64 `data:` URI).

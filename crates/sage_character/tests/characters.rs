@@ -431,33 +431,19 @@ fn a_map_file_binds_unknown_names() {
 /// A glTF or GLB file with every node renamed `n<index>`.
 fn without_names(path: &std::path::Path) -> Vec<u8> {
     let bytes = std::fs::read(path).unwrap();
-    let glb = bytes.starts_with(b"glTF");
-    let (json, bin) = if glb {
-        let len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-        let json = &bytes[20..20 + len];
-        (json.to_vec(), bytes[20 + len..].to_vec())
-    } else {
-        (bytes.clone(), Vec::new())
+    let rename = |json: &[u8]| {
+        let mut j: serde_json::Value = serde_json::from_slice(json).unwrap();
+        for (i, n) in j["nodes"].as_array_mut().unwrap().iter_mut().enumerate() {
+            n["name"] = serde_json::Value::String(format!("n{i}"));
+        }
+        serde_json::to_vec(&j).unwrap()
     };
-    let mut j: serde_json::Value = serde_json::from_slice(&json).unwrap();
-    for (i, n) in j["nodes"].as_array_mut().unwrap().iter_mut().enumerate() {
-        n["name"] = serde_json::Value::String(format!("n{i}"));
+    if !bytes.starts_with(b"glTF") {
+        return rename(&bytes);
     }
-    let mut json = serde_json::to_vec(&j).unwrap();
-    if !glb {
-        return json;
-    }
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    let mut out = b"glTF".to_vec();
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&((12 + 8 + json.len() + bin.len()) as u32).to_le_bytes());
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json);
-    out.extend_from_slice(&bin);
-    out
+    let mut glb = gltf::binary::Glb::from_slice(&bytes).unwrap();
+    glb.json = std::borrow::Cow::Owned(rename(&glb.json));
+    glb.to_vec().unwrap()
 }
 
 #[test]

@@ -187,20 +187,30 @@ impl BoneMapFile {
 /// are used where the rig has them.
 pub const MINIMAL_JOINTS: [usize; 6] = [0, 1, 2, 15, 16, 17];
 
-fn minimal_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
-    MINIMAL_JOINTS
-        .iter()
-        .filter(|&&j| b[j].is_none())
-        .map(|&j| JOINT_NAMES[j])
+/// The names of the SMPL joints of `joints` that `b` has no bone for.
+fn missing_of(
+    b: &[Option<usize>; NUM_JOINTS],
+    joints: impl IntoIterator<Item = usize>,
+) -> Vec<&'static str> {
+    joints
+        .into_iter()
+        .filter(|&j| b[j].is_none())
+        .map(|j| JOINT_NAMES[j])
         .collect()
 }
 
+fn minimal_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
+    missing_of(b, MINIMAL_JOINTS)
+}
+
+/// The full set a name convention must find (the wrists may be inferred).
 fn required_missing(b: &[Option<usize>; NUM_JOINTS]) -> Vec<&'static str> {
-    REQUIRED_JOINTS
-        .iter()
-        .filter(|&&j| b[j].is_none() && j != 20 && j != 21)
-        .map(|&j| JOINT_NAMES[j])
-        .collect()
+    missing_of(
+        b,
+        REQUIRED_JOINTS
+            .into_iter()
+            .filter(|j| !matches!(j, 20 | 21)),
+    )
 }
 
 /// Finds the character's humanoid bones (see the module docs).
