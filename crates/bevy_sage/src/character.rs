@@ -216,32 +216,21 @@ fn spawn_skeleton(commands: &mut Commands, rig: &CharacterRig, root: Entity) -> 
     out
 }
 
-/// Why a character's scene (or the file it is in, or a texture of it) failed to load, if it did.
+/// Why a character's scene (its file, or a texture in it) failed to load, if it did: a failed
+/// file fails the labelled scene handle too.
 #[cfg(feature = "mannequin")]
 fn load_failure(assets: &AssetServer, h: &CharacterScene) -> Option<String> {
     use bevy::asset::{LoadState, RecursiveDependencyLoadState};
-    let mut states = vec![(
+    match (
         assets.load_state(h),
         assets.recursive_dependency_load_state(h),
-    )];
-    // the file a labelled scene (`file.glb#Scene0`) is in
-    if let Some(path) = assets.get_path(h)
-        && let Some(id) = assets.get_path_id(path.without_label())
-    {
-        states.push((
-            assets.load_state(id),
-            assets.recursive_dependency_load_state(id),
-        ));
+    ) {
+        // the first line: Bevy appends a backtrace when RUST_BACKTRACE is set
+        (LoadState::Failed(e), _) | (_, RecursiveDependencyLoadState::Failed(e)) => {
+            Some(e.to_string().lines().next().unwrap_or_default().to_string())
+        }
+        _ => None,
     }
-    states
-        .into_iter()
-        .find_map(|(own, deps)| match (own, deps) {
-            // the first line: Bevy appends a backtrace when RUST_BACKTRACE is set
-            (LoadState::Failed(e), _) | (_, RecursiveDependencyLoadState::Failed(e)) => {
-                Some(e.to_string().lines().next().unwrap_or_default().to_string())
-            }
-            _ => None,
-        })
 }
 
 /// Records a character's failure, logs it and sends [`CharacterLoadFailed`] (once: a character
