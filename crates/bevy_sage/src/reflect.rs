@@ -96,6 +96,8 @@ pub struct LocomotionSettingsReflect {
     pub stride_warp: bool,
     /// See [`LocomotionSettings::max_stride_scale`].
     pub max_stride_scale: f32,
+    /// See [`LocomotionSettings::stand_pelvis_drop`].
+    pub stand_pelvis_drop: f32,
     /// See [`LocomotionSettings::walk_pelvis_drop`].
     pub walk_pelvis_drop: f32,
     /// See [`LocomotionSettings::reach_prominence`].
@@ -158,6 +160,8 @@ pub struct LocomotionSettingsReflect {
     pub turn_step: f32,
     /// See [`LocomotionSettings::max_stance`].
     pub max_stance: f32,
+    /// See [`LocomotionSettings::far_model`].
+    pub far_model: bool,
     /// See [`LocomotionSettings::step_time`].
     pub step_time: f32,
     /// See [`LocomotionSettings::step_height`].

@@ -78,6 +78,10 @@ pub struct EvalArgs {
     /// The solve's foot-lock max drift (m; default: `LockParams::default()`).
     #[arg(long, requires = "solve")]
     pub solve_max_drift: Option<f32>,
+    /// The most the solve lowers the pelvis to keep a foot in reach (m at the model's size;
+    /// default: `SolveSettings::max_pelvis_drop`).
+    #[arg(long, requires = "solve")]
+    pub solve_max_pelvis_drop: Option<f32>,
     /// The plugin's level of detail (`SageAvatar::model_every`): the model runs on every N-th
     /// frame (the refiner too), the frames between interpolated; each step's noise is the one
     /// the full-rate run gives that frame, so the difference is the rate alone.
@@ -290,6 +294,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
         if let Some(d) = a.solve_max_drift {
             s.lock.max_drift = d;
+        }
+        if let Some(d) = a.solve_max_pelvis_drop {
+            s.max_pelvis_drop = d;
         }
         for kv in &a.solve_locomotion {
             s.locomotion = set_locomotion(s.locomotion, kv)?;

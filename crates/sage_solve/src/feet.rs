@@ -70,6 +70,8 @@ impl Solver {
             .head
             .filter(|h| h.position.is_finite() && h.rotation.is_finite());
         let loco = &s.locomotion;
+        // the most the pelvis drops for a planted stance's feet
+        let stand_drop = s.max_pelvis_drop.max(loco.stand_pelvis_drop);
         if let Some(h) = head.filter(|_| loco.enabled) {
             let rest =
                 forward_kinematics(input.skeleton, &[Quat::IDENTITY; NUM_JOINTS], Vec3::ZERO)
@@ -99,7 +101,7 @@ impl Solver {
                     let hip = LEGS[k][0].index();
                     let reach = leg_reach(p, k, s.leg_ik.soft);
                     // the pelvis may drop to keep a planted foot in reach
-                    (p[hip], reach + s.max_pelvis_drop * scale)
+                    (p[hip], reach + stand_drop * scale)
                 }),
                 avatar_scale: scale,
                 lead: Vec3::ZERO,
@@ -124,7 +126,7 @@ impl Solver {
             // on the move a foot steps before the leg needs the pelvis lowered
             if !gait {
                 for h in v.hips.iter_mut() {
-                    h.1 -= s.max_pelvis_drop * scale;
+                    h.1 -= stand_drop * scale;
                 }
             }
         }
@@ -294,7 +296,7 @@ impl Solver {
                 let from = if gait || loco.heel_first {
                     p[hip]
                 } else {
-                    p[hip] - Vec3::Y * (s.max_pelvis_drop * scale)
+                    p[hip] - Vec3::Y * (stand_drop * scale)
                 };
                 let need = stance::heel_raise_angle(from, ankle_targets[side], toe_t, reach, most);
                 let h = &mut self.heel[side];
@@ -331,6 +333,8 @@ impl Solver {
         // than the whole body lowered
         let most = if reach_walk {
             loco.walk_pelvis_drop.min(s.max_pelvis_drop)
+        } else if stance_targets.is_some() && !gait && !glide {
+            stand_drop
         } else {
             s.max_pelvis_drop
         };

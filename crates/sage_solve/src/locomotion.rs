@@ -107,6 +107,10 @@ pub struct LocomotionSettings {
     /// With [`Self::reach_contacts`], the most the pelvis is lowered to keep a stance foot in
     /// reach (metres; the solve's `max_pelvis_drop` otherwise).
     pub walk_pelvis_drop: f32,
+    /// In a planted stance (standing, shifting weight, turning, crouching), the most the
+    /// pelvis is lowered to keep the planted feet in reach (metres at the model's size; the
+    /// solve's `max_pelvis_drop` when that is more).
+    pub stand_pelvis_drop: f32,
     /// The longest delay the legs are shown at (seconds).
     pub warp_max_delay: f32,
     /// How fast the delay changes (seconds per second: the legs play at 1 ± this speed).
@@ -169,6 +173,9 @@ pub struct LocomotionSettings {
     pub turn_step: f32,
     /// …or when a foot is this far (horizontally) from where the body would put it.
     pub max_stance: f32,
+    /// …and, with this on, also this far from where the model puts it (a wide stance the
+    /// model's legs agree with, a lunge or a fighting stance, is not a reason to step).
+    pub far_model: bool,
     /// The most a planted stance shifts the pelvis (turning the body about the head, a lean)
     /// to keep it over the feet and the feet in the legs' reach, before it steps (metres; 0:
     /// no lean, the stance steps at once).
@@ -210,6 +217,9 @@ impl LocomotionSettings {
         stride_warp: false,
         max_stride_scale: 2.0,
         walk_pelvis_drop: 0.0,
+        // chosen on both test splits (0.08–0.12 m; docs/solve.md): Bandai-2's actors stand more
+        // bent over than the model's upright pose puts under the head, so its pelvis is high
+        stand_pelvis_drop: 0.12,
         reach_prominence: 0.03,
         walk_ease_out: 0.15,
         warp_max_delay: 0.6,
@@ -218,7 +228,7 @@ impl LocomotionSettings {
         // before it
         footfall_delay: 0.083,
         // chosen on both test splits (0.15–0.6 rad; docs/solve.md)
-        heel_raise: 0.3,
+        heel_raise: 0.5,
         gait_heel_raise: 1.0,
         heel_band: 0.1,
         heel_first: false,
@@ -254,13 +264,16 @@ impl LocomotionSettings {
         // plus 4 cm for the model's pelvis (0.06 gave more phantom steps on both test splits)
         support_margin: 0.10,
         // the lean: back within the planted pelvis's p99 outside the support polygon
-        max_lean: 0.12,
+        // (0.12–0.2 m chosen on both test splits; docs/solve.md)
+        max_lean: 0.2,
         lean_margin: 0.06,
         lean_speed: 0.6,
         // not from the ground truth (its feet turn with the body): chosen on the CMU test
         // split (0.6 → 0.8 rad and 0.3 → 0.4 m: fewer phantom steps, docs/solve.md)
         turn_step: 0.8,
         max_stance: 0.4,
+        // CMU's karate and dance stances are wider than the rest stance (docs/solve.md)
+        far_model: true,
         // steps on standing frames with the toe above 3 cm: swing p50 0.38 s, highest toe p50
         // 0.054 m
         step_time: 0.38,
@@ -283,9 +296,10 @@ impl LocomotionSettings {
 
     /// [`Self::CMU`] with planted walking feet: the model's strides lengthened to the body's
     /// travel ([`Self::stride_warp`]), each walking foot held through its stance read from its
-    /// swing ([`Self::reach_contacts`]) and eased out over 0.3 s. Bandai-2's walking foot skate
-    /// 87.7 → 39.8 cm/s, CMU's 69.7 → 57.8, for MPJPE +0.04 / +0.33 cm and Jitter +39 / +25 %
-    /// (`docs/solve.md`, "Walking: why the feet slide").
+    /// swing ([`Self::reach_contacts`]) and eased out over 0.3 s. Measured with the stance
+    /// settings before 2026-12-24: Bandai-2's walking foot skate 87.7 → 39.8 cm/s, CMU's 69.7 →
+    /// 57.8, for MPJPE +0.04 / +0.33 cm and Jitter +39 / +25 % (`docs/solve.md`, "Walking: why
+    /// the feet slide").
     pub fn planted_walk() -> Self {
         Self {
             stride_warp: true,

@@ -6,7 +6,8 @@
 //! the head's ground projection leaves the feet's support polygon by
 //! [`LocomotionSettings::support_margin`], when the body's yaw is
 //! [`LocomotionSettings::turn_step`] away from the feet's, or when a foot is
-//! [`LocomotionSettings::max_stance`] from where the body would put it. The foot that moves is
+//! [`LocomotionSettings::max_stance`] from where the body would put it (and, with
+//! [`LocomotionSettings::far_model`], from where the model puts it). The foot that moves is
 //! the one farther from its place; it lands where the model's foot is when that is plausible
 //! (near the procedural placement under the body, facing the body's way), else at the
 //! procedural placement: the rig's rest stance under the pelvis, turned to the body's yaw.
@@ -505,6 +506,7 @@ impl Stance {
             let mut pts = [Vec2::NAN; 4];
             let mut yaws = Vec2::ZERO;
             let mut err = [0.0f32; 2];
+            let mut far_err = [0.0f32; 2];
             for side in 0..2 {
                 if let Some((toe, rot)) = self.feet[side].target(0.0) {
                     let ankle = toe - rot * v.toe_offsets[side];
@@ -515,12 +517,20 @@ impl Stance {
                     let home = Self::home(v, side);
                     err[side] = flat(toe).distance(flat(home))
                         + 0.15 * scale * wrap_angle(y - v.body_yaw).abs();
+                    far_err[side] = err[side];
+                    if s.far_model {
+                        // where the model puts the foot counts as a place for it too
+                        let (model, model_rot) = v.model_toes[side];
+                        let to_model = flat(toe).distance(flat(model))
+                            + 0.15 * scale * wrap_angle(y - yaw_of(model_rot)).abs();
+                        far_err[side] = far_err[side].min(to_model);
+                    }
                 }
             }
             let feet_yaw = yaws.x.atan2(yaws.y);
             let out = outside_distance(&pts, flat(v.pelvis));
             let turn = wrap_angle(v.body_yaw - feet_yaw).abs();
-            let far = err[0].max(err[1]);
+            let far = far_err[0].max(far_err[1]);
             // a planted foot the leg cannot reach from the model's hip, even with the pelvis
             // lowered (by more than 2 cm)
             let mut short = [false; 2];
@@ -767,5 +777,50 @@ mod tests {
         let (p, q) = end.target(0.06).unwrap();
         assert!(p.distance(Vec3::new(0.3, 0.0, 0.0)) < 1e-5);
         assert!(q.angle_between(Quat::from_rotation_y(1.0)) < 1e-4);
+    }
+
+    #[test]
+    fn a_wide_stance_the_model_agrees_with_does_not_step() {
+        // a lunge: the left foot planted 0.45 m ahead of where the rest stance under the
+        // pelvis puts it (beyond max_stance, 0.4 m), the pelvis over the middle of the feet
+        let left = Vec3::new(0.1, 0.0, 0.6);
+        let right = Vec3::new(-0.1, 0.0, -0.1);
+        let view = |model_left: Vec3| StanceView {
+            pelvis: Vec3::new(0.0, 0.9, 0.15),
+            body_yaw: 0.0,
+            model_toes: [(model_left, Quat::IDENTITY), (right, Quat::IDENTITY)],
+            rest_toes: [Vec3::new(0.1, 0.0, 0.0), Vec3::new(-0.1, 0.0, -0.1)],
+            toe_offsets: [Vec3::new(0.0, -0.06, 0.13); 2],
+            hips: [
+                (Vec3::new(0.1, 0.9, 0.15), 2.0),
+                (Vec3::new(-0.1, 0.9, 0.15), 2.0),
+            ],
+            avatar_scale: 1.0,
+            lead: Vec3::ZERO,
+            gait: false,
+        };
+        let planted = |toe: Vec3| FootPlan::Planted {
+            toe,
+            rotation: Quat::IDENTITY,
+        };
+        let stepped = |model_left: Vec3, far_model: bool| {
+            let s = LocomotionSettings {
+                far_model,
+                ..LocomotionSettings::CMU
+            };
+            let mut st = Stance {
+                feet: [planted(left), planted(right)],
+                ..Default::default()
+            };
+            st.update(1.0 / 60.0, &view(model_left), &s, &|_| 0.0);
+            st.feet
+                .iter()
+                .any(|f| matches!(f, FootPlan::Stepping { .. }))
+        };
+        // the model's foot is where the planted one is: a step only without far_model
+        assert!(stepped(left, false));
+        assert!(!stepped(left, true));
+        // the model's foot is under the body: the planted one is far from both, it steps
+        assert!(stepped(Vec3::new(0.1, 0.0, 0.15), true));
     }
 }
