@@ -51,6 +51,8 @@ pub struct LockParamsReflect {
     pub ease_out: f32,
     /// See [`LockParams::max_drift`].
     pub max_drift: f32,
+    /// See [`LockParams::drift_ease_out`].
+    pub drift_ease_out: f32,
 }
 
 /// Reflection of [`sage_body::filter::OneEuroParams`].
@@ -104,6 +106,12 @@ pub struct LocomotionSettingsReflect {
     pub reach_prominence: f32,
     /// See [`LocomotionSettings::walk_ease_out`].
     pub walk_ease_out: f32,
+    /// See [`LocomotionSettings::walk_ease_in`].
+    pub walk_ease_in: f32,
+    /// See [`LocomotionSettings::walk_max_drift`].
+    pub walk_max_drift: f32,
+    /// See [`LocomotionSettings::walk_drift_ease`].
+    pub walk_drift_ease: f32,
     /// See [`LocomotionSettings::warp_max_delay`].
     pub warp_max_delay: f32,
     /// See [`LocomotionSettings::warp_rate`].

@@ -121,8 +121,12 @@ pub struct LockParams {
     /// Seconds for it to go 1 → 0 after contact ends.
     pub ease_out: f32,
     /// A lock further than this from the model's foot (metres, at the model's size) is let go
-    /// at once (a teleport, a turn the model made on the spot).
+    /// at once (a teleport, a turn the model made on the spot)…
     pub max_drift: f32,
+    /// …or, when this is above 0, eased out over this many seconds (the foot moves to the
+    /// model's without a jump; it is not locked again until the ease has ended).
+    #[serde(default)]
+    pub drift_ease_out: f32,
 }
 
 impl Default for LockParams {
@@ -131,6 +135,7 @@ impl Default for LockParams {
             ease_in: 0.08,
             ease_out: 0.15,
             max_drift: 0.25,
+            drift_ease_out: 0.0,
         }
     }
 }
@@ -142,6 +147,9 @@ pub struct FootLock {
     pub point: Option<Vec3>,
     /// The lock's weight 0–1 (smoothstepped when used).
     pub weight: f32,
+    /// Easing out because the lock drifted too far from the model's foot
+    /// ([`LockParams::drift_ease_out`]).
+    pub drifted: bool,
 }
 
 fn smoothstep(u: f32) -> f32 {
@@ -176,16 +184,25 @@ impl FootLock {
         if let Some(pt) = self.point
             && pt.distance(model) > p.max_drift * scale
         {
-            *self = Self::default();
+            if p.drift_ease_out > 0.0 {
+                self.drifted = true;
+            } else {
+                *self = Self::default();
+            }
         }
-        if contact {
+        if contact && !self.drifted {
             if self.point.is_none() && plant.is_finite() {
                 self.point = Some(plant);
                 self.weight = 0.0;
             }
             self.weight = (self.weight + dt / p.ease_in.max(1e-4)).min(1.0);
         } else if self.point.is_some() {
-            self.weight -= dt / p.ease_out.max(1e-4);
+            let out = if self.drifted {
+                p.drift_ease_out
+            } else {
+                p.ease_out
+            };
+            self.weight -= dt / out.max(1e-4);
             if self.weight <= 0.0 {
                 *self = Self::default();
             }
@@ -279,5 +296,45 @@ mod tests {
             "re-planted where the model is"
         );
         assert_eq!(t, Vec3::X * 5.0);
+    }
+
+    #[test]
+    fn a_drifted_lock_eases_out_when_asked() {
+        let dt = 1.0 / 60.0;
+        let at_once = LockParams::default();
+        let eased = LockParams {
+            drift_ease_out: 0.2,
+            ..at_once
+        };
+        for (p, frames) in [(at_once, 0usize), (eased, 12)] {
+            let mut l = FootLock::default();
+            for _ in 0..10 {
+                l.update(true, Vec3::ZERO, Vec3::ZERO, dt, 1.0, &p);
+            }
+            // the model's foot moves away past max_drift, still in contact
+            let mut last = Vec3::ZERO;
+            let mut jumps = 0.0f32;
+            let mut held = 0;
+            let mut relocked = false;
+            for i in 1..=30 {
+                let model = Vec3::new(0.02 * i as f32 + 0.2, 0.0, 0.0);
+                let out = l.update(true, model, model, dt, 1.0, &p);
+                jumps = jumps.max(out.distance(last));
+                last = out;
+                if l.point.is_some_and(|pt| pt == Vec3::ZERO) {
+                    held += 1;
+                }
+                relocked |= !l.drifted && l.point.is_some_and(|pt| pt != Vec3::ZERO);
+            }
+            if frames == 0 {
+                // let go at once: the foot jumps to the model's
+                assert!(jumps > 0.2, "{jumps}");
+            } else {
+                // eased: no jump, the old point held while it eases, then a new lock
+                assert!(jumps < 0.1, "{jumps}");
+                assert!((frames - 2..=frames + 2).contains(&held), "{held}");
+                assert!(relocked, "locked again at the model's foot once eased out");
+            }
+        }
     }
 }

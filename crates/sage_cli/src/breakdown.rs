@@ -1,5 +1,6 @@
 //! `sage eval --solve --breakdown`: where the locomotion metrics come from, by the solve's
-//! locomotion state and what each foot did.
+//! locomotion state and what each foot did, and where the Jitter comes from, by state and part
+//! of the body.
 
 use crate::eval::ClipRun;
 use sage_body::{Skeleton, forward_kinematics};
@@ -20,10 +21,21 @@ struct Cell {
     lifts: f64,
 }
 
+/// The parts of the body the Jitter is split into (SMPL-22 joint indices).
+const PARTS: [(&str, &[usize]); 4] = [
+    ("legs", &[1, 2, 4, 5, 7, 8, 10, 11]),
+    ("pelvis and spine", &[0, 3, 6, 9]),
+    ("neck and head", &[12, 15]),
+    ("arms", &[13, 14, 16, 17, 18, 19, 20, 21]),
+];
+
 /// The pooled breakdown over the clips added.
 #[derive(Debug, Default)]
 pub struct Breakdown {
     cells: BTreeMap<(Locomotion, FootTrace), Cell>,
+    /// Per locomotion state: frames with a third difference, and per part of the body the sum
+    /// of its joints' jerk (10² m/s³).
+    jerk: BTreeMap<Locomotion, (f64, [f64; 4])>,
     /// Frames where both ground-truth toes are planted and it stands.
     planted_frames: f64,
     fps: f64,
@@ -46,6 +58,18 @@ impl Breakdown {
         let gc = toe_contacts(&r.gt, &spec, r.floor, fps);
         let pc = toe_contacts(&pred, &spec, r.floor, fps);
         let cats = motion_categories(&r.gt, fps, &MotionCategories::CMU);
+        // the Jitter metric's third differences, by the state of the frame they end on
+        for t in 3..pred.len() {
+            let e = self.jerk.entry(trace[t].0).or_default();
+            e.0 += 1.0;
+            for (k, (_, joints)) in PARTS.iter().enumerate() {
+                for &j in joints.iter() {
+                    let q = |i: usize| pred[i][j].as_dvec3();
+                    let d = q(t) - 3.0 * q(t - 1) + 3.0 * q(t - 2) - q(t - 3);
+                    e.1[k] += d.length() * fps.powi(3) / 100.0;
+                }
+            }
+        }
         for t in 1..pred.len() {
             let both = gc[0][t] && gc[1][t] && gc[0][t - 1] && gc[1][t - 1];
             if both && cats[t] == MotionCategory::Standing {
@@ -112,6 +136,29 @@ impl Breakdown {
                 100.0 * c.walking.1 / ws,
             );
         }
+        // the Jitter, pooled over frames, split by state and part: the cells add up to it
+        let frames = self.jerk.values().map(|e| e.0).sum::<f64>().max(1e-9);
+        let per = frames * sage_body::NUM_JOINTS as f64;
+        let total = self
+            .jerk
+            .values()
+            .map(|e| e.1.iter().sum::<f64>())
+            .sum::<f64>();
+        out += &format!(
+            "\nJitter, pooled over frames: {:.2} (10² m/s³), by the solve's state and part of the body (the cells add up to it)\n\n| state | frames % |",
+            total / per
+        );
+        for (name, _) in PARTS {
+            out += &format!(" {name} |");
+        }
+        out += " all |\n|---|---|---|---|---|---|---|\n";
+        for (l, (n, sums)) in &self.jerk {
+            out += &format!("| {} | {:.1} |", l.name(), 100.0 * n / frames);
+            for x in sums {
+                out += &format!(" {:.2} |", x / per);
+            }
+            out += &format!(" {:.2} |\n", sums.iter().sum::<f64>() / per);
+        }
         out
     }
 }
@@ -163,5 +210,13 @@ mod tests {
         assert_eq!(planted.lifts, 0.0);
         let t = b.table();
         assert!(t.contains("| standing | stepping (reach) | 12.6 |"), "{t}");
+        // only the left leg moves: all of the jerk is in the legs
+        let (frames, parts) = b.jerk[&Locomotion::Standing];
+        assert_eq!(frames, (n - 3) as f64);
+        assert!(
+            parts[0] > 0.0 && parts[1..].iter().all(|x| *x < 1e-9),
+            "{parts:?}"
+        );
+        assert!(t.contains("| standing | 100.0 |"), "{t}");
     }
 }

@@ -108,13 +108,14 @@ impl Solver {
                 gait: false,
             });
         }
+        // walking by the locomotion state (without it, `locomotion` stays `Walking`: the
+        // model's steps, as the solve was before the state)
+        let walking = loco.enabled && *locomotion == Locomotion::Walking;
         // a walk whose model feet never plant (they glide): procedural steps, led by the
         // body's velocity, instead of the model's
-        let glide = *locomotion == Locomotion::Walking
-            && loco.glide_time > 0.0
-            && self.model_free > loco.glide_time as f64;
+        let glide = walking && loco.glide_time > 0.0 && self.model_free > loco.glide_time as f64;
         // a walk on procedural steps timed by the head's footfalls
-        let gait = *locomotion == Locomotion::Walking && loco.phase_gait;
+        let gait = walking && loco.phase_gait;
         if !gait {
             self.gait_lift = [None; 2];
         }
@@ -135,10 +136,10 @@ impl Solver {
             && (self.locomotion.warm() || loco.plant_cold);
         // phase-timed contacts while walking: a foot's contact starts at its footfall (read
         // from the head) and ends a little after the other foot's
-        let phase_walk = loco.phase_steps && !gait && *locomotion == Locomotion::Walking;
+        let phase_walk = loco.phase_steps && !gait && walking;
         // contacts from the feet's swing while walking
-        let reach_walk =
-            loco.reach_contacts && !gait && !phase_walk && *locomotion == Locomotion::Walking;
+        // (not while the feet take procedural steps: `glide_time`, `phase_gait`)
+        let reach_walk = loco.reach_contacts && !gait && !glide && !phase_walk && walking;
         if phase_walk {
             let now = self.locomotion.time();
             if let Some(f) = self.locomotion.footfall() {
@@ -167,10 +168,14 @@ impl Solver {
         let mut lock_params = s.lock;
         if phase_walk || reach_walk {
             // a phase-timed plant may be far from the model's foot: ease, do not let go
-            lock_params.max_drift = lock_params.max_drift.max(0.6);
+            lock_params.max_drift = loco.walk_max_drift;
         }
         if reach_walk {
             lock_params.ease_out = loco.walk_ease_out;
+            if loco.walk_ease_in > 0.0 {
+                lock_params.ease_in = loco.walk_ease_in;
+            }
+            lock_params.drift_ease_out = loco.walk_drift_ease;
         }
         let mut model_targets = [(Vec3::ZERO, Quat::IDENTITY, Vec3::ZERO); 2];
         let mut model_contact = [false; 2];

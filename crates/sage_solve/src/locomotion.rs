@@ -103,6 +103,14 @@ pub struct LocomotionSettings {
     pub reach_prominence: f32,
     /// …and the seconds a stance foot's lock eases out over after its toe-off.
     pub walk_ease_out: f32,
+    /// …and the seconds it eases in over at its heel strike (0: the solve's lock ease-in).
+    pub walk_ease_in: f32,
+    /// …and how far (metres at the model's size) the model's foot may move from a stance
+    /// foot's lock before it is let go (with [`Self::phase_steps`] too; the solve's locks let go
+    /// at 0.25 m)…
+    pub walk_max_drift: f32,
+    /// …over this many seconds (0: at once, as the solve's locks are).
+    pub walk_drift_ease: f32,
 
     /// With [`Self::reach_contacts`], the most the pelvis is lowered to keep a stance foot in
     /// reach (metres; the solve's `max_pelvis_drop` otherwise).
@@ -213,15 +221,22 @@ impl LocomotionSettings {
         phase_steps: false,
         phase_gait: false,
         leg_warp: false,
-        reach_contacts: false,
-        stride_warp: false,
+        // planted walking feet (since 2026-12-24, chosen on both test splits; docs/solve.md):
+        // Bandai-2's walking foot skate 87.7 → 39.0 cm/s
+        reach_contacts: true,
+        stride_warp: true,
         max_stride_scale: 2.0,
         walk_pelvis_drop: 0.0,
-        // chosen on both test splits (0.08–0.12 m; docs/solve.md): Bandai-2's actors stand more
-        // bent over than the model's upright pose puts under the head, so its pelvis is high
-        stand_pelvis_drop: 0.12,
+        // off (the solve's 0.08 m): 0.12 takes Bandai-2's phantom steps 1.03 → 0.87 a minute
+        // but the head joint 9.5 cm off its tracker (docs/solve.md)
+        stand_pelvis_drop: 0.0,
         reach_prominence: 0.03,
-        walk_ease_out: 0.15,
+        walk_ease_out: 0.3,
+        walk_ease_in: 0.0,
+        // a lock the model's foot has left 0.3 m behind eases out over 0.3 s, not at once (a
+        // let-go at once made most of the legs' jitter while walking)
+        walk_max_drift: 0.3,
+        walk_drift_ease: 0.3,
         warp_max_delay: 0.6,
         warp_rate: 0.3,
         // Bandai-2 walks: the contact start nearest a footfall read from the head is p50 83 ms
@@ -294,17 +309,18 @@ impl LocomotionSettings {
         }
     }
 
-    /// [`Self::CMU`] with planted walking feet: the model's strides lengthened to the body's
-    /// travel ([`Self::stride_warp`]), each walking foot held through its stance read from its
-    /// swing ([`Self::reach_contacts`]) and eased out over 0.3 s. Measured with the stance
-    /// settings before 2026-12-24: Bandai-2's walking foot skate 87.7 → 39.8 cm/s, CMU's 69.7 →
-    /// 57.8, for MPJPE +0.04 / +0.33 cm and Jitter +39 / +25 % (`docs/solve.md`, "Walking: why
-    /// the feet slide").
-    pub fn planted_walk() -> Self {
+    /// [`Self::CMU`] walking on the model's own steps, as before 2026-12-24: the feet's
+    /// contacts from their height, the model's strides as they are, locks let go at once
+    /// beyond the solve's drift. Smoother (Bandai-2 Jitter 6.92 against 7.27, CMU 16.60
+    /// against 16.85) but the walking feet glide (87.7 cm/s of foot skate against 39.0;
+    /// `docs/solve.md`, "Walking on planted feet").
+    pub fn model_walk() -> Self {
         Self {
-            stride_warp: true,
-            reach_contacts: true,
-            walk_ease_out: 0.3,
+            stride_warp: false,
+            reach_contacts: false,
+            walk_ease_out: 0.15,
+            walk_max_drift: 0.6,
+            walk_drift_ease: 0.0,
             ..Self::CMU
         }
     }

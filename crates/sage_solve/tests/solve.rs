@@ -288,3 +288,65 @@ fn a_bow_leans_the_body_over_planted_feet_instead_of_stepping() {
         "the head {head} m off its tracker, {head0} without the lean"
     );
 }
+
+#[test]
+fn without_the_locomotion_state_the_walking_settings_change_nothing() {
+    // a gliding, swinging walk with the head tracked: with `enabled` off, the planted-walk,
+    // phase and gait settings must leave the solve as it was before the locomotion state
+    let s = Skeleton::smpl_mean();
+    let g = FlatGround { height: 0.0 };
+    let run = |loco: sage_solve::LocomotionSettings| {
+        let mut solver = Solver::new();
+        let settings = SolveSettings {
+            locomotion: loco,
+            ..SolveSettings::default()
+        };
+        let mut out = Vec::new();
+        for frame in 0..240 {
+            let t = frame as f32 / 60.0;
+            let mut local = standing();
+            let swing = 0.4 * (t * 6.0).sin();
+            local[Joint::LeftHip.index()] = Quat::from_rotation_x(-0.1 + swing);
+            local[Joint::RightHip.index()] = Quat::from_rotation_x(-0.1 - swing);
+            let h = pelvis_height(&s, &local, 0.01);
+            let pelvis = Vec3::new(0.0, h, 1.2 * t);
+            let head = forward_kinematics(&s, &local, pelvis).positions[Joint::Head.index()];
+            let mut inp = input(&s, local, pelvis);
+            inp.head = Some(JointTarget {
+                position: head,
+                rotation: Quat::IDENTITY,
+                weight: 1.0,
+            });
+            let o = solver.solve(&inp, &g, &settings);
+            out.push((o.positions, o.contact));
+        }
+        out
+    };
+    let off = sage_solve::LocomotionSettings::off();
+    let plain = run(sage_solve::LocomotionSettings {
+        reach_contacts: false,
+        stride_warp: false,
+        phase_steps: false,
+        phase_gait: false,
+        leg_warp: false,
+        ..off
+    });
+    for (what, on) in [
+        ("planted walk", sage_solve::LocomotionSettings { ..off }),
+        (
+            "phase and gait",
+            sage_solve::LocomotionSettings {
+                phase_steps: true,
+                phase_gait: true,
+                leg_warp: true,
+                ..off
+            },
+        ),
+    ] {
+        assert!(
+            on.reach_contacts && on.stride_warp,
+            "the defaults walk planted"
+        );
+        assert_eq!(run(on), plain, "{what}");
+    }
+}
