@@ -8,11 +8,12 @@ rows = [
     ("solved, before (no locomotion state)", "before"),
     ("solved, no lean (`max_lean=0`)", "nolean"),
     ("solved, the defaults of 2026-12-21", "solved-1221"),
-    ("solved, walking on the model's own steps (`model_walk()`)", "modelwalk"),
     ("**solved** (`SolveSettings::default()`)", "solved"),
     ("solved before, plugin default (`game()`, no locomotion state)", "before-game"),
     ("solved, plugin default of 2026-12-21", "game-1221"),
     ("**solved, plugin default** (`game()`: + grounding)", "game"),
+    ("solved, planted walking feet (`planted_walk()`)", "plantedwalk"),
+    ("solved, plugin settings + planted walking feet (`game()` + `planted_walk()`)", "plantedwalk-game"),
     ("solved, phase-timed walking steps", "phase"),
     ("solved, walking on the gait phase (`phase_gait`)", "gait"),
 ]

@@ -7,11 +7,11 @@
 main() {
   . "$(dirname "$0")/common.sh"
   local W=assets/models/sage-cpu64-v1.safetensors out=docs/solve/locomotion n
-  # the defaults of 2026-12-21 (before far_model, the wider lean and heel raise and the planted
-  # walking feet of 2026-12-24; bit-identical to that code's defaults), and walking on the
-  # model's own steps (LocomotionSettings::model_walk())
+  # the defaults of 2026-12-21 (before far_model and the wider lean and heel raise of
+  # 2026-12-24; bit-identical to that code's defaults), and planted walking feet
+  # (LocomotionSettings::planted_walk())
   local OLD=max_lean=0.12,heel_raise=0.3,far_model=false,stand_pelvis_drop=0,reach_contacts=false,stride_warp=false,walk_ease_out=0.15,walk_max_drift=0.6,walk_drift_ease=0
-  local MW=reach_contacts=false,stride_warp=false,walk_ease_out=0.15,walk_max_drift=0.6,walk_drift_ease=0
+  local PW=reach_contacts=true,stride_warp=true,walk_ease_out=0.3,walk_max_drift=0.3,walk_drift_ease=0.3
   mkdir -p $out
   $S data locomotion --data data/cmu.sagedata > $out/study-cmu.txt
   [ -f data/bandai2.sagedata ] && $S data locomotion --data data/bandai2.sagedata \
@@ -24,7 +24,8 @@ main() {
     $S eval --weights $W --split test $n --solve --json $out/cmu-solved$x.json
     $S eval --weights $W --split test $n --solve --solve-locomotion $OLD --json $out/cmu-solved-1221$x.json
     $S eval --weights $W --split test $n --solve --solve-without +grounding --solve-locomotion $OLD --json $out/cmu-game-1221$x.json
-    $S eval --weights $W --split test $n --solve --solve-locomotion $MW --json $out/cmu-modelwalk$x.json
+    $S eval --weights $W --split test $n --solve --solve-locomotion $PW --json $out/cmu-plantedwalk$x.json
+    $S eval --weights $W --split test $n --solve --solve-without +grounding --solve-locomotion $PW --json $out/cmu-plantedwalk-game$x.json
     $S eval --weights $W --split test $n --solve --solve-without +grounding --json $out/cmu-game$x.json
     $S eval --weights $W --split test $n --solve --solve-without locomotion,+grounding --json $out/cmu-before-game$x.json
     $S eval --weights $W --split test $n --solve --solve-without +phase --json $out/cmu-phase$x.json
@@ -37,7 +38,8 @@ main() {
       $S eval --weights $W --split test $n $B --solve --json $out/bandai2-solved$x.json
       $S eval --weights $W --split test $n $B --solve --solve-locomotion $OLD --json $out/bandai2-solved-1221$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without +grounding --solve-locomotion $OLD --json $out/bandai2-game-1221$x.json
-      $S eval --weights $W --split test $n $B --solve --solve-locomotion $MW --json $out/bandai2-modelwalk$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-locomotion $PW --json $out/bandai2-plantedwalk$x.json
+      $S eval --weights $W --split test $n $B --solve --solve-without +grounding --solve-locomotion $PW --json $out/bandai2-plantedwalk-game$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without +grounding --json $out/bandai2-game$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without locomotion,+grounding --json $out/bandai2-before-game$x.json
       $S eval --weights $W --split test $n $B --solve --solve-without +phase --json $out/bandai2-phase$x.json

@@ -248,11 +248,9 @@ fn steps(poses: &[BodyPose]) -> (Vec<(usize, usize)>, f32) {
 
 #[test]
 fn walking_moves_the_body_and_planted_feet_do_not_slide() {
-    // the plugin's defaults: planted walking feet (the model's strides lengthened, each stance
-    // read from the foot's swing and held). On this scripted walk (a head gliding at 1 m/s with
-    // a bob, hands swinging) the model's feet hardly swing, so few stances are held at their
-    // lock (the others are dragged and reported not planted); what must hold is that the body
-    // follows and a foot reported planted stays put
+    // the plugin's defaults: the model's own steps. On this scripted walk (a head gliding at
+    // 1 m/s with a bob, hands swinging) the model's feet glide instead of stepping, so few
+    // contacts come; what must hold is that the body follows and a planted foot stays put
     let poses = run(walking, 0.0, 6.5, |a| a);
     let (starts, slide) = steps(&poses);
     let moved =
@@ -325,8 +323,8 @@ fn walking_on_the_gait_phase_alternates() {
 
 #[test]
 fn walking_on_the_feet_swing_reports_dragged_feet_as_not_planted() {
-    // `reach_contacts` (a walking foot's contact from its swing relative to the pelvis, not
-    // from its height) without `stride_warp` (the model's strides as they are): the model's
+    // `reach_contacts` alone (a walking foot's contact from its swing relative to the pelvis,
+    // not from its height; the model's strides as they are): the model's
     // gliding feet are held through their stance. A foot the leg cannot keep at its lock is
     // dragged and reported as not planted: on this scripted walk the model's strides are short,
     // so most stances are dragged (2 contact starts, measured 2026-12-21); what must hold is
@@ -343,15 +341,17 @@ fn walking_on_the_feet_swing_reports_dragged_feet_as_not_planted() {
 }
 
 #[test]
-fn walking_on_the_models_own_steps_keeps_planted_feet_put() {
-    // `LocomotionSettings::model_walk()` (the default before 2026-12-24: the feet's contacts
-    // from their height, the model's strides as they are): the body is carried along and a
-    // foot reported planted does not slide
-    let (_, _, slide, moved) = walk_with("model_walk()", |a| {
+fn planted_walk_holds_what_it_reports_planted() {
+    // `LocomotionSettings::planted_walk()` (longer strides, stances from the swing): a foot
+    // reported planted does not slide, and the body is carried along (on this scripted walk only 2
+    // stances are held at their lock, measured 2026-12-24; the rest are dragged, reported not
+    // planted)
+    let (starts, _, slide, moved) = walk_with("planted_walk()", |a| {
         let mut s = a.solve;
-        s.locomotion = sage_avatar::plugin::LocomotionSettings::model_walk();
+        s.locomotion = sage_avatar::plugin::LocomotionSettings::planted_walk();
         a.with_solve(s)
     });
+    assert!(!starts.is_empty(), "no stance held at all");
     assert!(slide < 0.03, "a planted foot slid {slide} m");
     assert!(moved > 2.5, "the body moved {moved} m");
 }

@@ -221,22 +221,20 @@ impl LocomotionSettings {
         phase_steps: false,
         phase_gait: false,
         leg_warp: false,
-        // planted walking feet (since 2026-12-24, chosen on both test splits; docs/solve.md):
-        // Bandai-2's walking foot skate 87.7 → 39.0 cm/s
-        reach_contacts: true,
-        stride_warp: true,
+        // off: planted walking feet (`planted_walk()`) halve Bandai-2's walking foot skate but
+        // leave the feet off the floor in much of a walk (docs/solve.md)
+        reach_contacts: false,
+        stride_warp: false,
         max_stride_scale: 2.0,
         walk_pelvis_drop: 0.0,
         // off (the solve's 0.08 m): 0.12 takes Bandai-2's phantom steps 1.03 → 0.87 a minute
         // but the head joint 9.5 cm off its tracker (docs/solve.md)
         stand_pelvis_drop: 0.0,
         reach_prominence: 0.03,
-        walk_ease_out: 0.3,
+        walk_ease_out: 0.15,
         walk_ease_in: 0.0,
-        // a lock the model's foot has left 0.3 m behind eases out over 0.3 s, not at once (a
-        // let-go at once made most of the legs' jitter while walking)
-        walk_max_drift: 0.3,
-        walk_drift_ease: 0.3,
+        walk_max_drift: 0.6,
+        walk_drift_ease: 0.0,
         warp_max_delay: 0.6,
         warp_rate: 0.3,
         // Bandai-2 walks: the contact start nearest a footfall read from the head is p50 83 ms
@@ -309,18 +307,22 @@ impl LocomotionSettings {
         }
     }
 
-    /// [`Self::CMU`] walking on the model's own steps, as before 2026-12-24: the feet's
-    /// contacts from their height, the model's strides as they are, locks let go at once
-    /// beyond the solve's drift. Smoother (Bandai-2 Jitter 6.92 against 7.27, CMU 16.60
-    /// against 16.85) but the walking feet glide (87.7 cm/s of foot skate against 39.0;
-    /// `docs/solve.md`, "Walking on planted feet").
-    pub fn model_walk() -> Self {
+    /// [`Self::CMU`] with planted walking feet: the model's strides lengthened to the body's
+    /// travel ([`Self::stride_warp`]), each walking foot held through its stance read from its
+    /// swing ([`Self::reach_contacts`]), eased out over 0.3 s after its toe-off and over 0.3 s
+    /// when the model's foot has left it 0.3 m behind ([`Self::walk_drift_ease`]). Bandai-2's
+    /// walking foot skate 87.7 → 39.0 cm/s and step phase error 495 → 162 ms for MPJPE
+    /// +0.01 cm and Jitter +5 %; CMU 68.6 → 56.2 for MPJPE +0.26. Not the default: in the
+    /// README's headless app a foot is on the floor in only 90 of 240 walking frames, and the
+    /// keyboard example's walk shows over-long strides (`docs/solve.md`, "Planted walking
+    /// feet").
+    pub fn planted_walk() -> Self {
         Self {
-            stride_warp: false,
-            reach_contacts: false,
-            walk_ease_out: 0.15,
-            walk_max_drift: 0.6,
-            walk_drift_ease: 0.0,
+            stride_warp: true,
+            reach_contacts: true,
+            walk_ease_out: 0.3,
+            walk_max_drift: 0.3,
+            walk_drift_ease: 0.3,
             ..Self::CMU
         }
     }

@@ -332,13 +332,21 @@ fn without_the_locomotion_state_the_walking_settings_change_nothing() {
         ..off
     });
     for (what, on) in [
-        ("planted walk", sage_solve::LocomotionSettings { ..off }),
+        (
+            "planted walk",
+            sage_solve::LocomotionSettings {
+                enabled: false,
+                ..sage_solve::LocomotionSettings::planted_walk()
+            },
+        ),
         (
             "phase and gait",
             sage_solve::LocomotionSettings {
                 phase_steps: true,
                 phase_gait: true,
                 leg_warp: true,
+                reach_contacts: true,
+                stride_warp: true,
                 ..off
             },
         ),
