@@ -106,8 +106,6 @@ pub struct LocomotionSettingsReflect {
     pub reach_prominence: f32,
     /// See [`LocomotionSettings::walk_ease_out`].
     pub walk_ease_out: f32,
-    /// See [`LocomotionSettings::walk_ease_in`].
-    pub walk_ease_in: f32,
     /// See [`LocomotionSettings::walk_max_drift`].
     pub walk_max_drift: f32,
     /// See [`LocomotionSettings::walk_drift_ease`].

@@ -5,7 +5,7 @@
 use crate::eval::ClipRun;
 use sage_body::{Skeleton, forward_kinematics};
 use sage_motion::metrics::{
-    FloorSpec, MotionCategories, MotionCategory, motion_categories, toe_contacts,
+    FloorSpec, MotionCategories, MotionCategory, jerk, motion_categories, toe_contacts,
 };
 use sage_solve::{FootTrace, Locomotion};
 use std::collections::BTreeMap;
@@ -64,9 +64,7 @@ impl Breakdown {
             e.0 += 1.0;
             for (k, (_, joints)) in PARTS.iter().enumerate() {
                 for &j in joints.iter() {
-                    let q = |i: usize| pred[i][j].as_dvec3();
-                    let d = q(t) - 3.0 * q(t - 1) + 3.0 * q(t - 2) - q(t - 3);
-                    e.1[k] += d.length() * fps.powi(3) / 100.0;
+                    e.1[k] += jerk(&pred, t, j, fps) / 100.0;
                 }
             }
         }

@@ -359,6 +359,14 @@ fn mean_error(a: &[[Vec3; NUM_JOINTS]], b: &[[Vec3; NUM_JOINTS]], joints: &[usiz
     s / (a.len() * joints.len()).max(1) as f64
 }
 
+/// The jerk of joint `j` at frame `t` (≥ 3): the norm of the third difference of its positions
+/// × fps³ (m/s³), the term the Jitter metric averages.
+pub fn jerk(p: &[[Vec3; NUM_JOINTS]], t: usize, j: usize, fps: f64) -> f64 {
+    let q = |k: usize| p[k][j].as_dvec3();
+    let d = q(t) - 3.0 * q(t - 1) + 3.0 * q(t - 2) - q(t - 3);
+    d.length() * fps.powi(3)
+}
+
 fn jitter(p: &[[Vec3; NUM_JOINTS]], fps: f64) -> f64 {
     if p.len() < 4 {
         return 0.0;
@@ -366,9 +374,7 @@ fn jitter(p: &[[Vec3; NUM_JOINTS]], fps: f64) -> f64 {
     let mut s = 0.0f64;
     for t in 3..p.len() {
         for j in 0..NUM_JOINTS {
-            let q = |k: usize| p[k][j].as_dvec3();
-            let d = q(t) - 3.0 * q(t - 1) + 3.0 * q(t - 2) - q(t - 3);
-            s += d.length() * fps.powi(3);
+            s += jerk(p, t, j, fps);
         }
     }
     s / ((p.len() - 3) * NUM_JOINTS) as f64

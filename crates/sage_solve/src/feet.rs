@@ -172,9 +172,6 @@ impl Solver {
         }
         if reach_walk {
             lock_params.ease_out = loco.walk_ease_out;
-            if loco.walk_ease_in > 0.0 {
-                lock_params.ease_in = loco.walk_ease_in;
-            }
             lock_params.drift_ease_out = loco.walk_drift_ease;
         }
         let mut model_targets = [(Vec3::ZERO, Quat::IDENTITY, Vec3::ZERO); 2];

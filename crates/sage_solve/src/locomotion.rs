@@ -103,8 +103,6 @@ pub struct LocomotionSettings {
     pub reach_prominence: f32,
     /// …and the seconds a stance foot's lock eases out over after its toe-off.
     pub walk_ease_out: f32,
-    /// …and the seconds it eases in over at its heel strike (0: the solve's lock ease-in).
-    pub walk_ease_in: f32,
     /// …and how far (metres at the model's size) the model's foot may move from a stance
     /// foot's lock before it is let go (with [`Self::phase_steps`] too; the solve's locks let go
     /// at 0.25 m)…
@@ -232,7 +230,6 @@ impl LocomotionSettings {
         stand_pelvis_drop: 0.0,
         reach_prominence: 0.03,
         walk_ease_out: 0.15,
-        walk_ease_in: 0.0,
         walk_max_drift: 0.6,
         walk_drift_ease: 0.0,
         warp_max_delay: 0.6,
