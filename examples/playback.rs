@@ -48,10 +48,10 @@ struct Args {
     /// Start on the bundled `tiny` model (`AvatarModel`) instead of the shared `cpu-64`.
     #[arg(long)]
     tiny: bool,
-    /// Walk on planted feet (`LocomotionSettings::planted_walk()`: longer strides, each stance
-    /// foot held; `docs/solve.md`, "Planted walking feet").
+    /// Walk on the model's own steps (`LocomotionSettings::model_walk()`, the default before
+    /// 2026-12-24) instead of planted walking feet (`docs/solve.md`, "Planted walking feet").
     #[arg(long)]
-    planted_walk: bool,
+    model_walk: bool,
 }
 
 /// The clips, the avatar, the ghost, and the live statistics.
@@ -120,7 +120,7 @@ fn main() -> AppExit {
             current,
             show_ghost: !args.no_ghost,
             tiny: args.tiny,
-            planted_walk: args.planted_walk,
+            model_walk: args.model_walk,
         })
         .add_systems(Startup, setup)
         .add_systems(
@@ -147,7 +147,7 @@ struct Startup0 {
     current: usize,
     show_ghost: bool,
     tiny: bool,
-    planted_walk: bool,
+    model_walk: bool,
 }
 
 fn setup(
@@ -160,9 +160,9 @@ fn setup(
     common::spawn_scene(&mut commands, &mut meshes, &mut materials);
     // recordings synthesised from mocap are on the SMPL mean skeleton: no calibration needed
     let mut settings = SageAvatar::default().with_head_height(HeadHeight::Model);
-    if start.planted_walk {
+    if start.model_walk {
         let mut solve = settings.solve;
-        solve.locomotion = LocomotionSettings::planted_walk();
+        solve.locomotion = LocomotionSettings::model_walk();
         settings = settings.with_solve(solve);
     }
     let avatar = commands.spawn_sage_avatar(settings).root;

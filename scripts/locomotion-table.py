@@ -12,15 +12,16 @@ rows = [
     ("solved before, plugin default (`game()`, no locomotion state)", "before-game"),
     ("solved, plugin default of 2026-12-21", "game-1221"),
     ("**solved, plugin default** (`game()`: + grounding)", "game"),
-    ("solved, planted walking feet (`planted_walk()`)", "plantedwalk"),
-    ("solved, plugin settings + planted walking feet (`game()` + `planted_walk()`)", "plantedwalk-game"),
+    ("solved, the model's walking steps (`model_walk()`)", "modelwalk"),
+    ("solved, plugin settings + the model's walking steps (`game()` + `model_walk()`)", "modelwalk-game"),
     ("solved, phase-timed walking steps", "phase"),
     ("solved, walking on the gait phase (`phase_gait`)", "gait"),
 ]
 cols = [("MPJPE", "mpjpe"), ("Lower PE", "lower_pe"), ("Jitter", "jitter"),
         ("skate standing", "foot_skate_standing"), ("GT standing", "gt_foot_skate_standing"),
         ("skate walking", "foot_skate_walking"), ("skate running", "foot_skate_running"),
-        ("phantom steps /min", "phantom_steps"), ("step phase error ms", "step_phase_error")]
+        ("phantom steps /min", "phantom_steps"), ("step phase error ms", "step_phase_error"),
+        ("floating %", "floating")]
 for ds in ["cmu", "bandai2"]:
     print(f"\n{ds}:\n")
     print("| solve | trackers | " + " | ".join(c[0] for c in cols) + " |")
@@ -31,4 +32,4 @@ for ds in ["cmu", "bandai2"]:
             if not os.path.exists(p):
                 continue
             m = json.load(open(p))["mean"]
-            print(f"| {label} | {noise} | " + " | ".join(f"{m[c[1]]:.2f}" for c in cols) + " |")
+            print(f"| {label} | {noise} | " + " | ".join((f"{m[c[1]]:.2f}" if c[1] in m else "–") for c in cols) + " |")

@@ -247,26 +247,37 @@ fn steps(poses: &[BodyPose]) -> (Vec<(usize, usize)>, f32) {
 }
 
 #[test]
-fn walking_moves_the_body_and_planted_feet_do_not_slide() {
-    // the plugin's defaults: the model's own steps. On this scripted walk (a head gliding at
-    // 1 m/s with a bob, hands swinging) the model's feet glide instead of stepping, so few
-    // contacts come; what must hold is that the body follows and a planted foot stays put
-    let poses = run(walking, 0.0, 6.5, |a| a);
-    let (starts, slide) = steps(&poses);
-    let moved =
-        poses.last().unwrap().position(Joint::Pelvis).z - poses[0].position(Joint::Pelvis).z;
-    let walked = poses
-        .iter()
-        .filter(|p| p.locomotion == Locomotion::Walking)
-        .count();
-    let alternating = starts.windows(2).filter(|w| w[0].1 != w[1].1).count() + 1;
-    println!(
-        "walking (defaults): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m, {walked} walking steps",
-        starts.len()
+fn walking_takes_alternating_steps_and_planted_feet_do_not_slide() {
+    // the plugin's defaults (planted walking feet: the model's strides lengthened, each stance
+    // held from its swing, a foot left behind rolled onto its toes or dragged along the
+    // ground): on this scripted walk (a head gliding at 1 m/s with a bob, hands swinging) at
+    // least 4 alternating steps, no planted foot sliding, the body carried along, a foot on the
+    // floor (measured 2026-12-24: 7 contact starts, 7 alternating, worst slide 1.0 cm, both
+    // feet up in 0 % of the poses)
+    let w = walk_with("defaults", |a| a);
+    assert!(w.alternating >= 4, "{:?}", w.starts);
+    assert!(w.slide < 0.03, "a planted foot slid {} m", w.slide);
+    assert!(w.moved > 2.5, "the body moved {} m", w.moved);
+    assert!(
+        w.floating < 0.1,
+        "both feet off the floor in {} of the poses",
+        w.floating
     );
+    assert!(w.walked > 120, "{} poses in the walking state", w.walked);
+}
+
+#[test]
+fn walking_on_the_models_steps_does_not_slide_a_planted_foot() {
+    // `LocomotionSettings::model_walk()` (the default before 2026-12-24): the model's feet
+    // glide on this walk, so few contacts come (2 alternating, measured 2026-12-24); what must
+    // hold is that the body follows and a planted foot stays put
+    let Walked { slide, moved, .. } = walk_with("model_walk()", |a| {
+        let mut s = a.solve;
+        s.locomotion = sage_avatar::plugin::LocomotionSettings::model_walk();
+        a.with_solve(s)
+    });
     assert!(slide < 0.03, "a planted foot slid {slide} m");
     assert!(moved > 2.5, "the body moved {moved} m");
-    assert!(walked > 120, "{walked} poses in the walking state");
 }
 
 #[test]
@@ -288,30 +299,73 @@ fn walking_on_procedural_steps_alternates() {
     assert!(slide < 0.03, "a planted foot slid {slide} m");
 }
 
-/// The scripted walk with the avatar's settings changed by `settings`: contact starts,
-/// alternating ones, the worst slide of a planted foot, how far the pelvis moved (printed as
-/// `what`).
-fn walk_with(
-    what: &str,
-    settings: fn(SageAvatar) -> SageAvatar,
-) -> (Vec<(usize, usize)>, usize, f32, f32) {
+/// The share of the poses with both toe joints more than 6 cm above the floor (the toe joint
+/// sits ~3 cm above the sole: `tests/readme.rs` asks the same of the README's walk).
+fn floating(poses: &[BodyPose]) -> f32 {
+    let up = poses
+        .iter()
+        .filter(|p| {
+            let y = |j: Joint| p.position(j).y;
+            y(Joint::LeftFoot).min(y(Joint::RightFoot)) >= 0.06
+        })
+        .count();
+    up as f32 / poses.len().max(1) as f32
+}
+
+/// What [`walk_with`] measured of a scripted walk.
+struct Walked {
+    /// Contact starts (pose index, foot).
+    starts: Vec<(usize, usize)>,
+    /// Contact starts on the other foot than the one before, plus one.
+    alternating: usize,
+    /// The worst slide of a planted foot (metres).
+    slide: f32,
+    /// How far the pelvis moved forward (metres).
+    moved: f32,
+    /// The share of the poses with both feet off the floor.
+    floating: f32,
+    /// Poses in the walking state.
+    walked: usize,
+}
+
+/// The scripted walk with the avatar's settings changed by `settings` (printed as `what`).
+fn walk_with(what: &str, settings: fn(SageAvatar) -> SageAvatar) -> Walked {
     let poses = run(walking, 0.0, 6.5, settings);
     let (starts, slide) = steps(&poses);
     let alternating = starts.windows(2).filter(|w| w[0].1 != w[1].1).count() + 1;
     let moved =
         poses.last().unwrap().position(Joint::Pelvis).z - poses[0].position(Joint::Pelvis).z;
+    let floating = floating(&poses);
+    let walked = poses
+        .iter()
+        .filter(|p| p.locomotion == Locomotion::Walking)
+        .count();
     println!(
-        "walking ({what}): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m",
-        starts.len()
+        "walking ({what}): {} contact starts, {alternating} alternating, worst planted slide {slide:.3} m, pelvis moved {moved:.2} m, both feet off the floor in {:.0} % of the poses",
+        starts.len(),
+        floating * 100.0
     );
-    (starts, alternating, slide, moved)
+    Walked {
+        starts,
+        alternating,
+        slide,
+        moved,
+        floating,
+        walked,
+    }
 }
 
 #[test]
 fn walking_on_the_gait_phase_alternates() {
     // with `phase_gait` on (steps timed by the head's bob and sway): alternating steps, no
     // planted foot sliding, the body carried along
-    let (starts, alternating, slide, moved) = walk_with("gait phase", |a| {
+    let Walked {
+        starts,
+        alternating,
+        slide,
+        moved,
+        ..
+    } = walk_with("gait phase", |a| {
         let mut s = a.solve;
         s.locomotion.phase_gait = true;
         a.with_solve(s)
@@ -323,32 +377,19 @@ fn walking_on_the_gait_phase_alternates() {
 
 #[test]
 fn walking_on_the_feet_swing_reports_dragged_feet_as_not_planted() {
-    // `reach_contacts` alone (a walking foot's contact from its swing relative to the pelvis,
-    // not from its height; the model's strides as they are): the model's
-    // gliding feet are held through their stance. A foot the leg cannot keep at its lock is
-    // dragged and reported as not planted: on this scripted walk the model's strides are short,
-    // so most stances are dragged (2 contact starts, measured 2026-12-21); what must hold is
-    // that a foot reported planted does not slide
-    let (starts, _, slide, moved) = walk_with("the feet's swing", |a| {
+    // the defaults without `stride_warp` (a walking foot's contact from its swing relative to
+    // the pelvis, not from its height; the model's strides as they are): the model's gliding
+    // feet are held through their stance. A foot the leg cannot keep at its lock is dragged
+    // and reported as not planted; what must hold is that a foot reported planted does not
+    // slide
+    let Walked {
+        starts,
+        slide,
+        moved,
+        ..
+    } = walk_with("the feet's swing", |a| {
         let mut s = a.solve;
-        s.locomotion.reach_contacts = true;
         s.locomotion.stride_warp = false;
-        a.with_solve(s)
-    });
-    assert!(!starts.is_empty(), "no stance held at all");
-    assert!(slide < 0.03, "a planted foot slid {slide} m");
-    assert!(moved > 2.5, "the body moved {moved} m");
-}
-
-#[test]
-fn planted_walk_holds_what_it_reports_planted() {
-    // `LocomotionSettings::planted_walk()` (longer strides, stances from the swing): a foot
-    // reported planted does not slide, and the body is carried along (on this scripted walk only 2
-    // stances are held at their lock, measured 2026-12-24; the rest are dragged, reported not
-    // planted)
-    let (starts, _, slide, moved) = walk_with("planted_walk()", |a| {
-        let mut s = a.solve;
-        s.locomotion = sage_avatar::plugin::LocomotionSettings::planted_walk();
         a.with_solve(s)
     });
     assert!(!starts.is_empty(), "no stance held at all");

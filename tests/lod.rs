@@ -295,10 +295,23 @@ fn avatars_on_two_models_in_one_frame_move_as_each_would_alone() {
 /// blended (`SageAvatar::model_blend`, 0.3 s), shows no jump: no frame's change of the shown
 /// legs is larger than the largest of the same clip on either model alone. Switched at once
 /// (`model_blend = 0`) it is a jump, so the blend is what keeps it smooth.
+/// The model's own walking steps (`LocomotionSettings::model_walk()`) for the switching test:
+/// its reference is the largest change of the legs per frame on either model alone, and the
+/// default planted walking feet turn an ankle by up to 0.18 rad a frame at toe-off on 12_01
+/// (the model's own steps: 0.06; measured 2026-12-24), which leaves an unblended switch
+/// (0.44 rad) less than 4 times that.
+fn model_walk(w: &mut World, a: Entity) {
+    let mut avatar = w.get_mut::<SageAvatar>(a).unwrap();
+    avatar.solve.locomotion = sage_avatar::plugin::LocomotionSettings::model_walk();
+}
+
 #[test]
 fn switching_an_avatars_model_blends_without_a_jump() {
     let switched = |blend: f32| {
         run_with(300, move |f, w, a| {
+            if f == 0 {
+                model_walk(w, a);
+            }
             w.get_mut::<SageAvatar>(a).unwrap().model_blend = blend;
             if f == 120 {
                 w.entity_mut(a).insert(AvatarModel(common::tiny_engine()));
@@ -315,9 +328,14 @@ fn switching_an_avatars_model_blends_without_a_jump() {
             .map(|(_, w)| legs_change(&w[0], &w[1]))
             .fold(0.0, f32::max)
     };
-    let on_cpu64 = run_with(300, |_, _, _| {});
+    let on_cpu64 = run_with(300, |f, w, a| {
+        if f == 0 {
+            model_walk(w, a);
+        }
+    });
     let on_tiny = run_with(300, |f, w, a| {
         if f == 0 {
+            model_walk(w, a);
             w.entity_mut(a).insert(AvatarModel(common::tiny_engine()));
         }
     });

@@ -402,21 +402,22 @@ fn transform_sampled_trackers_at_30_hz_stay_close_to_60_hz() {
         let (a, _) = common::spawn_followed(&mut app, rec.clone(), settings);
         ticks_by_index(&run_collect(&mut app, a, (3.0 * hz) as usize - 2))
     };
-    // the defaults and planted walking feet: a planted foot's lock and release fall on
-    // whichever step its contact turns, so the planted walk's feet differ a little more
-    let planted_walk = {
+    // the defaults (planted walking feet) and the model's own steps: a planted foot's lock
+    // and release fall on whichever step its contact turns, so planted walking feet differ a
+    // little more
+    let model_walk = {
         let a = avatar_settings(10);
         let mut solve = a.solve;
-        solve.locomotion = sage_avatar::plugin::LocomotionSettings::planted_walk();
+        solve.locomotion = sage_avatar::plugin::LocomotionSettings::model_walk();
         a.with_solve(solve)
     };
     // 30 Hz transforms resampled at 60 Hz: in-between ticks come from linear interpolation of
     // the 30 Hz samples, so poses differ a little (stated tolerances: mean joint position
-    // difference and worst tick; measured on 12_01, 2026-12-24: defaults 1.6 mm and 9 mm,
-    // `planted_walk()` 8.1 mm and 2.1 cm)
+    // difference and worst tick; measured on 12_01, 2026-12-24: `model_walk()` 1.6 mm and
+    // 9 mm, planted walking feet 7.4 mm and 2.0 cm)
     for (what, settings, most_mean, most_worst) in [
-        ("defaults", avatar_settings(10), 0.005, 0.02),
-        ("planted_walk()", planted_walk, 0.012, 0.03),
+        ("defaults", avatar_settings(10), 0.012, 0.03),
+        ("model_walk()", model_walk, 0.005, 0.02),
     ] {
         let (r60, r30) = (run(60.0, settings.clone()), run(30.0, settings));
         let mut diffs = Vec::new();

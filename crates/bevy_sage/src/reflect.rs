@@ -102,6 +102,10 @@ pub struct LocomotionSettingsReflect {
     pub stand_pelvis_drop: f32,
     /// See [`LocomotionSettings::walk_pelvis_drop`].
     pub walk_pelvis_drop: f32,
+    /// See [`LocomotionSettings::walk_heel_raise`].
+    pub walk_heel_raise: bool,
+    /// See [`LocomotionSettings::walk_ground_drag`].
+    pub walk_ground_drag: bool,
     /// See [`LocomotionSettings::reach_prominence`].
     pub reach_prominence: f32,
     /// See [`LocomotionSettings::walk_ease_out`].

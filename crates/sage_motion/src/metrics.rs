@@ -19,6 +19,7 @@
 //! | Ground penetration (cm) | per frame, the deepest any joint goes below the floor (toe and ankle joints below the floor plus their clearance); mean over frames and max |
 //! | Foot skate standing / walking / running (cm/s) | foot skate restricted to the frames whose ground-truth motion category ([`motion_categories`]: the pelvis's horizontal speed over a centred 0.5 s window, [`MotionCategories::CMU`]) is standing, walking or running |
 //! | Phantom steps (per minute) | the predicted toes' lift-offs (contact → no contact, by the same detector on the prediction) on frames where both ground-truth toes are in contact and the ground truth stands (its motion category; in a walk's double support the next lift-off is a real step), per minute of such frames |
+//! | Floating (%) | the share of the frames with a ground-truth toe in contact on which both predicted toe joints are more than [`FloorSpec::float_height`] above the floor: a body hovering, or a foot the legs cannot take to the ground while the other is in the air; pooled over the frames |
 //! | Step phase error (ms) | on walking frames, for every ground-truth contact start of a toe, the time to the nearest contact start of the predicted toe of the same foot (at most [`MotionCategories::max_phase_error`]), mean over contact starts |
 //!
 //! The category metrics are means over their frames (or contact starts) pooled over
@@ -94,6 +95,10 @@ pub struct Metrics {
     /// Mean time from a ground-truth contact start to the predicted one on walking frames, ms.
     #[serde(default)]
     pub step_phase_error: f64,
+    /// The share of the frames with a ground-truth toe in contact on which both predicted toes
+    /// are more than [`FloorSpec::float_height`] above the floor, %.
+    #[serde(default)]
+    pub floating: f64,
     /// Weights of the category metrics in a mean: contact foot-frames (standing, walking,
     /// running; GT standing), minutes with both feet planted, walking contact starts.
     #[serde(default)]
@@ -114,6 +119,9 @@ pub struct CategoryWeights {
     pub planted_minutes: f64,
     /// Ground-truth contact starts on walking frames.
     pub walking_starts: f64,
+    /// Minutes with a ground-truth toe in contact (the weight of [`Metrics::floating`]).
+    #[serde(default)]
+    pub contact_minutes: f64,
 }
 
 /// The ground truth's motion category of a frame.
@@ -233,6 +241,30 @@ fn phantom_steps(
     )
 }
 
+/// The share (%) of the frames with a ground-truth toe in contact on which both predicted toes
+/// are more than `height` above `floor`, and the minutes of such frames.
+fn floating(
+    pred: &[[Vec3; NUM_JOINTS]],
+    gt: &[Vec<bool>; 2],
+    floor: f32,
+    height: f32,
+    fps: f64,
+) -> (f64, f64) {
+    let (mut up, mut frames) = (0usize, 0usize);
+    for (t, p) in pred.iter().enumerate() {
+        if gt[0][t] || gt[1][t] {
+            frames += 1;
+            up += usize::from(p[10].z.min(p[11].z) > floor + height);
+        }
+    }
+    let share = if frames == 0 {
+        0.0
+    } else {
+        up as f64 / frames as f64 * 100.0
+    };
+    (share, frames as f64 / fps / 60.0)
+}
+
 /// Mean time (ms) from each ground-truth contact start on a walking frame to the nearest
 /// predicted contact start of the same foot (capped), and the number of such starts.
 fn step_phase_error(
@@ -280,6 +312,9 @@ pub struct FloorSpec {
     pub ankle_clearance: f32,
     /// Contact thresholds.
     pub contact: ContactThresholds,
+    /// How far above the floor (metres, toe joints; on top of [`Self::toe_clearance`]) both
+    /// predicted toes must be for a frame to count as floating ([`Metrics::floating`]).
+    pub float_height: f32,
 }
 
 impl FloorSpec {
@@ -290,6 +325,7 @@ impl FloorSpec {
         toe_clearance: 0.0,
         ankle_clearance: 0.04,
         contact: ContactThresholds::CMU,
+        float_height: 0.03,
     };
 }
 
@@ -519,6 +555,13 @@ pub fn evaluate_sequence_with(
         fps,
         MotionCategories::CMU.max_phase_error,
     );
+    let float = floating(
+        &pred,
+        &contacts,
+        floor + ctx.floor.toe_clearance,
+        ctx.floor.float_height,
+        fps,
+    );
     let pen: Vec<f32> = pred
         .iter()
         .map(|p| penetration(p, &ctx.floor, floor))
@@ -569,12 +612,14 @@ pub fn evaluate_sequence_with(
         gt_foot_skate_standing: gt_standing.0,
         phantom_steps: phantom.0,
         step_phase_error: phase.0,
+        floating: float.0,
         weights: CategoryWeights {
             standing: standing.1,
             walking: walking.1,
             running: running.1,
             planted_minutes: phantom.1,
             walking_starts: phase.1,
+            contact_minutes: float.1,
         },
     }
 }
@@ -604,6 +649,7 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
         m.weights.running += s.weights.running;
         m.weights.planted_minutes += s.weights.planted_minutes;
         m.weights.walking_starts += s.weights.walking_starts;
+        m.weights.contact_minutes += s.weights.contact_minutes;
     }
     // the category metrics: pooled over their frames
     let w = |f: fn(&Metrics) -> (f64, f64)| {
@@ -619,6 +665,7 @@ pub fn mean_over_sequences(seqs: &[Metrics]) -> Metrics {
     m.gt_foot_skate_standing = w(|s| (s.gt_foot_skate_standing, s.weights.standing));
     m.phantom_steps = w(|s| (s.phantom_steps, s.weights.planted_minutes));
     m.step_phase_error = w(|s| (s.step_phase_error, s.weights.walking_starts));
+    m.floating = w(|s| (s.floating, s.weights.contact_minutes));
     m
 }
 
@@ -658,7 +705,7 @@ impl Metrics {
 
 impl Metrics {
     /// The locomotion metrics as Markdown cells: foot skate standing (and the ground truth's),
-    /// walking, running, phantom steps, step phase error.
+    /// walking, running, phantom steps, step phase error, floating.
     pub fn locomotion_cells(&self) -> String {
         [
             self.foot_skate_standing,
@@ -667,6 +714,7 @@ impl Metrics {
             self.foot_skate_running,
             self.phantom_steps,
             self.step_phase_error,
+            self.floating,
         ]
         .map(|v| format!("{v:.2}"))
         .join(" | ")
@@ -676,7 +724,7 @@ impl Metrics {
 /// The locomotion metrics' table (Markdown), one row per `(label, metrics)`.
 pub fn format_locomotion_table(rows: &[(&str, Metrics)]) -> String {
     let mut s = String::from(
-        "| | Foot skate standing (cm/s) | GT standing | walking | running | Phantom steps (/min) | Step phase error (ms) |\n|---|---|---|---|---|---|---|\n",
+        "| | Foot skate standing (cm/s) | GT standing | walking | running | Phantom steps (/min) | Step phase error (ms) | Floating (%) |\n|---|---|---|---|---|---|---|---|\n",
     );
     for (label, m) in rows {
         s.push_str(&format!("| {label} | {} |\n", m.locomotion_cells()));
@@ -887,6 +935,36 @@ mod tests {
     }
 
     #[test]
+    fn a_body_above_a_standing_ground_truth_floats() {
+        // the ground truth stands still; the prediction is the same body, raised by 2 cm for
+        // the first 60 frames and by 5 cm (more than `float_height`) for the last 60
+        let (r, t) = still(120);
+        let raised: Vec<Vec3> = t
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| x + Vec3::Z * if i < 60 { 0.02 } else { 0.05 })
+            .collect();
+        let ctx = EvalContext {
+            pred_root: Some(&raised),
+            ..Default::default()
+        };
+        let m = evaluate_sequence_with(&Skeleton::smpl_mean(), &r, &r, &t, 60.0, &ctx);
+        assert!((m.floating - 50.0).abs() < 1e-9, "{}", m.floating);
+        assert!((m.weights.contact_minutes - 2.0 / 60.0).abs() < 1e-9);
+        // on the ground truth itself nothing floats
+        let ctx = EvalContext {
+            pred_root: Some(&t),
+            ..Default::default()
+        };
+        let m = evaluate_sequence_with(&Skeleton::smpl_mean(), &r, &r, &t, 60.0, &ctx);
+        assert_eq!(m.floating, 0.0);
+        // frames without a ground-truth contact do not count
+        let gt = [vec![false; 4], vec![false; 4]];
+        let p = vec![[Vec3::Z; NUM_JOINTS]; 4];
+        assert_eq!(floating(&p, &gt, 0.0, 0.03, 60.0), (0.0, 0.0));
+    }
+
+    #[test]
     fn category_metrics_are_pooled_by_their_weights() {
         let a = Metrics {
             foot_skate_standing: 10.0,
@@ -922,5 +1000,16 @@ mod tests {
         assert!((m.foot_skate_walking - 50.0).abs() < 1e-9);
         assert!((m.phantom_steps - 1.5).abs() < 1e-9);
         assert_eq!(m.weights.standing, 400.0);
+        // floating is pooled by the minutes with a ground-truth contact
+        let f = |floating, contact_minutes| Metrics {
+            floating,
+            weights: CategoryWeights {
+                contact_minutes,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let m = mean_over_sequences(&[f(40.0, 1.0), f(0.0, 3.0), f(90.0, 0.0)]);
+        assert!((m.floating - 10.0).abs() < 1e-9, "{}", m.floating);
     }
 }

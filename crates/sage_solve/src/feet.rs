@@ -108,9 +108,10 @@ impl Solver {
                 gait: false,
             });
         }
-        // walking by the locomotion state (without it, `locomotion` stays `Walking`: the
-        // model's steps, as the solve was before the state)
-        let walking = loco.enabled && *locomotion == Locomotion::Walking;
+        // walking by the locomotion state (without it, or without the head it is read from,
+        // `locomotion` stays `Walking` but the feet follow the model's contacts, as the solve
+        // was before the state)
+        let walking = loco.enabled && head.is_some() && *locomotion == Locomotion::Walking;
         // a walk whose model feet never plant (they glide): procedural steps, led by the
         // body's velocity, instead of the model's
         let glide = walking && loco.glide_time > 0.0 && self.model_free > loco.glide_time as f64;
@@ -177,6 +178,7 @@ impl Solver {
         let mut model_targets = [(Vec3::ZERO, Quat::IDENTITY, Vec3::ZERO); 2];
         let mut model_contact = [false; 2];
         let mut model_any = false;
+        let mut held = [true; 2];
         for (side, leg) in LEGS.iter().enumerate() {
             let [_, _, ankle, toe] = leg.map(|j| j.index());
             let model_toe = toes[side];
@@ -198,6 +200,12 @@ impl Solver {
             let plant = Vec3::new(model_toe.x, ground_toe + input.feet.toe, model_toe.z);
             let locked =
                 self.locks[side].update(contact, model_toe, plant, dt, scale, &lock_params);
+            // walking on the feet's swing, a foot is reported planted only while its lock
+            // holds it (not while it eases in or out: the foot moves then)
+            if reach_walk {
+                let l = &self.locks[side];
+                held[side] = l.point.is_some() && l.weight >= 1.0 && !l.drifted;
+            }
             let mut toe_t = model_toe.lerp(locked, s.foot_weight.clamp(0.0, 1.0));
             toe_t.y = toe_t
                 .y
@@ -271,7 +279,7 @@ impl Solver {
                 contact_out[side] = false;
                 (rot, toe_t - rot * input.skeleton.offsets[toe])
             } else {
-                contact_out[side] = model_contact[side];
+                contact_out[side] = model_contact[side] && held[side];
                 (model_rot, model_toe_t + model_ankle_off)
             };
             let lift =
@@ -284,25 +292,29 @@ impl Solver {
         // (which would take the head off its tracker). Standing, the raise holds still
         // until what is needed leaves a band around it (so sway and tracker noise do not
         // move the ankles; the pelvis drop covers the difference); a walk's follows at once
-        if stance_targets.is_some() {
+        // Walking on the feet's swing (`reach_contacts`), a stance foot left behind rolls
+        // onto its toes as a walker's trailing foot does (`gait_heel_raise`, at once)
+        let walk_heel = reach_walk && loco.walk_heel_raise;
+        if stance_targets.is_some() || walk_heel {
             for (side, leg) in LEGS.iter().enumerate() {
                 let [hip, _, _, toe] = leg.map(|j| j.index());
                 let reach = leg_reach(p, side, s.leg_ik.soft) - 1e-4;
                 let toe_t = ankle_targets[side] + ankle_rots[side] * input.skeleton.offsets[toe];
-                let most = if gait {
+                let at_once = gait || walk_heel;
+                let most = if at_once {
                     loco.gait_heel_raise
                 } else {
                     loco.heel_raise
                 };
                 // standing, only what the pelvis drop cannot do (`heel_first` off)
-                let from = if gait || loco.heel_first {
+                let from = if at_once || loco.heel_first {
                     p[hip]
                 } else {
                     p[hip] - Vec3::Y * (stand_drop * scale)
                 };
                 let need = stance::heel_raise_angle(from, ankle_targets[side], toe_t, reach, most);
                 let h = &mut self.heel[side];
-                if gait {
+                if at_once {
                     *h = need;
                 } else if (need - *h).abs() > loco.heel_band {
                     let want = need - loco.heel_band.copysign(need - *h) * 0.5;
@@ -341,6 +353,18 @@ impl Solver {
             s.max_pelvis_drop
         };
         let drop = drop.clamp(0.0, most * scale);
+        // …and dragged along the ground, not held up at the leg's full stretch towards it
+        // (a foot hanging in the air behind the body)
+        let mut dragged = [false; 2];
+        if reach_walk && loco.walk_ground_drag {
+            for (side, leg) in LEGS.iter().enumerate() {
+                let hip = p[leg[0].index()] - Vec3::Y * drop;
+                let reach = leg_reach(p, side, s.leg_ik.soft) - 1e-4;
+                let to = stance::drag_into_reach(hip, ankle_targets[side], reach);
+                dragged[side] = to.distance(ankle_targets[side]) > 0.01 * scale;
+                ankle_targets[side] = to;
+            }
+        }
         if drop > 0.0 {
             pelvis.y -= drop;
             for x in p.iter_mut() {
@@ -395,7 +419,7 @@ impl Solver {
             self.last_feet[side] = Some((p[leg[3].index()], g[leg[2].index()]));
             // a foot the leg could not take to its planted place is dragged, not planted
             if (stance_targets.is_some() || reach_walk)
-                && p[leg[2].index()].distance(ankle_targets[side]) > 0.01 * scale
+                && (dragged[side] || p[leg[2].index()].distance(ankle_targets[side]) > 0.01 * scale)
             {
                 contact_out[side] = false;
             }

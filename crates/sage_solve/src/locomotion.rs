@@ -113,6 +113,13 @@ pub struct LocomotionSettings {
     /// With [`Self::reach_contacts`], the most the pelvis is lowered to keep a stance foot in
     /// reach (metres; the solve's `max_pelvis_drop` otherwise).
     pub walk_pelvis_drop: f32,
+    /// With [`Self::reach_contacts`], a stance foot left out of its leg's reach rolls onto its
+    /// toes (up to [`Self::gait_heel_raise`]) before it is dragged.
+    pub walk_heel_raise: bool,
+    /// With [`Self::reach_contacts`], a stance foot still out of reach is dragged along the
+    /// ground towards the hip ([`crate::stance::drag_into_reach`]) instead of being left in the
+    /// air at the leg's full stretch towards its lock.
+    pub walk_ground_drag: bool,
     /// In a planted stance (standing, shifting weight, turning, crouching), the most the
     /// pelvis is lowered to keep the planted feet in reach (metres at the model's size; the
     /// solve's `max_pelvis_drop` when that is more).
@@ -219,19 +226,23 @@ impl LocomotionSettings {
         phase_steps: false,
         phase_gait: false,
         leg_warp: false,
-        // off: planted walking feet (`planted_walk()`) halve Bandai-2's walking foot skate but
-        // leave the feet off the floor in much of a walk (docs/solve.md)
-        reach_contacts: false,
-        stride_warp: false,
-        max_stride_scale: 2.0,
+        // planted walking feet (since 2026-12-24; `model_walk()` is the model's own steps):
+        // Bandai-2's walking foot skate 87.7 → 36.7 cm/s, step phase error 495 → 139 ms,
+        // MPJPE −0.05 cm, Jitter +4 %; CMU walking 68.6 → 54.7, MPJPE +0.21, Jitter +5 %
+        // (docs/solve.md, "Planted walking feet, the default")
+        reach_contacts: true,
+        stride_warp: true,
+        max_stride_scale: 1.5,
         walk_pelvis_drop: 0.0,
+        walk_heel_raise: true,
+        walk_ground_drag: true,
         // off (the solve's 0.08 m): 0.12 takes Bandai-2's phantom steps 1.03 → 0.87 a minute
         // but the head joint 9.5 cm off its tracker (docs/solve.md)
         stand_pelvis_drop: 0.0,
         reach_prominence: 0.03,
-        walk_ease_out: 0.15,
-        walk_max_drift: 0.6,
-        walk_drift_ease: 0.0,
+        walk_ease_out: 0.3,
+        walk_max_drift: 0.3,
+        walk_drift_ease: 0.3,
         warp_max_delay: 0.6,
         warp_rate: 0.3,
         // Bandai-2 walks: the contact start nearest a footfall read from the head is p50 83 ms
@@ -304,22 +315,31 @@ impl LocomotionSettings {
         }
     }
 
-    /// [`Self::CMU`] with planted walking feet: the model's strides lengthened to the body's
-    /// travel ([`Self::stride_warp`]), each walking foot held through its stance read from its
-    /// swing ([`Self::reach_contacts`]), eased out over 0.3 s after its toe-off and over 0.3 s
-    /// when the model's foot has left it 0.3 m behind ([`Self::walk_drift_ease`]). Bandai-2's
-    /// walking foot skate 87.7 → 39.0 cm/s and step phase error 495 → 162 ms for MPJPE
-    /// +0.01 cm and Jitter +5 %; CMU 68.6 → 56.2 for MPJPE +0.26. Not the default: in the
-    /// README's headless app a foot is on the floor in only 90 of 240 walking frames, and the
-    /// keyboard example's walk shows over-long strides (`docs/solve.md`, "Planted walking
-    /// feet").
+    /// Planted walking feet, [`Self::CMU`] (the default; the name is kept for code written
+    /// when it was an option): the model's strides lengthened towards the body's travel
+    /// ([`Self::stride_warp`], at most ×1.5), each walking foot held through its stance read
+    /// from its swing ([`Self::reach_contacts`]), eased out over 0.3 s after its toe-off and
+    /// over 0.3 s when the model's foot has left it 0.3 m behind ([`Self::walk_drift_ease`]);
+    /// a stance foot left behind rolls onto its toes ([`Self::walk_heel_raise`]) and, if the
+    /// leg still cannot reach it, is dragged along the ground ([`Self::walk_ground_drag`]).
     pub fn planted_walk() -> Self {
+        Self::CMU
+    }
+
+    /// [`Self::CMU`] walking on the model's own steps (the default before 2026-12-24): a
+    /// walking foot is in contact by its height, its lock lets go at once 0.6 m from the
+    /// model's foot, the strides are the model's. Bandai-2's walking foot skate 87.7 cm/s
+    /// against the default's 36.7 (`docs/solve.md`, "Planted walking feet").
+    pub fn model_walk() -> Self {
         Self {
-            stride_warp: true,
-            reach_contacts: true,
-            walk_ease_out: 0.3,
-            walk_max_drift: 0.3,
-            walk_drift_ease: 0.3,
+            reach_contacts: false,
+            stride_warp: false,
+            max_stride_scale: 2.0,
+            walk_heel_raise: false,
+            walk_ground_drag: false,
+            walk_ease_out: 0.15,
+            walk_max_drift: 0.6,
+            walk_drift_ease: 0.0,
             ..Self::CMU
         }
     }

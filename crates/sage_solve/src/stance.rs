@@ -172,6 +172,24 @@ pub fn heel_raise_angle(hip: Vec3, ankle: Vec3, toe: Vec3, reach: f32, max: f32)
     smallest_fitting(angle.min(max), fits)
 }
 
+/// An ankle target out of a leg's reach from `hip`, moved horizontally towards the hip (at its
+/// height) until the leg reaches it, or to straight below the hip if no horizontal move does:
+/// a foot the leg cannot take to its place is dragged along the ground rather than left in the
+/// air at the leg's full stretch towards it. A target in reach is returned as it is.
+pub fn drag_into_reach(hip: Vec3, ankle: Vec3, reach: f32) -> Vec3 {
+    let v = ankle - hip;
+    if v.length() <= reach || !v.is_finite() {
+        return ankle;
+    }
+    let flat = Vec3::new(v.x, 0.0, v.z);
+    let room = reach * reach - v.y * v.y;
+    let horiz = flat.length();
+    if room <= 0.0 || horiz < 1e-6 {
+        return Vec3::new(hip.x, ankle.y, hip.z);
+    }
+    hip + Vec3::Y * v.y + flat * (room.sqrt() / horiz)
+}
+
 /// The smallest `a` in `[0, top]` for which `fits(a)` holds (bisection to `top`/2¹⁶; `fits`
 /// turns true once and stays true as `a` grows), or `top` if even it does not fit.
 fn smallest_fitting(top: f32, fits: impl Fn(f32) -> bool) -> f32 {
@@ -703,6 +721,26 @@ impl Stance {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_foot_out_of_reach_is_dragged_along_the_ground() {
+        let hip = Vec3::new(0.0, 0.9, 0.0);
+        // 0.8 below and 0.6 behind the hip: 1.0 away, the leg reaches 0.85
+        let ankle = Vec3::new(0.0, 0.1, -0.6);
+        let d = drag_into_reach(hip, ankle, 0.85);
+        // on the ground still, moved straight towards the hip, and just in reach
+        assert!((d.y - ankle.y).abs() < 1e-6 && d.x.abs() < 1e-6, "{d}");
+        assert!(d.z < 0.0 && d.z > ankle.z, "{d}");
+        assert!((d.distance(hip) - 0.85).abs() < 1e-5, "{}", d.distance(hip));
+        // in reach: unchanged
+        assert_eq!(
+            drag_into_reach(hip, Vec3::new(0.0, 0.1, -0.2), 0.85),
+            Vec3::new(0.0, 0.1, -0.2)
+        );
+        // the ground farther below than the leg: straight below the hip, at the ground
+        let d = drag_into_reach(hip, Vec3::new(0.3, -0.1, 0.0), 0.85);
+        assert_eq!(d, Vec3::new(0.0, -0.1, 0.0));
+    }
 
     #[test]
     fn support_polygon_distance() {
