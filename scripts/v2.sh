@@ -10,16 +10,20 @@
 # and without the refiner) into runs/v2/eval-*.json.
 # Variants (issue 34, 2026-12-24): OUT=runs/v2b DECODER="" FINETUNE="" keeps v2's VQ-VAE and
 # diffusion stages but trains the decoder and fine-tuning at v1's schedules (8000 × 64, 450 × 32).
+# VQVAE="" (v1's 2000 × 128) and DIFFUSION="" (v1's official drops) do the same for those stages:
+# v2c = OUT=runs/v2c VQVAE="" DECODER="" FINETUNE="" (v1 with E4's diffusion schedule),
+# v2d = OUT=runs/v2d DIFFUSION="" DECODER="" FINETUNE="" (v1 with v2's VQ-VAEs).
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
   cd "$(dirname "$0")/.." || return 1
   local S=${SAGE:-sage} out=${OUT:-runs/v2}
+  local vqvae=${VQVAE---epochs 16} diffusion=${DIFFUSION---lr-schedule final-decay}
   local decoder=${DECODER---epochs 16} finetune=${FINETUNE---epochs 3 --steps-per-epoch 500 --batch 64}
   unset RAYON_NUM_THREADS
-  $S train vqvae-upper --preset cpu-64 --out $out --epochs 16 --resume || return 1
-  $S train vqvae-lower --out $out --epochs 16 --resume || return 1
-  $S train diffusion-upper --out $out --lr-schedule final-decay --resume || return 1
-  $S train diffusion-lower --out $out --lr-schedule final-decay --resume || return 1
+  $S train vqvae-upper --preset cpu-64 --out $out $vqvae --resume || return 1
+  $S train vqvae-lower --out $out $vqvae --resume || return 1
+  $S train diffusion-upper --out $out $diffusion --resume || return 1
+  $S train diffusion-lower --out $out $diffusion --resume || return 1
   $S train decoder --out $out $decoder --resume || return 1
   $S train finetune --out $out $finetune --resume || return 1
   $S train refiner --out $out --resume || return 1

@@ -266,6 +266,58 @@ fn walking_takes_alternating_steps_and_planted_feet_do_not_slide() {
     assert!(w.walked > 120, "{} poses in the walking state", w.walked);
 }
 
+/// [`walking`], then standing and gesturing as [`standing`] from 5.5 s (a tracker that holds
+/// perfectly still is taken for a stalled one).
+fn walking_then_standing(t: f32) -> Motion {
+    let mut m = walking(t);
+    if t > 5.5 {
+        let s = standing(t - 4.0);
+        for k in 0..3 {
+            m.offsets[k] += s.offsets[k];
+        }
+        m.head_rot = s.head_rot;
+    }
+    m
+}
+
+#[test]
+fn a_walk_that_stops_sets_both_feet_down_and_keeps_them_there() {
+    // the scripted walk, then 5 s standing and gesturing: once the walk has ended (the state
+    // planted), the feet come down where they are and stay there, on the floor (measured
+    // 2026-12-24: foot paths 5 and 4 mm, highest toe joint 3.3 cm; the solve before the "down"
+    // steps lost their arc passes too: this walk ends with both feet on the floor, and the
+    // arc is tested in `sage_solve`'s `a_foot_coming_down_where_it_is_is_not_lifted`)
+    let poses = run(walking_then_standing, 0.0, 11.0, |a| a);
+    let ended = 1 + poses
+        .iter()
+        .rposition(|p| p.locomotion == Locomotion::Walking)
+        .expect("it walks");
+
+    // the walk must have ended before the last 2.5 s
+    assert!(
+        ended + 150 < poses.len(),
+        "ended at pose {ended} of {}",
+        poses.len()
+    );
+    // half a step's time to come down, then still
+    let after = &poses[ended + 12..];
+    let paths = foot_paths(after);
+    let highest = after
+        .iter()
+        .map(|p| {
+            p.position(Joint::LeftFoot)
+                .y
+                .max(p.position(Joint::RightFoot).y)
+        })
+        .fold(0.0f32, f32::max);
+    println!(
+        "a walk that stops: planted from pose {ended}, then foot paths {paths:?} m, highest toe {highest:.3} m"
+    );
+    assert!(after.iter().all(|p| p.locomotion.planted()));
+    assert!(paths[0] < 0.01 && paths[1] < 0.01, "{paths:?}");
+    assert!(highest < 0.06, "a toe {highest} m up");
+}
+
 #[test]
 fn walking_on_the_models_steps_does_not_slide_a_planted_foot() {
     // `LocomotionSettings::model_walk()` (the default before 2026-12-24): the model's feet

@@ -152,6 +152,8 @@ pub struct LocomotionSettingsReflect {
     pub cold_hold: f32,
     /// See [`LocomotionSettings::stand_hold`].
     pub stand_hold: f32,
+    /// See [`LocomotionSettings::stop_window`].
+    pub stop_window: f32,
     /// See [`LocomotionSettings::turn_rate`].
     pub turn_rate: f32,
     /// See [`LocomotionSettings::crouch`].

@@ -158,6 +158,13 @@ fn smoothstep(u: f32) -> f32 {
 }
 
 impl FootLock {
+    /// Whether the lock holds the foot fully where it was planted: locked, eased all the way
+    /// in, not easing out (the foot does not move while this holds; while easing in or out it
+    /// does).
+    pub fn holds(&self) -> bool {
+        self.point.is_some() && self.weight >= 1.0 && !self.drifted
+    }
+
     /// The world moved (a teleport): the planted point moves along.
     pub fn move_origin(&mut self, rotation: glam::Quat, translation: Vec3) {
         if let Some(p) = &mut self.point {
@@ -260,6 +267,7 @@ mod tests {
                 max_jump = max_jump.max(t.distance(pv));
             }
             prev = Some(t);
+            assert_eq!(l.holds(), l.weight >= 1.0, "holds once eased in, at {i}");
             if l.weight >= 1.0 {
                 let f = *first_locked.get_or_insert(t);
                 assert!(t.distance(f) < 1e-3, "drift {} at {i}", t.distance(f));
@@ -273,6 +281,7 @@ mod tests {
         assert_eq!(prev, plant, "still locked");
         for _ in 0..30 {
             let t = l.update(false, plant + Vec3::X * 0.1, plant, dt, 1.0, &p);
+            assert!(!l.holds(), "easing out");
             assert!(
                 t.distance(prev) < 0.02,
                 "ease-out step {}",

@@ -203,8 +203,7 @@ impl Solver {
             // walking on the feet's swing, a foot is reported planted only while its lock
             // holds it (not while it eases in or out: the foot moves then)
             if reach_walk {
-                let l = &self.locks[side];
-                held[side] = l.point.is_some() && l.weight >= 1.0 && !l.drifted;
+                held[side] = self.locks[side].holds();
             }
             let mut toe_t = model_toe.lerp(locked, s.foot_weight.clamp(0.0, 1.0));
             toe_t.y = toe_t
@@ -223,8 +222,15 @@ impl Solver {
         let head_p = p[Joint::Head.index()];
         if planted && let Some(v) = stance_view.as_mut() {
             if !self.stance.active() {
+                // a foot reported planted, or one whose toe is on the ground (a walking foot
+                // the lock did not hold is reported not planted), is planted where it is
+                let down = [0, 1].map(|k| {
+                    self.last_contact[k]
+                        || self.last_feet[k]
+                            .is_some_and(|(t, _)| t.y - ground_toe(t) < s.contact.on_height * scale)
+                });
                 self.stance
-                    .begin(self.last_feet, self.last_contact, v, loco, &ground_toe);
+                    .begin(self.last_feet, down, v, loco, &ground_toe);
             }
             if gait {
                 self.gait_steps(v, loco, &ground_toe);

@@ -24,7 +24,9 @@ use glam::{Quat, Vec2, Vec3};
 /// Why a procedural step was taken.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum StepReason {
-    /// A foot in the air when the stance began comes down.
+    /// A foot in the air when the stance began comes down where it is, straight (no arc: a
+    /// foot that is already down is not lifted; one far from where the body would put it
+    /// steps there instead, [`Self::Far`]).
     Down,
     /// The pelvis left the feet's support polygon.
     Support,
@@ -97,12 +99,14 @@ impl FootPlan {
                 to_rotation,
                 t,
                 duration,
-                ..
+                reason,
             } => {
                 let u = (t / duration.max(1e-3)).clamp(0.0, 1.0);
                 let e = u * u * (3.0 - 2.0 * u);
                 let mut p = from.lerp(to, e);
-                p.y += height * (std::f32::consts::PI * u).sin();
+                if reason != StepReason::Down {
+                    p.y += height * (std::f32::consts::PI * u).sin();
+                }
                 Some((p, from_rotation.slerp(to_rotation, e).normalize()))
             }
         }
@@ -446,11 +450,11 @@ impl Stance {
                     let down = Vec3::new(toe.x, ground(toe), toe.z);
                     let near = flat(toe).distance(flat(Self::home(v, side)))
                         < 0.5 * s.max_stance * v.avatar_scale;
-                    let (to, to_rotation, duration) = if near {
-                        (down, level(rot), 0.5 * s.step_time)
+                    let (to, to_rotation, duration, reason) = if near {
+                        (down, level(rot), 0.5 * s.step_time, StepReason::Down)
                     } else {
                         let (to, q) = Self::landing(v, side, s, ground);
-                        (to, q, s.step_time)
+                        (to, q, s.step_time, StepReason::Far)
                     };
                     FootPlan::Stepping {
                         from: toe,
@@ -459,7 +463,7 @@ impl Stance {
                         to_rotation,
                         t: 0.0,
                         duration,
-                        reason: StepReason::Down,
+                        reason,
                     }
                 }
                 None => {
@@ -815,6 +819,71 @@ mod tests {
         let (p, q) = end.target(0.06).unwrap();
         assert!(p.distance(Vec3::new(0.3, 0.0, 0.0)) < 1e-5);
         assert!(q.angle_between(Quat::from_rotation_y(1.0)) < 1e-4);
+    }
+
+    #[test]
+    fn a_foot_coming_down_where_it_is_is_not_lifted() {
+        // a stance begins with the left foot 2 cm up and not planted, near its rest place: it
+        // comes down where it is, never higher than it started (an arc would lift a foot that
+        // is as good as down: a phantom step); the right foot, 0.6 m away, steps there
+        let view = StanceView {
+            pelvis: Vec3::new(0.0, 0.9, 0.0),
+            body_yaw: 0.0,
+            model_toes: [(Vec3::new(0.1, 0.0, 0.1), Quat::IDENTITY); 2],
+            rest_toes: [Vec3::new(0.1, 0.0, 0.1), Vec3::new(-0.1, 0.0, 0.1)],
+            toe_offsets: [Vec3::new(0.0, -0.06, 0.13); 2],
+            hips: [
+                (Vec3::new(0.1, 0.9, 0.0), 2.0),
+                (Vec3::new(-0.1, 0.9, 0.0), 2.0),
+            ],
+            avatar_scale: 1.0,
+            lead: Vec3::ZERO,
+            gait: false,
+        };
+        let s = LocomotionSettings::CMU;
+        let start = Vec3::new(0.12, 0.02, 0.12);
+        let far = Vec3::new(-0.1, 0.0, -0.5);
+        let mut st = Stance::default();
+        st.begin(
+            [Some((start, Quat::IDENTITY)), Some((far, Quat::IDENTITY))],
+            [false, false],
+            &view,
+            &s,
+            &|_| 0.0,
+        );
+        assert!(matches!(
+            st.feet[0],
+            FootPlan::Stepping {
+                reason: StepReason::Down,
+                ..
+            }
+        ));
+        assert!(matches!(
+            st.feet[1],
+            FootPlan::Stepping {
+                reason: StepReason::Far,
+                ..
+            }
+        ));
+        let mut highest = [0.0f32; 2];
+        for _ in 0..60 {
+            let t = st.update(1.0 / 60.0, &view, &s, &|_| 0.0);
+            for k in 0..2 {
+                highest[k] = highest[k].max(t[k].0.y);
+            }
+        }
+        assert!(highest[0] <= start.y + 1e-6, "{highest:?}");
+        assert!(
+            highest[1] > 0.5 * s.step_height,
+            "a real step arcs: {highest:?}"
+        );
+        let FootPlan::Planted { toe, .. } = st.feet[0] else {
+            panic!("{:?}", st.feet[0]);
+        };
+        assert!(
+            toe.y.abs() < 1e-6 && flat(toe).distance(flat(start)) < 1e-6,
+            "{toe}"
+        );
     }
 
     #[test]
