@@ -13,6 +13,7 @@
 # VQVAE="" (v1's 2000 × 128) and DIFFUSION="" (v1's official drops) do the same for those stages:
 # v2c = OUT=runs/v2c VQVAE="" DECODER="" FINETUNE="" (v1 with E4's diffusion schedule),
 # v2d = OUT=runs/v2d DIFFUSION="" DECODER="" FINETUNE="" (v1 with v2's VQ-VAEs).
+# SEED=N trains every stage with `--seed N` (default: sage train's, 10).
 # (the body is one function, read whole before it runs: editing this file during a run is safe)
 main() {
   cd "$(dirname "$0")/.." || return 1
@@ -20,13 +21,14 @@ main() {
   local vqvae=${VQVAE---epochs 16} diffusion=${DIFFUSION---lr-schedule final-decay}
   local decoder=${DECODER---epochs 16} finetune=${FINETUNE---epochs 3 --steps-per-epoch 500 --batch 64}
   unset RAYON_NUM_THREADS
-  $S train vqvae-upper --preset cpu-64 --out $out $vqvae --resume || return 1
-  $S train vqvae-lower --out $out $vqvae --resume || return 1
-  $S train diffusion-upper --out $out $diffusion --resume || return 1
-  $S train diffusion-lower --out $out $diffusion --resume || return 1
-  $S train decoder --out $out $decoder --resume || return 1
-  $S train finetune --out $out $finetune --resume || return 1
-  $S train refiner --out $out --resume || return 1
+  local seed=${SEED:+--seed $SEED}
+  $S train vqvae-upper --preset cpu-64 --out $out $seed $vqvae --resume || return 1
+  $S train vqvae-lower --out $out $seed $vqvae --resume || return 1
+  $S train diffusion-upper --out $out $seed $diffusion --resume || return 1
+  $S train diffusion-lower --out $out $seed $diffusion --resume || return 1
+  $S train decoder --out $out $seed $decoder --resume || return 1
+  $S train finetune --out $out $seed $finetune --resume || return 1
+  $S train refiner --out $out $seed --resume || return 1
   local n r
   for r in "" "--no-refiner"; do
     $S eval --weights $out/weights.safetensors --split test $r --json "$out/eval-cmu${r:+-noref}.json" || return 1
