@@ -550,12 +550,8 @@ impl LocomotionDetector {
         if s.stop_window > 0.0 {
             // the newest sample at least stop_window old (the oldest one if none is)
             let cut = self.time - s.stop_window as f64;
-            let old = self
-                .history
-                .iter()
-                .rev()
-                .find(|h| h.t <= cut)
-                .unwrap_or(&first);
+            let i = self.history.partition_point(|h| h.t <= cut);
+            let old = if i > 0 { &self.history[i - 1] } else { &first };
             let span = (self.time - old.t) as f32;
             if span > 1e-3 {
                 let d = body - old.body;
