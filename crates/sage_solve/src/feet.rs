@@ -222,15 +222,14 @@ impl Solver {
         let head_p = p[Joint::Head.index()];
         if planted && let Some(v) = stance_view.as_mut() {
             if !self.stance.active() {
-                // a foot reported planted, or one whose toe is on the ground (a walking foot
-                // the lock did not hold is reported not planted), is planted where it is
-                let down = [0, 1].map(|k| {
-                    self.last_contact[k]
-                        || self.last_feet[k]
-                            .is_some_and(|(t, _)| t.y - ground_toe(t) < s.contact.on_height * scale)
-                });
-                self.stance
-                    .begin(self.last_feet, down, v, loco, &ground_toe);
+                self.stance.begin(
+                    self.last_feet,
+                    self.last_contact,
+                    s.contact.on_height * scale,
+                    v,
+                    loco,
+                    &ground_toe,
+                );
             }
             if gait {
                 self.gait_steps(v, loco, &ground_toe);

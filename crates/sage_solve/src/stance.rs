@@ -427,11 +427,13 @@ impl Stance {
 
     /// Starts a planted stance from the feet's last solved toes and rotations (`None` on a
     /// stream's first pose: the rig's rest stance under the body); `planted` says which feet
-    /// were in contact (planted at once; the others step down).
+    /// were in contact (planted at once, as is a foot whose toe is within `on_height` of the
+    /// ground; the others step down).
     pub(crate) fn begin(
         &mut self,
         last: [Option<(Vec3, Quat)>; 2],
         planted: [bool; 2],
+        on_height: f32,
         v: &StanceView,
         s: &LocomotionSettings,
         ground: &dyn Fn(Vec3) -> f32,
@@ -439,8 +441,11 @@ impl Stance {
         for side in 0..2 {
             self.release[side] = None;
             let level = |q: Quat| Quat::from_rotation_y(yaw_of(q));
+            // a foot reported planted, or one whose toe is on the ground (a walking foot the
+            // lock did not hold is reported not planted), is planted where it is
+            let down = |toe: Vec3| planted[side] || toe.y - ground(toe) < on_height;
             self.feet[side] = match last[side] {
-                Some((toe, rot)) if planted[side] => FootPlan::Planted {
+                Some((toe, rot)) if down(toe) => FootPlan::Planted {
                     toe: Vec3::new(toe.x, ground(toe), toe.z),
                     rotation: level(rot),
                 },
@@ -726,6 +731,22 @@ impl Stance {
 mod tests {
     use super::*;
 
+    /// A body facing +Z with its pelvis at `pelvis`, hips 0.1 m to either side reaching 2 m,
+    /// the model's toes at `model_toes` (unturned) and the rig's rest toes at `rest_toes`.
+    fn test_view(pelvis: Vec3, model_toes: [Vec3; 2], rest_toes: [Vec3; 2]) -> StanceView {
+        StanceView {
+            pelvis,
+            body_yaw: 0.0,
+            model_toes: model_toes.map(|t| (t, Quat::IDENTITY)),
+            rest_toes,
+            toe_offsets: [Vec3::new(0.0, -0.06, 0.13); 2],
+            hips: [-1.0f32, 1.0].map(|x| (pelvis + Vec3::new(-0.1 * x, 0.0, 0.0), 2.0)),
+            avatar_scale: 1.0,
+            lead: Vec3::ZERO,
+            gait: false,
+        }
+    }
+
     #[test]
     fn a_foot_out_of_reach_is_dragged_along_the_ground() {
         let hip = Vec3::new(0.0, 0.9, 0.0);
@@ -825,32 +846,27 @@ mod tests {
     fn a_foot_coming_down_where_it_is_is_not_lifted() {
         // a stance begins with the left foot 2 cm up and not planted, near its rest place: it
         // comes down where it is, never higher than it started (an arc would lift a foot that
-        // is as good as down: a phantom step); the right foot, 0.6 m away, steps there
-        let view = StanceView {
-            pelvis: Vec3::new(0.0, 0.9, 0.0),
-            body_yaw: 0.0,
-            model_toes: [(Vec3::new(0.1, 0.0, 0.1), Quat::IDENTITY); 2],
-            rest_toes: [Vec3::new(0.1, 0.0, 0.1), Vec3::new(-0.1, 0.0, 0.1)],
-            toe_offsets: [Vec3::new(0.0, -0.06, 0.13); 2],
-            hips: [
-                (Vec3::new(0.1, 0.9, 0.0), 2.0),
-                (Vec3::new(-0.1, 0.9, 0.0), 2.0),
-            ],
-            avatar_scale: 1.0,
-            lead: Vec3::ZERO,
-            gait: false,
-        };
+        // is as good as down: a phantom step); the right foot, 5 cm up and 0.6 m away, steps
+        // there
+        let view = test_view(
+            Vec3::new(0.0, 0.9, 0.0),
+            [Vec3::new(0.1, 0.0, 0.1); 2],
+            [Vec3::new(0.1, 0.0, 0.1), Vec3::new(-0.1, 0.0, 0.1)],
+        );
         let s = LocomotionSettings::CMU;
         let start = Vec3::new(0.12, 0.02, 0.12);
-        let far = Vec3::new(-0.1, 0.0, -0.5);
+        let far = Vec3::new(-0.1, 0.05, -0.5);
+        let last = [Some((start, Quat::IDENTITY)), Some((far, Quat::IDENTITY))];
+        // within `on_height` of the ground (3 cm): planted where it is, no step at all
         let mut st = Stance::default();
-        st.begin(
-            [Some((start, Quat::IDENTITY)), Some((far, Quat::IDENTITY))],
-            [false, false],
-            &view,
-            &s,
-            &|_| 0.0,
-        );
+        st.begin(last, [false, false], 0.03, &view, &s, &|_| 0.0);
+        let FootPlan::Planted { toe, .. } = st.feet[0] else {
+            panic!("{:?}", st.feet[0]);
+        };
+        assert!(flat(toe) == flat(start) && toe.y == 0.0, "{toe}");
+        // above it (1 cm): a step down
+        let mut st = Stance::default();
+        st.begin(last, [false, false], 0.01, &view, &s, &|_| 0.0);
         assert!(matches!(
             st.feet[0],
             FootPlan::Stepping {
@@ -892,19 +908,12 @@ mod tests {
         // pelvis puts it (beyond max_stance, 0.4 m), the pelvis over the middle of the feet
         let left = Vec3::new(0.1, 0.0, 0.6);
         let right = Vec3::new(-0.1, 0.0, -0.1);
-        let view = |model_left: Vec3| StanceView {
-            pelvis: Vec3::new(0.0, 0.9, 0.15),
-            body_yaw: 0.0,
-            model_toes: [(model_left, Quat::IDENTITY), (right, Quat::IDENTITY)],
-            rest_toes: [Vec3::new(0.1, 0.0, 0.0), Vec3::new(-0.1, 0.0, -0.1)],
-            toe_offsets: [Vec3::new(0.0, -0.06, 0.13); 2],
-            hips: [
-                (Vec3::new(0.1, 0.9, 0.15), 2.0),
-                (Vec3::new(-0.1, 0.9, 0.15), 2.0),
-            ],
-            avatar_scale: 1.0,
-            lead: Vec3::ZERO,
-            gait: false,
+        let view = |model_left: Vec3| {
+            test_view(
+                Vec3::new(0.0, 0.9, 0.15),
+                [model_left, right],
+                [Vec3::new(0.1, 0.0, 0.0), Vec3::new(-0.1, 0.0, -0.1)],
+            )
         };
         let planted = |toe: Vec3| FootPlan::Planted {
             toe,
