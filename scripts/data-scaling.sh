@@ -6,7 +6,8 @@
 # Needs data/cmu.sagedata and data/bandai2.sagedata (scripts/bandai2.sh). THREADS per run
 # (default 2, the faster for one job; two jobs of THREADS=1 side by side do 1.6× the work: docs/training.md); `--resume` everywhere, so rerunning continues where a stopped session
 # left off (within one machine: runs/ does not outlive it). RUNS="sage-b25 base-b100" picks runs;
-# mixsage-b100 / mixbase-b100 train with the stated mix `--mix cmu=1,bandai2=1`.
+# mixsage-b100 / mixbase-b100 train with the stated mix `--mix cmu=1,bandai2=1`; v2csage-bNN with
+# the v2c recipe (E4's diffusion schedule).
 # SCALE (default 1) is --max-data-scale (a SCALE other than 1 writes runs/scale-<run>-x<SCALE> and
 # docs/data-scaling/<run>-x<SCALE>*): 1 trains every size for exactly the shipped schedule's
 # steps (equal compute, about 1.5-1.75 h per run on one thread, so two runs fit beside each other
@@ -40,6 +41,9 @@ main() {
       # a stated mix: half of the windows from CMU, half from Bandai-2 (not in proportion to size)
       mixsage-*) $S train all --preset cpu-64 $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
       mixbase-*) $S train baseline $data --subset bandai2=$f --mix cmu=1,bandai2=1 $scale --out $out --resume || return 1 ;;
+      # the v2c recipe (docs/training.md, "Separating the two latent stages"): v1's stages with
+      # E4's diffusion schedule (constant rate, the final tenth at x0.1), the same steps
+      v2csage-*) v2c $out "$data --subset bandai2=$f $scale" || return 1 ;;
       # claim 3: one full-body VQ-VAE and one diffusion model
       nodis-*) $S train all --preset cpu-64 --no-disentanglement $data --subset bandai2=$f $scale --out $out --resume || return 1 ;;
     esac
@@ -52,6 +56,19 @@ main() {
   [ -n "$NO_CMU_ONLY" ] && return 0
   evals assets/models/sage-cpu64-v1.safetensors docs/data-scaling/sage-b0
   if [ -d runs/baseline ]; then evals runs/baseline docs/data-scaling/base-b0; fi
+}
+# v2c OUT "DATA ARGS": every stage in order as `train all` does, the diffusion stages with
+# `--lr-schedule final-decay`
+v2c() {
+  local out=$1 d=$2 st extra
+  for st in vqvae-upper vqvae-lower diffusion-upper diffusion-lower decoder finetune refiner; do
+    case $st in
+      vqvae-upper) extra="--preset cpu-64" ;;
+      diffusion-*) extra="--lr-schedule final-decay" ;;
+      *) extra="" ;;
+    esac
+    $S train $st $d $extra --out $out --resume || return 1
+  done
 }
 # parallel SRC OUT "DATA ARGS": the parallel-diffusion ablation from SRC's first three stages
 parallel() {
