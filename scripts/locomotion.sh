@@ -9,12 +9,12 @@
 main() {
   . "$(dirname "$0")/common.sh"
   local W=assets/models/sage-cpu64-v1.safetensors out=docs/solve/locomotion
-  # the defaults of 2026-12-21 (before far_model, the wider lean and heel raise and the
-  # planted walking feet of 2026-12-24; bit-identical to that code's defaults), and the
+  # the defaults of 2026-12-21 (before far_model, the wider and the still lean, the heel raise
+  # and the planted walking feet of 2026-12-24; bit-identical to that code's defaults), and the
   # model's own walking steps (LocomotionSettings::model_walk(), the default walk until
   # 2026-12-24)
   local MW=reach_contacts=false,stride_warp=false,max_stride_scale=2,walk_ease_out=0.15,walk_max_drift=0.6,walk_drift_ease=0,walk_heel_raise=false,walk_ground_drag=false
-  local OLD=max_lean=0.12,heel_raise=0.3,far_model=false,stand_pelvis_drop=0,$MW
+  local OLD=max_lean=0.12,still_lean=0.12,still_lean_speed=0.6,heel_raise=0.3,far_model=false,stand_pelvis_drop=0,$MW
   local B="--data data/bandai2.sagedata --split-file data/bandai2-split.toml --json-means-only"
   mkdir -p $out
   if [ "${STUDY:-1}" != 0 ]; then

@@ -164,10 +164,14 @@ pub struct LocomotionSettingsReflect {
     pub support_margin: f32,
     /// See [`LocomotionSettings::max_lean`].
     pub max_lean: f32,
+    /// See [`LocomotionSettings::still_lean`].
+    pub still_lean: f32,
     /// See [`LocomotionSettings::lean_margin`].
     pub lean_margin: f32,
     /// See [`LocomotionSettings::lean_speed`].
     pub lean_speed: f32,
+    /// See [`LocomotionSettings::still_lean_speed`].
+    pub still_lean_speed: f32,
     /// See [`LocomotionSettings::turn_step`].
     pub turn_step: f32,
     /// See [`LocomotionSettings::max_stance`].

@@ -220,6 +220,7 @@ impl Solver {
         let mut stance_targets = None;
         let mut lean_target = Vec3::ZERO;
         let head_p = p[Joint::Head.index()];
+        let (lean_most, lean_speed) = loco.lean_limit(self.locomotion.head_speed());
         if planted && let Some(v) = stance_view.as_mut() {
             if !self.stance.active() {
                 self.stance.begin(
@@ -235,7 +236,7 @@ impl Solver {
                 self.gait_steps(v, loco, &ground_toe);
             } else {
                 // the lean the feet need; the steps are judged with it
-                lean_target = self.stance.lean(v, head_p, loco);
+                lean_target = self.stance.lean(v, head_p, lean_most, loco);
             }
             let r = stance::lean_rotation(head_p, v.pelvis, lean_target);
             v.pelvis = head_p + r * (v.pelvis - head_p);
@@ -247,7 +248,7 @@ impl Solver {
             self.stance.end(loco.step_height * scale);
         }
         // the lean shown follows what is needed at `lean_speed` (and eases out off a stance)
-        let step = loco.lean_speed.max(0.0) * scale * dt;
+        let step = lean_speed.max(0.0) * scale * dt;
         let d = lean_target - self.lean;
         self.lean = if d.length() <= step {
             lean_target

@@ -198,10 +198,18 @@ pub struct LocomotionSettings {
     /// to keep it over the feet and the feet in the legs' reach, before it steps (metres; 0:
     /// no lean, the stance steps at once).
     pub max_lean: f32,
+    /// The same while the head is still (its speed at most [`Self::shift_speed`]; between that
+    /// and [`Self::walk_on`] the limit goes linearly to [`Self::max_lean`]): a model that
+    /// bends the body away from a still head (an arched back under raised hands) is turned
+    /// back over the feet, while a head on the move (a stream that starts on the run, a walk's
+    /// start) keeps the smaller lean ([`Self::lean_limit`]). At most `max_lean` when smaller.
+    pub still_lean: f32,
     /// The lean brings the pelvis within this distance of the feet's support polygon.
     pub lean_margin: f32,
     /// How fast the lean follows what is needed (m/s).
     pub lean_speed: f32,
+    /// The same while the head is still (as [`Self::still_lean`]; at least `lean_speed`).
+    pub still_lean_speed: f32,
     /// Seconds of a procedural step (lift-off to landing).
     pub step_time: f32,
     /// Height of a procedural step's arc (metres).
@@ -296,8 +304,15 @@ impl LocomotionSettings {
         // the lean: back within the planted pelvis's p99 outside the support polygon
         // (0.12–0.2 m chosen on both test splits; docs/solve.md)
         max_lean: 0.2,
+        // while the head is still, twice as far and five times as fast: Bandai-2's raised
+        // hands, whose model arches the body 25 cm off the feet in half a second, stop lifting
+        // both feet (phantom steps 1.03 → 0.00 a minute, with headset noise 1.82 → 0.63; MPJPE
+        // 7.39 → 7.32) for CMU MPJPE +0.07 cm (its dances; 0.3 m, and 0.4 m at any head speed:
+        // docs/solve.md, "A still head, a body bent away")
+        still_lean: 0.4,
         lean_margin: 0.06,
         lean_speed: 0.6,
+        still_lean_speed: 3.0,
         // not from the ground truth (its feet turn with the body): chosen on the CMU test
         // split (0.6 → 0.8 rad and 0.3 → 0.4 m: fewer phantom steps, docs/solve.md)
         turn_step: 0.8,
@@ -313,6 +328,24 @@ impl LocomotionSettings {
         // walking: the other foot's contact end after a contact start, p50 0.23 s
         toe_off_delay: 0.23,
     };
+
+    /// The most a planted stance leans (metres at the model's size) at a head speed of
+    /// `head_speed` (m/s at the model's size), and how fast the lean follows (m/s):
+    /// [`Self::still_lean`] and [`Self::still_lean_speed`] up to [`Self::shift_speed`],
+    /// [`Self::max_lean`] and [`Self::lean_speed`] from [`Self::walk_on`], linear between.
+    pub fn lean_limit(&self, head_speed: f32) -> (f32, f32) {
+        let span = (self.walk_on - self.shift_speed).max(1e-3);
+        let w = ((head_speed - self.shift_speed) / span).clamp(0.0, 1.0);
+        let w = if head_speed.is_finite() { w } else { 1.0 };
+        let still = self.still_lean.max(self.max_lean);
+        let still_speed = self.still_lean_speed.max(self.lean_speed);
+        let most = if self.max_lean <= 0.0 {
+            0.0
+        } else {
+            still + (self.max_lean - still) * w
+        };
+        (most, still_speed + (self.lean_speed - still_speed) * w)
+    }
 
     /// These settings with walking starting at `walk_on` m/s, and ending at the same fraction
     /// of it as before (the hysteresis band scales with it).
@@ -440,6 +473,11 @@ impl LocomotionDetector {
     /// size).
     pub fn velocity(&self) -> Vec3 {
         self.velocity
+    }
+
+    /// Horizontal speed of the head over the window (m/s at the model's size).
+    pub fn head_speed(&self) -> f32 {
+        self.head_speed
     }
 
     /// Head yaw rate over the window (rad/s).
@@ -674,6 +712,32 @@ impl LocomotionDetector {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lean_is_larger_and_faster_while_the_head_is_still() {
+        let s = LocomotionSettings::CMU;
+        let near =
+            |a: (f32, f32), b: (f32, f32)| (a.0 - b.0).abs() < 1e-5 && (a.1 - b.1).abs() < 1e-5;
+        let still = (s.still_lean, s.still_lean_speed);
+        let moving = (s.max_lean, s.lean_speed);
+        assert!(still.0 > moving.0 && still.1 > moving.1);
+        assert!(near(s.lean_limit(0.0), still));
+        assert!(near(s.lean_limit(s.shift_speed), still));
+        assert!(near(s.lean_limit(s.walk_on), moving));
+        assert!(near(s.lean_limit(3.0), moving));
+        assert!(near(s.lean_limit(f32::NAN), moving));
+        let mid = s.lean_limit(0.5 * (s.shift_speed + s.walk_on));
+        let half = (0.5 * (still.0 + moving.0), 0.5 * (still.1 + moving.1));
+        assert!(near(mid, half), "{mid:?}");
+        // no lean at all stays none; a still lean smaller than the moving one is the moving one
+        let off = LocomotionSettings { max_lean: 0.0, ..s };
+        assert_eq!(off.lean_limit(0.0).0, 0.0);
+        let small = LocomotionSettings {
+            still_lean: 0.1,
+            ..s
+        };
+        assert_eq!(small.lean_limit(0.0).0, s.max_lean);
+    }
 
     fn run(
         d: &mut LocomotionDetector,

@@ -664,13 +664,19 @@ impl Stance {
     }
 
     /// The lean that keeps the body over its planted feet: the smallest horizontal shift of
-    /// the pelvis (towards the middle of the feet's support polygon, at most
-    /// [`LocomotionSettings::max_lean`]) that puts it within [`LocomotionSettings::lean_margin`]
+    /// the pelvis (towards the middle of the feet's support polygon, at most `most`, metres at
+    /// the model's size: [`LocomotionSettings::lean_limit`]) that puts it within [`LocomotionSettings::lean_margin`]
     /// of the polygon and each planted ankle within its leg's reach, the body turned about the
     /// tracked `head` so the head stays on its tracker ([`lean_rotation`]). Zero when no shift
     /// is needed; the largest one when no shift is enough (a step follows).
-    pub(crate) fn lean(&self, v: &StanceView, head: Vec3, s: &LocomotionSettings) -> Vec3 {
-        if s.max_lean <= 0.0 {
+    pub(crate) fn lean(
+        &self,
+        v: &StanceView,
+        head: Vec3,
+        most: f32,
+        s: &LocomotionSettings,
+    ) -> Vec3 {
+        if most <= 0.0 {
             return Vec3::ZERO;
         }
         let scale = v.avatar_scale;
@@ -693,7 +699,7 @@ impl Stance {
             return Vec3::ZERO;
         }
         let to = c / n - flat(v.pelvis);
-        let room = to.length().min(s.max_lean * scale);
+        let room = to.length().min(most * scale);
         if room < 1e-4 {
             return Vec3::ZERO;
         }
@@ -900,6 +906,42 @@ mod tests {
             toe.y.abs() < 1e-6 && flat(toe).distance(flat(start)) < 1e-6,
             "{toe}"
         );
+    }
+
+    #[test]
+    fn a_larger_lean_brings_a_bent_body_back_over_its_feet() {
+        // both feet planted under the head; the model's pelvis 0.35 m in front of their
+        // support polygon (an arched back under raised hands)
+        let view = test_view(
+            Vec3::new(0.0, 0.9, 0.45),
+            [Vec3::new(0.1, 0.0, 0.1), Vec3::new(-0.1, 0.0, 0.1)],
+            [Vec3::new(0.1, 0.0, 0.1), Vec3::new(-0.1, 0.0, 0.1)],
+        );
+        let s = LocomotionSettings::CMU;
+        let planted = |x: f32| FootPlan::Planted {
+            toe: Vec3::new(x, 0.0, 0.1),
+            rotation: Quat::IDENTITY,
+        };
+        let st = Stance {
+            feet: [planted(0.1), planted(-0.1)],
+            ..Default::default()
+        };
+        let head = Vec3::new(0.0, 1.6, 0.05);
+        let off = |shift: Vec3| {
+            let r = lean_rotation(head, view.pelvis, shift);
+            let pts = [0.1f32, -0.1].map(|x| Vec2::new(x, 0.1));
+            outside_distance(&pts, flat(head + r * (view.pelvis - head)))
+        };
+        // the moving lean (0.2 m) is not enough: the pelvis stays outside the margin
+        let small = st.lean(&view, head, s.max_lean, &s);
+        assert!(small.length() <= s.max_lean + 1e-4, "{small}");
+        assert!(off(small) > s.lean_margin, "{}", off(small));
+        // the still lean (0.4 m) is: the pelvis comes within the margin, by the smallest shift
+        let large = st.lean(&view, head, s.still_lean, &s);
+        assert!(off(large) <= s.lean_margin + 1e-3, "{}", off(large));
+        assert!(large.length() < s.still_lean && large.z < 0.0, "{large}");
+        // no lean allowed: none
+        assert_eq!(st.lean(&view, head, 0.0, &s), Vec3::ZERO);
     }
 
     #[test]
