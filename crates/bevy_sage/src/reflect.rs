@@ -150,6 +150,10 @@ pub struct LocomotionSettingsReflect {
     pub walk_hold: f32,
     /// See [`LocomotionSettings::cold_hold`].
     pub cold_hold: f32,
+    /// See [`LocomotionSettings::fast_cold_hold`].
+    pub fast_cold_hold: f32,
+    /// See [`LocomotionSettings::fast_cold_speed`].
+    pub fast_cold_speed: f32,
     /// See [`LocomotionSettings::stand_hold`].
     pub stand_hold: f32,
     /// See [`LocomotionSettings::stop_window`].
