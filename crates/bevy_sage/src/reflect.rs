@@ -158,6 +158,8 @@ pub struct LocomotionSettingsReflect {
     pub stand_hold: f32,
     /// See [`LocomotionSettings::stop_window`].
     pub stop_window: f32,
+    /// See [`LocomotionSettings::stop_head`].
+    pub stop_head: f32,
     /// See [`LocomotionSettings::turn_rate`].
     pub turn_rate: f32,
     /// See [`LocomotionSettings::crouch`].

@@ -183,6 +183,9 @@ pub struct LocomotionSettings {
     /// window still holds a walk's speed for most of its length after the player stops
     /// (0: the long window alone).
     pub stop_window: f32,
+    /// A walk also ends (as for [`Self::stop_window`]) when the head's own speed over the stop
+    /// window falls below this fraction of [`Self::walk_off`] (0: the body's speed alone).
+    pub stop_head: f32,
     /// Turning in place above this yaw rate of the head (rad/s, over the window).
     pub turn_rate: f32,
     /// Crouching below this fraction of the standing head height.
@@ -303,6 +306,11 @@ impl LocomotionSettings {
         // phantom steps 20.2 → 6.7 a minute (3 → 1 lift-off), MPJPE +0.02 cm; Bandai-2 the
         // same to 0.01 (docs/solve.md, "Walks that stop")
         stop_window: 0.4,
+        // the head's own speed over the stop window too: CMU's standing skate 4.44 → 3.84
+        // cm/s (its karate's pauses, where the model's pelvis still moves), with headset noise
+        // 8.36 → 7.55; Bandai-2 the same, its phantom steps with headset noise 0.63 → 0.47
+        // (0.7–2.0 measured; docs/solve.md, "A head that stops")
+        stop_head: 1.0,
         // planted: head yaw rate p90 1.40 rad/s
         turn_rate: 1.4,
         // walking frames: head height p5 0.85 of the rest height; planted p99 1.005,
@@ -596,6 +604,7 @@ impl LocomotionDetector {
             self.yaw_rate = (yaw - first.yaw) / span;
         }
         self.recent_speed = self.speed;
+        let mut recent_head = self.head_speed;
         if s.stop_window > 0.0 {
             // the newest sample at least stop_window old (the oldest one if none is)
             let cut = self.time - s.stop_window as f64;
@@ -605,6 +614,8 @@ impl LocomotionDetector {
             if span > 1e-3 {
                 let d = body - old.body;
                 self.recent_speed = d.x.hypot(d.z) / span / scale;
+                let dh = head - old.pos;
+                recent_head = dh.x.hypot(dh.z) / span / scale;
             }
         }
         let height = (head.y - ground) / standing_height.max(1e-3);
@@ -618,7 +629,11 @@ impl LocomotionDetector {
         };
         // walking needs the speed to hold for walk_hold
         let moving = self.state == Locomotion::Walking || self.state == Locomotion::Running;
-        let fast = self.speed.min(self.recent_speed) > s.walk_off;
+        let mut fast = self.speed.min(self.recent_speed) > s.walk_off;
+        if s.stop_head > 0.0 {
+            // the head slowing down ends a walk too, whatever the model's pelvis does
+            fast &= recent_head > s.walk_off * s.stop_head;
+        }
         if !moving || fast {
             self.still_since = None;
         }
@@ -837,6 +852,35 @@ mod tests {
         assert!(slow >= s.cold_hold && slow > fast + 0.1, "{slow} {fast}");
         // a still head keeps a stream planted however it starts
         assert_eq!(released(0.0), None);
+    }
+
+    #[test]
+    fn a_walk_ends_when_the_head_stops_though_the_body_moves_on() {
+        // 2 s of walking at 1.2 m/s, then the head stops while the pelvis the model puts under
+        // it drifts on at 0.5 m/s (above walk_off)
+        let ended = |stop_head: f32| {
+            let s = LocomotionSettings {
+                stop_head,
+                ..LocomotionSettings::CMU
+            };
+            let mut d = LocomotionDetector::new();
+            let dt = 1.0 / 60.0;
+            let mut walked = false;
+            for i in 0..360 {
+                let t = i as f32 * dt;
+                let head = Vec3::new(0.0, 1.6, 1.2 * t.min(2.0));
+                let body = head + Vec3::new(0.0, -0.7, 0.5 * (t - 2.0).max(0.0));
+                let state = d.update(head, Quat::IDENTITY, body, 0.0, 1.6, dt, 1.0, &s);
+                walked |= state == Locomotion::Walking;
+                if t > 2.0 && walked && state.planted() {
+                    return Some(t - 2.0);
+                }
+            }
+            None
+        };
+        let with = ended(1.0).expect("the walk ends");
+        assert!(with < 0.8, "{with}");
+        assert_eq!(ended(0.0), None, "on the body's speed alone it goes on");
     }
 
     #[test]
