@@ -46,11 +46,13 @@ const SETS: [(&str, &str); 2] = [("cmu", "CMU test"), ("bandai2", "Bandai-2 test
 const VARIANTS: [(&str, &str); 3] = [("", "clean"), ("-noise", "headset"), ("-solve", "solved")];
 /// The kinds of run: (key, file-name prefix, file-name suffix after the size, row label).
 /// The plain runs draw windows as if the datasets were one, at the shipped schedule's steps.
-const KINDS: [(&str, &str, &str, &str); 4] = [
+/// `v2c…` is SAGE trained with the v2c recipe (E4's diffusion schedule, `docs/training.md`).
+const KINDS: [(&str, &str, &str, &str); 5] = [
     ("", "", "", ""),
     ("mix", "mix", "", ", mix 1 : 1"),
     ("x2", "", "-x2", ", 2× schedule"),
     ("x4", "", "-x4", ", 4× schedule"),
+    ("v2c", "v2c", "", ", v2c recipe"),
 ];
 
 /// One evaluation's means.
@@ -208,7 +210,8 @@ pub fn table(found: &Found, sizes: &[(u32, f64)], sets: Option<&str>) -> String 
 
 /// The chart: MPJPE (solid) and Lower PE (dashed) against minutes of training motion, one
 /// panel per test split, one colour per model (clean inputs, as the paper's protocol); the runs
-/// of the longer schedules as markers at their size (2×: triangle, 4×: cross).
+/// of the longer schedules as markers at their size (2×: triangle, 4×: cross), and the v2c
+/// recipe's (square).
 pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
     crate::plot::init_font();
     let root = BitMapBackend::new(png, (1200, 520)).into_drawing_area();
@@ -279,7 +282,7 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                 };
                 c.draw_series(pts.iter().map(|&p| Circle::new(p, 5, dot)))?;
                 // the longer schedules: a marker at their size (the legend names them below)
-                for kind in ["x2", "x4"] {
+                for kind in ["x2", "x4", "v2c"] {
                     let pts: Vec<(f64, f64)> = sizes
                         .iter()
                         .filter_map(|&(p, min)| {
@@ -291,10 +294,18 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
                         continue;
                     }
                     let style = colour.stroke_width(3);
-                    if kind == "x2" {
-                        c.draw_series(pts.iter().map(|&p| TriangleMarker::new(p, 8, style)))?;
-                    } else {
-                        c.draw_series(pts.iter().map(|&p| Cross::new(p, 7, style)))?;
+                    match kind {
+                        "x2" => {
+                            c.draw_series(pts.iter().map(|&p| TriangleMarker::new(p, 8, style)))?;
+                        }
+                        "x4" => {
+                            c.draw_series(pts.iter().map(|&p| Cross::new(p, 7, style)))?;
+                        }
+                        _ => {
+                            c.draw_series(pts.iter().map(|&p| {
+                                EmptyElement::at(p) + Rectangle::new([(-6, -6), (6, 6)], style)
+                            }))?;
+                        }
                     }
                 }
             }
@@ -315,6 +326,14 @@ pub fn chart(found: &Found, sizes: &[(u32, f64)], png: &Path) -> Result<()> {
             c.draw_series(none())?
                 .label("4× schedule (MPJPE, Lower PE; colour: model)")
                 .legend(|(x, y)| Cross::new((x + 11, y), 5, BLACK.stroke_width(2)));
+        }
+        if drawn("v2c") {
+            c.draw_series(none())?
+                .label("v2c recipe (MPJPE, Lower PE; colour: model)")
+                .legend(|(x, y)| {
+                    EmptyElement::at((x + 11, y))
+                        + Rectangle::new([(-5, -5), (5, 5)], BLACK.stroke_width(2))
+                });
         }
         // where the lines are not: CMU's errors sit high, Bandai-2's fall to the right
         let corner = if s == "cmu" {
@@ -414,6 +433,12 @@ mod tests {
             r#"{"label":"x","mean":{"mpjpe":5.25}}"#,
         )
         .unwrap();
+        // a run of the v2c recipe
+        std::fs::write(
+            dir.path().join("v2csage-b100-bandai2.json"),
+            r#"{"label":"x","mean":{"mpjpe":3.8}}"#,
+        )
+        .unwrap();
         // means only (Bandai-2): used as it is
         std::fs::write(
             dir.path().join("sage-b100-x4-bandai2.json"),
@@ -430,6 +455,13 @@ mod tests {
         assert_eq!(without[&key("sage", "x4", "cmu")]["jitter"], 10.0);
         assert_eq!(without[&key("base", "mix", "cmu")]["mpjpe"], 4.0);
         assert_eq!(without[&key("sage", "x4", "bandai2")]["mpjpe"], 3.5);
+        assert_eq!(without[&key("sage", "v2c", "bandai2")]["mpjpe"], 3.8);
+        let v2c = table(&without, &sizes, Some("bandai2"));
+        assert!(
+            v2c.lines().any(|l| l
+                .starts_with("| SAGE cpu-64 | CMU + 100 % Bandai-2, v2c recipe | 219.1 | 3.80 |")),
+            "{v2c}"
+        );
         // a clip a file with rows does not hold is an error, not a silent full mean
         let err = gather(dir.path(), &sizes, &["99_99".into()]).unwrap_err();
         assert!(format!("{err:#}").contains("1 clip(s), 0 found"), "{err:#}");
