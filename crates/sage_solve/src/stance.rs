@@ -12,7 +12,8 @@
 //! (near the procedural placement under the body, facing the body's way), else at the
 //! procedural placement: the rig's rest stance under the pelvis, turned to the body's yaw.
 //!
-//! Before it steps, a stance **leans** ([`LocomotionSettings::max_lean`]): the model's pelvis,
+//! Before it steps, a stance **leans** ([`LocomotionSettings::max_lean`], and farther and
+//! faster while the head is still: [`LocomotionSettings::lean_limit`]): the model's pelvis,
 //! placed under the tracked head, often drifts off the feet, and the whole body is turned about
 //! the head (which stays on its tracker) by the smallest angle that brings the pelvis back over
 //! the feet and the planted ankles into the legs' reach ([`lean_rotation`]). The step triggers
