@@ -595,12 +595,16 @@ impl LocomotionDetector {
         let first = self.history[0];
         let span = (self.time - first.t) as f32;
         self.warm = span >= 0.9 * s.window;
+        // horizontal speed from `from` to `to` over `span` seconds, at the model's size
+        let flat_speed = |to: Vec3, from: Vec3, span: f32| {
+            let d = to - from;
+            d.x.hypot(d.z) / span / scale
+        };
         if span > 1e-3 {
             let d = body - first.body;
             self.velocity = Vec3::new(d.x, 0.0, d.z) / span;
             self.speed = self.velocity.length() / scale;
-            let dh = head - first.pos;
-            self.head_speed = dh.x.hypot(dh.z) / span / scale;
+            self.head_speed = flat_speed(head, first.pos, span);
             self.yaw_rate = (yaw - first.yaw) / span;
         }
         self.recent_speed = self.speed;
@@ -612,10 +616,8 @@ impl LocomotionDetector {
             let old = if i > 0 { &self.history[i - 1] } else { &first };
             let span = (self.time - old.t) as f32;
             if span > 1e-3 {
-                let d = body - old.body;
-                self.recent_speed = d.x.hypot(d.z) / span / scale;
-                let dh = head - old.pos;
-                recent_head = dh.x.hypot(dh.z) / span / scale;
+                self.recent_speed = flat_speed(body, old.body, span);
+                recent_head = flat_speed(head, old.pos, span);
             }
         }
         let height = (head.y - ground) / standing_height.max(1e-3);
